@@ -1,0 +1,50 @@
+# The README's commands. Everything runs inside .venv at the checkout's root.
+#
+#   make demo    set up .venv if needed, then run the tiny end-to-end job
+#   make test    set up .venv if needed, then run the fast test suite
+#
+# Why the install is three steps: lerobot 0.4.4 (the newest for Python 3.11) declares
+# torch<2.11, so a plain `pip install lerobot` would replace the local torch with a multi-GB
+# CUDA download. We install torch==2.14.1 + torchvision==0.29.1 first (wheels on local disk
+# here), then the package with its pinned dependencies, then lerobot with --no-deps.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+PIP := $(BIN)/python -m pip
+STAMP := $(VENV)/.uvla-installed
+PYTEST_ARGS ?=
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml requirements.lock
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet -c requirements.lock torch==2.14.1 torchvision==0.29.1
+	$(PIP) install --quiet -c requirements.lock -e '.[test]'
+	$(PIP) install --quiet --no-deps -c requirements.lock lerobot==0.4.4
+	$(BIN)/python -c "import torch, torchvision, transformers, mujoco, gymnasium, highway_env, stable_baselines3, rerun, libsumo; from lerobot.datasets.lerobot_dataset import LeRobotDataset; print('uvla env ok: torch', torch.__version__)"
+	@touch $@
+
+setup: $(STAMP)  ## create .venv and install the pinned dependencies
+
+demo: $(STAMP)  ## run the tiny end-to-end job on the embedded default preset
+	$(BIN)/uvla demo
+
+test: $(STAMP)  ## run the fast test suite (pytest exit 5, "no tests collected", is not a failure)
+	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest: no tests were collected (exit 5), treated as success"; exit 0; fi; \
+	exit $$rc
+
+test-slow: $(STAMP)  ## run the slow tests too
+	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m 'slow or not slow' $(PYTEST_ARGS)"
+
+bench: $(STAMP)  ## run the benchmarks (JSON on stdout)
+	@for b in bench/*.py; do $(BIN)/python $$b; done
+
+clean-venv:  ## remove .venv
+	rm -rf $(VENV)
+
+.PHONY: help setup demo test test-slow bench clean-venv

@@ -1,0 +1,40 @@
+"""Entry point of the ``uvla`` console script."""
+
+from __future__ import annotations
+
+import typer
+
+from unified_vla import __version__
+from unified_vla.cli import demo, presets, prompt
+
+app = typer.Typer(
+    name="uvla",
+    help="unified_vla: train one embodiment-prompted VLA policy for many robot bodies.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(prompt.app, name="prompt")
+app.add_typer(presets.app, name="presets")
+app.command("demo")(demo.demo)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(__version__)
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """unified_vla: train one embodiment-prompted VLA policy for many robot bodies."""
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,319 @@
+"""Embodiment prompts: the sole interface through which the model learns what body it drives.
+
+One YAML file per embodiment in ``prompts/`` declares the robot tag, arms, waist, mobile base,
+control frequency, chunk size, camera views and the channel layout (name, unit, family of
+every active channel). The channel layout is declared here and nowhere else; the unified
+action space packs the leading ``c`` channels in this order.
+
+The prompt sentence is the Qwen-VLA template, verbatim::
+
+    The robot is {robot_tag} with {single arm | dual arms}[, waist][, and mobile base]. The control
+    frequency is {FPS} Hz. Please predict the next {chunk_size} control actions to execute the
+    following task: {instruction}.
+
+Navigation embodiments state the waypoint convention and horizon instead of arms. Camera views
+are tagged in the token stream as ``<|tag_start|>{view}<|tag_end|><image>``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from unified_vla.action_space import DEFAULT_ACTION_DIM
+from unified_vla.errors import ConfigError, from_pydantic, unknown_name_error
+
+# ---- token-stream contract (DESIGN.md section 4) -------------------------------------------
+TAG_START = "<|tag_start|>"
+TAG_END = "<|tag_end|>"
+IMAGE_TOKEN = "<image>"
+
+# Camera views a prompt may name; the tokenizer of the models package knows exactly these.
+CAMERA_VIEWS = (
+    "ego",  # head / chest camera, or the driver's view of a vehicle
+    "third_person",  # a fixed scene camera looking at the robot
+    "cam_wrist",  # the wrist camera of a single arm
+    "cam_left_wrist",
+    "cam_right_wrist",
+    "bev",  # bird's-eye raster of a vehicle's neighbourhood
+)
+
+# ---- channel families and the units each may use -------------------------------------------
+FAMILY_UNITS: dict[str, tuple[str, ...]] = {
+    "eef_position_delta": ("m",),  # end-effector translation delta
+    "eef_rotation_delta": ("rad",),  # end-effector rotation delta (euler)
+    "eef_position": ("m",),  # absolute end-effector position (state)
+    "eef_rotation_euler": ("rad",),
+    "eef_rotation_axis_angle": ("rad",),
+    "eef_rotation_quaternion": ("dimensionless",),
+    "joint_position": ("rad", "m"),  # revolute or prismatic joints
+    "joint_velocity": ("rad/s", "m/s"),
+    "gripper": ("dimensionless", "m"),  # aperture, 0 closed .. 1 open, or finger gap
+    "dexterous_hand": ("rad",),
+    "waist": ("rad",),
+    "base_velocity": ("m/s", "rad/s"),
+    "base_pose": ("m", "rad"),
+    "waypoint": ("m", "rad"),  # (dx, dy, dtheta) in the robot's ground frame
+    "wrist_se3": ("m", "rad"),  # human wrist: translation + axis-angle relative to frame 0
+    "eigengrasp": ("dimensionless",),  # PCA coefficient of the 45-dim finger pose
+}
+UNITS = tuple(sorted({u for units in FAMILY_UNITS.values() for u in units}))
+
+NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+
+Kind = Literal["manipulation", "navigation", "human"]
+Arms = Literal["single", "dual", "none"]
+
+
+class Channel(BaseModel):
+    """One active channel of the action (or state) vector."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(pattern=NAME_PATTERN, strict=True)
+    unit: str = Field(strict=True)
+    family: str = Field(strict=True)
+
+    @field_validator("family")
+    @classmethod
+    def _known_family(cls, family: str) -> str:
+        if family not in FAMILY_UNITS:
+            raise ConfigError("family", family, f"allowed families: {', '.join(FAMILY_UNITS)}")
+        return family
+
+    @model_validator(mode="after")
+    def _unit_fits_family(self) -> Channel:
+        allowed = FAMILY_UNITS[self.family]
+        if self.unit not in allowed:
+            raise ConfigError(
+                "unit", self.unit, f"family '{self.family}' takes units: {', '.join(allowed)}"
+            )
+        return self
+
+
+class NavigationSpec(BaseModel):
+    """How navigation waypoints are to be read; stated in the prompt instead of arms."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    waypoint_convention: str = Field(min_length=8, strict=True)
+
+
+class Embodiment(BaseModel):
+    """A robot body, as declared by one ``prompts/*.yaml`` file."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(pattern=NAME_PATTERN, strict=True)
+    robot_tag: str = Field(min_length=1, strict=True)
+    kind: Kind
+    arms: Arms
+    waist: bool = Field(default=False, strict=True)
+    mobile_base: bool = Field(default=False, strict=True)
+    control_frequency_hz: float = Field(gt=0, le=1000, strict=True)
+    chunk_size: int = Field(ge=1, le=256, strict=True)
+    cameras: tuple[str, ...] = Field(min_length=1)
+    action_channels: tuple[Channel, ...] = Field(min_length=1)
+    state_channels: tuple[Channel, ...] = ()
+    navigation: NavigationSpec | None = None
+    description: str = Field(default="", strict=True)
+
+    @field_validator("cameras")
+    @classmethod
+    def _known_views(cls, cameras: tuple[str, ...]) -> tuple[str, ...]:
+        for i, view in enumerate(cameras):
+            if view not in CAMERA_VIEWS:
+                raise ConfigError(f"cameras[{i}]", view, f"allowed views: {', '.join(CAMERA_VIEWS)}")
+        if len(set(cameras)) != len(cameras):
+            raise ConfigError("cameras", list(cameras), "each view may appear once")
+        return cameras
+
+    @model_validator(mode="after")
+    def _cross_field_rules(self) -> Embodiment:
+        if self.num_action_channels > DEFAULT_ACTION_DIM:
+            raise ConfigError(
+                "action_channels",
+                f"{self.num_action_channels} channels",
+                f"at most K = {DEFAULT_ACTION_DIM} channels fit the unified action space",
+            )
+        if len(self.state_channels) > DEFAULT_ACTION_DIM:
+            raise ConfigError(
+                "state_channels", f"{len(self.state_channels)} channels", f"at most {DEFAULT_ACTION_DIM} fit"
+            )
+        for field in ("action_channels", "state_channels"):
+            names = [c.name for c in getattr(self, field)]
+            dupes = sorted({n for n in names if names.count(n) > 1})
+            if dupes:
+                raise ConfigError(field, dupes, "channel names must be unique")
+        if self.kind == "navigation":
+            if self.navigation is None:
+                raise ConfigError("navigation", None, "a navigation embodiment must state its waypoint_convention")
+            if self.arms != "none":
+                raise ConfigError("arms", self.arms, "a navigation embodiment has arms: none")
+            for i, channel in enumerate(self.action_channels):
+                if channel.family != "waypoint":
+                    raise ConfigError(
+                        f"action_channels[{i}].family", channel.family, "navigation actions are 'waypoint' channels"
+                    )
+        else:
+            if self.navigation is not None:
+                raise ConfigError("navigation", "given", f"only kind: navigation takes a navigation section (kind is {self.kind})")
+            if self.arms == "none":
+                raise ConfigError("arms", "none", f"kind '{self.kind}' needs arms: single or dual")
+        return self
+
+    # ---- derived ------------------------------------------------------------------------------
+    @property
+    def num_action_channels(self) -> int:
+        return len(self.action_channels)
+
+    @property
+    def num_state_channels(self) -> int:
+        return len(self.state_channels)
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.action_channels)
+
+    def body_phrase(self) -> str:
+        """``single arm`` / ``dual arms, waist, and mobile base`` as in the template."""
+        if self.kind == "navigation":
+            return "navigating on the ground" + (" with a mobile base" if self.mobile_base else "")
+        text = "single arm" if self.arms == "single" else "dual arms"
+        if self.waist:
+            text += ", waist"
+        if self.mobile_base:
+            text += ", and mobile base"
+        return text
+
+    def render_prompt(
+        self, instruction: str, fps: float | None = None, chunk_size: int | None = None
+    ) -> str:
+        """The embodiment prompt sentence for one instruction (optionally overriding FPS / chunk)."""
+        fps = self.control_frequency_hz if fps is None else fps
+        chunk = self.chunk_size if chunk_size is None else chunk_size
+        if not fps > 0:
+            raise ConfigError("fps", fps, "the control frequency must be > 0 Hz")
+        if chunk < 1:
+            raise ConfigError("chunk", chunk, "the chunk size must be >= 1")
+        task = normalize_instruction(instruction)
+        if self.kind == "navigation":
+            assert self.navigation is not None  # guaranteed by validation
+            return (
+                f"The robot is {self.robot_tag} {self.body_phrase()}. "
+                f"The waypoints are {self.navigation.waypoint_convention}. "
+                f"The control frequency is {fps:g} Hz. "
+                f"Please predict the next {chunk} waypoints, a horizon of {chunk / fps:g} s, "
+                f"to execute the following task: {task}."
+            )
+        return (
+            f"The robot is {self.robot_tag} with {self.body_phrase()}. "
+            f"The control frequency is {fps:g} Hz. "
+            f"Please predict the next {chunk} control actions to execute the following task: {task}."
+        )
+
+    def render_camera_tags(self, views: Iterable[str] | None = None) -> str:
+        """``<|tag_start|>ego<|tag_end|><image>...`` for the given (default: all) views."""
+        views = self.cameras if views is None else tuple(views)
+        for view in views:
+            if view not in self.cameras:
+                raise ConfigError("view", view, f"{self.name} has cameras: {', '.join(self.cameras)}")
+        return "".join(camera_tag(v) for v in views)
+
+
+def camera_tag(view: str) -> str:
+    """The token-stream marker that names a camera view before its image tokens."""
+    if view not in CAMERA_VIEWS:
+        raise ConfigError("view", view, f"allowed views: {', '.join(CAMERA_VIEWS)}")
+    return f"{TAG_START}{view}{TAG_END}{IMAGE_TOKEN}"
+
+
+def normalize_instruction(instruction: str) -> str:
+    """Collapse whitespace and drop a trailing period (the template adds its own)."""
+    task = re.sub(r"\s+", " ", str(instruction)).strip().rstrip(".").strip()
+    if not task:
+        raise ConfigError("instruction", instruction, "the task instruction must not be empty")
+    return task
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+SHIPPED_PROMPTS_DIR = Path(__file__).resolve().parent.parent / "prompts"
+PROMPTS_PATH_ENV = "UVLA_PROMPTS_PATH"  # extra folders, os.pathsep-separated, searched first
+
+
+def prompt_dirs() -> list[Path]:
+    """Folders searched for ``NAME.yaml``, first match wins.
+
+    ``$UVLA_PROMPTS_PATH`` entries, then ``./prompts`` of the working directory (where
+    ``uvla prompt new`` writes), then the shipped ``prompts/``.
+    """
+    extra = [Path(p) for p in os.environ.get(PROMPTS_PATH_ENV, "").split(os.pathsep) if p]
+    dirs = [*extra, Path.cwd() / "prompts", SHIPPED_PROMPTS_DIR]
+    unique: list[Path] = []
+    for folder in dirs:
+        if folder.resolve() not in {d.resolve() for d in unique}:
+            unique.append(folder)
+    return unique
+
+
+def load_embodiment_file(path: str | os.PathLike) -> Embodiment:
+    """Parse and validate one YAML file; every problem is a ``ConfigError`` naming the file."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError("path", source, f"cannot read the file ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError("(yaml)", source, f"not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("(root)", data, "an embodiment file must be a YAML mapping", source=source)
+    try:
+        embodiment = Embodiment.model_validate(data)
+    except ValidationError as err:
+        raise from_pydantic(err, source=source) from None
+    if embodiment.name != path.stem:
+        raise ConfigError("name", embodiment.name, f"must equal the file name '{path.stem}'", source=source)
+    return embodiment
+
+
+def embodiment_files() -> dict[str, Path]:
+    """Every embodiment name -> its file; earlier folders of ``prompt_dirs()`` win."""
+    found: dict[str, Path] = {}
+    for folder in prompt_dirs():
+        if folder.is_dir():
+            for file in sorted(folder.glob("*.yaml")):
+                found.setdefault(file.stem, file)
+    return found
+
+
+def load_embodiment(name_or_path: str | os.PathLike) -> Embodiment:
+    """An embodiment by name (searched in ``prompt_dirs()``) or by path to a YAML file."""
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")) or os.sep in text:
+        return load_embodiment_file(text)
+    files = embodiment_files()
+    if text not in files:
+        raise unknown_name_error("embodiment", text, files)
+    return load_embodiment_file(files[text])
+
+
+def list_embodiments() -> list[Embodiment]:
+    return [load_embodiment_file(path) for path in embodiment_files().values()]
+
+
+def max_channels(embodiments: Iterable[Embodiment] | None = None) -> int:
+    """The largest action-channel count among the given (default: all known) embodiments."""
+    embodiments = list_embodiments() if embodiments is None else embodiments
+    return max((e.num_action_channels for e in embodiments), default=0)

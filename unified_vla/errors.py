@@ -1,0 +1,110 @@
+"""The project's one error class for bad user input.
+
+Every malformed YAML, preset override or CLI value surfaces as a ``ConfigError`` that names
+where it came from (a file or a preset), the field, the offending value and what is allowed,
+so a user can fix the input without reading a traceback.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from collections.abc import Iterable
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """Bad user input: names the source, the field, the value and what is allowed."""
+
+    def __init__(
+        self,
+        field: str,
+        value: Any,
+        allowed: str,
+        *,
+        source: str | None = None,
+        suggestions: Iterable[str] = (),
+    ) -> None:
+        self.field = field
+        self.value = value
+        self.allowed = allowed
+        self.source = source
+        self.suggestions = list(suggestions)
+        super().__init__(self._message())
+
+    def _message(self) -> str:
+        where = f"{self.source}: " if self.source else ""
+        text = f"{where}field '{self.field}' has value {_short_repr(self.value)}; {self.allowed}"
+        if self.suggestions:
+            text += f" (did you mean: {', '.join(self.suggestions)}?)"
+        return text
+
+    def with_source(self, source: str) -> ConfigError:
+        """The same error, attributed to a file or preset the caller knows about."""
+        return ConfigError(
+            self.field, self.value, self.allowed, source=source, suggestions=self.suggestions
+        )
+
+
+def unknown_name_error(kind: str, name: str, known: Iterable[str], source: str | None = None) -> ConfigError:
+    """Error for an unknown embodiment/preset/... name, with the closest known names suggested."""
+    known = sorted(known)
+    close = difflib.get_close_matches(name, known, n=3, cutoff=0.4)
+    return ConfigError(
+        kind,
+        name,
+        f"unknown {kind}; known: {', '.join(known) if known else '(none)'}",
+        source=source,
+        suggestions=close,
+    )
+
+
+def _short_repr(value: Any, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+_MISSING = "<missing>"
+
+
+def from_pydantic(exc: Any, source: str | None = None) -> ConfigError:
+    """Turn the first error of a ``pydantic.ValidationError`` into a ``ConfigError``.
+
+    pydantic reports a location tuple such as ``('action_channels', 2, 'family')``; we print it
+    as ``action_channels[2].family`` so it matches what the user sees in the YAML.
+    """
+    first = exc.errors(include_url=False)[0]
+    loc = tuple(first.get("loc", ()))
+    field = _format_loc(loc)
+    original = (first.get("ctx") or {}).get("error")
+    if isinstance(original, ConfigError):  # raised by one of our own validators
+        # A field validator's loc already ends with the field it names; a model validator's loc
+        # is the path of the model, to which the error's own field is relative.
+        head = re.split(r"[.\[]", original.field)[0]
+        if loc and loc[-1] == head:
+            loc = loc[:-1]
+        prefix = _format_loc(loc)
+        joined = f"{prefix}.{original.field}" if prefix else original.field
+        return ConfigError(
+            joined, original.value, original.allowed, source=source, suggestions=original.suggestions
+        )
+    kind = first.get("type", "")
+    if kind == "missing":
+        return ConfigError(field or "(root)", _MISSING, "this field is required", source=source)
+    if kind == "extra_forbidden":
+        return ConfigError(field, first.get("input"), "unknown field (check the spelling)", source=source)
+    message = first.get("msg", "invalid value")
+    message = message.removeprefix("Value error, ")
+    return ConfigError(field or "(root)", first.get("input"), message, source=source)
+
+
+def _format_loc(loc: Iterable[Any]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif str(part).startswith(("function-", "literal[")):  # pydantic's internal union tags
+            continue
+        else:
+            out += f".{part}" if out else str(part)
+    return out

@@ -1,0 +1,282 @@
+"""Presets: the two designs (Qwen-VLA and pi0) at three sizes, as validated, frozen data.
+
+A preset fixes everything that makes two runs comparable: backbone, action expert, action
+tensor shape, normalisation, flow-matching time sampling and loss weights. Stage configs (how
+long to train, learning rates) live beside the stage scripts; a preset never holds them.
+
+``tiny`` is a random-init model that trains on a laptop CPU in minutes (the default);
+``small`` is for benchmarks; ``full`` carries the published dimensions and loads weights
+from ``backbone.pretrained_path`` when the user has them (nothing is ever downloaded).
+
+Every field is type-checked and range-checked, and cross-field rules are enforced (for
+example ``action.action_dim`` must fit the widest shipped embodiment). A bad value raises
+``ConfigError`` naming the preset, the field, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from unified_vla.embodiment import max_channels
+from unified_vla.errors import ConfigError, from_pydantic, unknown_name_error
+
+Family = Literal["qwen-vla", "pi0"]
+Size = Literal["tiny", "small", "full"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class BackboneConfig(_Frozen):
+    """The vision-language model, built through ``transformers`` classes."""
+
+    architecture: Literal["qwen3_5", "paligemma"]
+    text_hidden_size: int = Field(ge=8)
+    text_layers: int = Field(ge=1)
+    text_heads: int = Field(ge=1)
+    text_kv_heads: int = Field(ge=1)
+    text_head_dim: int = Field(ge=4)
+    text_intermediate_size: int = Field(ge=8)
+    vision_hidden_size: int = Field(ge=8)
+    vision_layers: int = Field(ge=1)
+    vision_heads: int = Field(ge=1)
+    vision_intermediate_size: int = Field(ge=8)
+    patch_size: int = Field(ge=1)
+    image_size: int = Field(ge=16, le=1024)  # images are resized to image_size x image_size
+    vocab_size: int | None = Field(default=None, ge=32)  # None: the project's own tokenizer decides
+    pretrained_path: str | None = None  # local folder for from_pretrained (full sizes only)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> BackboneConfig:
+        if self.text_heads % self.text_kv_heads:
+            raise ConfigError(
+                "text_kv_heads", self.text_kv_heads, f"must divide text_heads = {self.text_heads}"
+            )
+        if self.vision_hidden_size % self.vision_heads:
+            raise ConfigError(
+                "vision_heads", self.vision_heads, f"must divide vision_hidden_size = {self.vision_hidden_size}"
+            )
+        # Qwen3.5 merges 2x2 patches after the vision tower, so the grid must be even.
+        granule = self.patch_size * (2 if self.architecture == "qwen3_5" else 1)
+        if self.image_size % granule:
+            raise ConfigError(
+                "image_size", self.image_size, f"must be a multiple of {granule} for {self.architecture}"
+            )
+        return self
+
+
+class ExpertConfig(_Frozen):
+    """The flow-matching action expert."""
+
+    architecture: Literal["dit", "gemma_expert"]
+    width: int = Field(ge=8)
+    depth: int = Field(ge=1)
+    num_heads: int = Field(ge=1)
+    head_dim: int = Field(ge=4)
+    mlp_dim: int = Field(ge=8)
+    # Qwen-VLA variant of ours: context tokens are not tau-modulated and do not attend to the
+    # action tokens, so their keys/values are computed once per chunk and reused across steps.
+    context_cached: bool = False
+
+
+class ActionConfig(_Frozen):
+    """The unified action tensor ``[H, K]`` and how native values are normalised."""
+
+    horizon: int = Field(ge=1, le=256)  # H
+    action_dim: int = Field(ge=1, le=128)  # K
+    normalization: Literal["quantile", "zscore"]
+    use_state: bool  # pi0 feeds one projected proprio token; Qwen-VLA conditions on prompt + images
+
+
+class FlowConfig(_Frozen):
+    """Flow matching: ``Y_tau = (1 - tau) Y0 + tau Y1``, ``Y1 ~ N(0, I)``, tau = 1 is noise."""
+
+    num_inference_steps: int = Field(ge=1, le=1000)
+    time_distribution: Literal["beta", "uniform"]
+    beta_alpha: float = Field(default=1.5, gt=0)
+    beta_beta: float = Field(default=1.0, gt=0)
+    time_min: float = Field(default=0.001, ge=0, lt=1)
+    time_max: float = Field(default=1.0, gt=0, le=1)
+
+    @model_validator(mode="after")
+    def _range(self) -> FlowConfig:
+        if self.time_min >= self.time_max:
+            raise ConfigError("time_min", self.time_min, f"must be below time_max = {self.time_max}")
+        return self
+
+
+class LossConfig(_Frozen):
+    """``L = lambda_act * L_act + lambda_vl * L_vl``."""
+
+    lambda_act: float = Field(gt=0)
+    lambda_vl: float = Field(ge=0)
+
+
+class Preset(_Frozen):
+    name: str
+    family: Family
+    size: Size
+    description: str
+    backbone: BackboneConfig
+    expert: ExpertConfig
+    action: ActionConfig
+    flow: FlowConfig
+    loss: LossConfig
+
+    @model_validator(mode="after")
+    def _cross_field_rules(self) -> Preset:
+        if self.name != f"{self.family}-{self.size}":
+            raise ConfigError("name", self.name, f"must be '{self.family}-{self.size}' (family-size)")
+        wanted = {"qwen-vla": ("qwen3_5", "dit"), "pi0": ("paligemma", "gemma_expert")}[self.family]
+        if self.backbone.architecture != wanted[0]:
+            raise ConfigError("backbone.architecture", self.backbone.architecture, f"family {self.family} uses '{wanted[0]}'")
+        if self.expert.architecture != wanted[1]:
+            raise ConfigError("expert.architecture", self.expert.architecture, f"family {self.family} uses '{wanted[1]}'")
+        widest = max_channels()
+        if self.action.action_dim < widest:
+            raise ConfigError(
+                "action.action_dim", self.action.action_dim,
+                f"must be >= {widest}, the channel count of the widest shipped embodiment",
+            )
+        if self.expert.architecture == "gemma_expert":
+            # pi0 shares one attention over [prefix, state, actions] layer by layer: the expert
+            # must have the backbone's depth and attention geometry.
+            for ours, theirs in (("depth", "text_layers"), ("num_heads", "text_heads"), ("head_dim", "text_head_dim")):
+                if getattr(self.expert, ours) != getattr(self.backbone, theirs):
+                    raise ConfigError(
+                        f"expert.{ours}", getattr(self.expert, ours),
+                        f"must equal backbone.{theirs} = {getattr(self.backbone, theirs)} (shared attention)",
+                    )
+            if self.expert.context_cached:
+                raise ConfigError("expert.context_cached", True, "only the DiT expert has a context-cached variant")
+        elif self.expert.width != self.expert.num_heads * self.expert.head_dim:
+            raise ConfigError(
+                "expert.head_dim", self.expert.head_dim,
+                f"width {self.expert.width} must equal num_heads x head_dim ({self.expert.num_heads} x {self.expert.head_dim})",
+            )
+        if self.size != "full" and self.backbone.pretrained_path is not None:
+            raise ConfigError("backbone.pretrained_path", self.backbone.pretrained_path, "only full sizes load pretrained weights")
+        return self
+
+    def with_overrides(self, overrides: dict[str, Any]) -> Preset:
+        """A re-validated copy with dotted-key overrides, e.g. ``{"expert.depth": 4}``."""
+        data = self.model_dump()
+        for key, value in overrides.items():
+            node = data
+            *parents, leaf = key.split(".")
+            for part in parents:
+                if not isinstance(node.get(part), dict):
+                    raise ConfigError(key, value, "unknown preset field", source=f"preset {self.name}")
+                node = node[part]
+            if leaf not in node:
+                close = difflib.get_close_matches(key, _dotted_keys(data), n=3, cutoff=0.5)
+                raise ConfigError(key, value, "unknown preset field", source=f"preset {self.name}", suggestions=close)
+            node[leaf] = value
+        return validate_preset(data, source=f"preset {self.name} (with overrides)")
+
+
+def validate_preset(data: dict[str, Any], source: str) -> Preset:
+    try:
+        return Preset.model_validate(data)
+    except ValidationError as err:
+        raise from_pydantic(err, source=source) from None
+
+
+def _dotted_keys(data: dict[str, Any], prefix: str = "") -> list[str]:
+    keys = []
+    for key, value in data.items():
+        if isinstance(value, dict):
+            keys += _dotted_keys(value, f"{prefix}{key}.")
+        else:
+            keys.append(f"{prefix}{key}")
+    return keys
+
+
+# --------------------------------------------------------------------------------------------
+# The shipped presets (plain data; validated on first use and by tests)
+# --------------------------------------------------------------------------------------------
+
+_QWEN_VLA_ACTION = {"horizon": 16, "action_dim": 32, "normalization": "quantile", "use_state": False}
+_QWEN_VLA_FLOW = {"num_inference_steps": 10, "time_distribution": "uniform"}
+_PI0_ACTION = {"horizon": 50, "action_dim": 32, "normalization": "zscore", "use_state": True}
+_PI0_FLOW = {"num_inference_steps": 10, "time_distribution": "beta", "beta_alpha": 1.5, "beta_beta": 1.0,
+             "time_min": 0.001, "time_max": 1.0}
+
+_RAW_PRESETS: dict[str, dict[str, Any]] = {
+    "qwen-vla-tiny": {
+        "description": "Qwen-VLA design, random init, trains on a laptop CPU in minutes (the default).",
+        "backbone": {"architecture": "qwen3_5", "text_hidden_size": 64, "text_layers": 4, "text_heads": 4,
+                     "text_kv_heads": 2, "text_head_dim": 16, "text_intermediate_size": 128,
+                     "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
+                     "vision_intermediate_size": 128, "patch_size": 16, "image_size": 64},
+        "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+    },
+    "qwen-vla-small": {
+        "description": "Qwen-VLA design, random init, for benchmarks.",
+        "backbone": {"architecture": "qwen3_5", "text_hidden_size": 256, "text_layers": 8, "text_heads": 8,
+                     "text_kv_heads": 2, "text_head_dim": 32, "text_intermediate_size": 768,
+                     "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
+                     "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
+        "expert": {"architecture": "dit", "width": 256, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 1024},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+    },
+    "qwen-vla-full": {
+        "description": "Qwen-VLA at published size: Qwen3.5 (2560-wide) backbone + ~1.15B single-stream DiT.",
+        "backbone": {"architecture": "qwen3_5", "text_hidden_size": 2560, "text_layers": 32, "text_heads": 16,
+                     "text_kv_heads": 4, "text_head_dim": 256, "text_intermediate_size": 9216,
+                     "vision_hidden_size": 1024, "vision_layers": 24, "vision_heads": 16,
+                     "vision_intermediate_size": 4096, "patch_size": 16, "image_size": 224},
+        "expert": {"architecture": "dit", "width": 1536, "depth": 16, "num_heads": 24, "head_dim": 64, "mlp_dim": 10240},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+    },
+    "pi0-tiny": {
+        "description": "pi0 design (PaliGemma + Gemma-style expert, shared attention), random init, CPU-sized.",
+        "backbone": {"architecture": "paligemma", "text_hidden_size": 64, "text_layers": 4, "text_heads": 4,
+                     "text_kv_heads": 1, "text_head_dim": 16, "text_intermediate_size": 128,
+                     "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
+                     "vision_intermediate_size": 128, "patch_size": 16, "image_size": 64},
+        "expert": {"architecture": "gemma_expert", "width": 32, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 128},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.0},
+    },
+    "pi0-small": {
+        "description": "pi0 design, random init, for benchmarks.",
+        "backbone": {"architecture": "paligemma", "text_hidden_size": 256, "text_layers": 8, "text_heads": 8,
+                     "text_kv_heads": 1, "text_head_dim": 32, "text_intermediate_size": 1024,
+                     "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
+                     "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
+        "expert": {"architecture": "gemma_expert", "width": 128, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 512},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.0},
+    },
+    "pi0-full": {
+        "description": "pi0 at published size: PaliGemma (SigLIP so400m + Gemma 2B) + ~300M Gemma-style expert.",
+        "backbone": {"architecture": "paligemma", "text_hidden_size": 2048, "text_layers": 18, "text_heads": 8,
+                     "text_kv_heads": 1, "text_head_dim": 256, "text_intermediate_size": 16384,
+                     "vision_hidden_size": 1152, "vision_layers": 27, "vision_heads": 16,
+                     "vision_intermediate_size": 4304, "patch_size": 14, "image_size": 224,
+                     "vocab_size": 257152},
+        "expert": {"architecture": "gemma_expert", "width": 1024, "depth": 18, "num_heads": 8, "head_dim": 256, "mlp_dim": 4096},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.0},
+    },
+}
+
+DEFAULT_PRESET = "qwen-vla-tiny"
+
+
+def preset_names() -> list[str]:
+    return list(_RAW_PRESETS)
+
+
+def get_preset(name: str, overrides: dict[str, Any] | None = None) -> Preset:
+    """A shipped preset by name (validated), optionally with dotted-key overrides."""
+    if name not in _RAW_PRESETS:
+        raise unknown_name_error("preset", name, _RAW_PRESETS)
+    family, size = name.rsplit("-", 1)
+    data = {"name": name, "family": family, "size": size, **copy.deepcopy(_RAW_PRESETS[name])}
+    preset = validate_preset(data, source=f"preset {name}")
+    return preset.with_overrides(overrides) if overrides else preset
