@@ -53,5 +53,5 @@ def demo(
         prompts.append((body.name, body.render_prompt("pick up the red block")))
     console.print(table)
     for name, sentence in prompts:
-        console.print(f"[bold]{name}[/]: {sentence}", highlight=False)
+        console.print(f"[bold]{name}[/]: {sentence}", highlight=False, soft_wrap=True)
     console.print("[dim]Unclipped values round-trip up to float32 packing precision; clipped ones saturate at ±1.[/]")

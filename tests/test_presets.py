@@ -1,0 +1,97 @@
+"""Presets are validated data: every shipped one validates; bad values name preset, field and value."""
+
+from __future__ import annotations
+
+import pytest
+
+from unified_vla.embodiment import max_channels
+from unified_vla.errors import ConfigError
+from unified_vla.presets import DEFAULT_PRESET, Preset, get_preset, preset_names, validate_preset
+
+EXPECTED = {f"{family}-{size}" for family in ("qwen-vla", "pi0") for size in ("tiny", "small", "full")}
+
+
+def test_the_six_presets_ship_and_validate():
+    assert set(preset_names()) == EXPECTED
+    assert DEFAULT_PRESET == "qwen-vla-tiny"
+    for name in preset_names():
+        preset = get_preset(name)
+        assert isinstance(preset, Preset) and preset.name == name
+        assert preset.action.action_dim >= max_channels()
+
+
+def test_the_two_designs_differ_where_the_papers_do():
+    qwen, pi0 = get_preset("qwen-vla-full"), get_preset("pi0-full")
+    assert (qwen.action.horizon, qwen.action.normalization, qwen.expert.architecture) == (16, "quantile", "dit")
+    assert (pi0.action.horizon, pi0.action.normalization, pi0.expert.architecture) == (50, "zscore", "gemma_expert")
+    assert (pi0.flow.time_distribution, pi0.flow.beta_alpha, pi0.flow.beta_beta) == ("beta", 1.5, 1.0)
+    assert pi0.backbone.text_hidden_size == 2048 and pi0.backbone.text_layers == 18
+    assert (pi0.expert.width, pi0.expert.mlp_dim) == (1024, 4096)
+    assert qwen.expert.width == 1536 and qwen.expert.depth == 16
+    assert qwen.flow.num_inference_steps == pi0.flow.num_inference_steps == 10
+
+
+def test_presets_are_frozen():
+    preset = get_preset("qwen-vla-tiny")
+    with pytest.raises(Exception):
+        preset.expert.depth = 99  # type: ignore[misc]
+
+
+def test_overrides_revalidate():
+    preset = get_preset("qwen-vla-tiny", {"expert.depth": 2, "flow.num_inference_steps": 4})
+    assert preset.expert.depth == 2 and preset.flow.num_inference_steps == 4
+    assert get_preset("qwen-vla-tiny").expert.depth != 2, "overrides must not leak into the registry"
+
+
+BAD_OVERRIDES = {
+    "K below the widest embodiment": ({"action.action_dim": 16}, "action.action_dim", 16),
+    "wrong type": ({"expert.width": "big"}, "expert.width", "big"),
+    "bool for int": ({"expert.depth": True}, "expert.depth", True),
+    "out of range": ({"flow.num_inference_steps": 0}, "flow.num_inference_steps", 0),
+    "unknown choice": ({"action.normalization": "minmax"}, "action.normalization", "minmax"),
+    "heads do not divide": ({"backbone.text_kv_heads": 3}, "backbone.text_kv_heads", 3),
+    "image not a patch multiple": ({"backbone.image_size": 48}, "backbone.image_size", 48),
+    "dit width != heads x head_dim": ({"expert.width": 96}, "expert.head_dim", 16),
+    "time range inverted": ({"flow.time_min": 0.5, "flow.time_max": 0.4}, "flow.time_min", 0.5),
+    "pretrained path on a tiny size": ({"backbone.pretrained_path": "/models/x"}, "backbone.pretrained_path", "/models/x"),
+    "wrong expert for the family": ({"expert.architecture": "gemma_expert"}, "expert.architecture", "gemma_expert"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_OVERRIDES), ids=list(BAD_OVERRIDES))
+def test_bad_values_name_preset_field_and_value(case):
+    overrides, field, value = BAD_OVERRIDES[case]
+    with pytest.raises(ConfigError) as err:
+        get_preset("qwen-vla-tiny", overrides)
+    assert err.value.field == field
+    assert err.value.value == value
+    assert "qwen-vla-tiny" in str(err.value) and field in str(err.value)
+
+
+def test_pi0_expert_must_share_the_backbone_attention_geometry():
+    with pytest.raises(ConfigError) as err:
+        get_preset("pi0-tiny", {"expert.depth": 3})
+    assert err.value.field == "expert.depth" and "backbone.text_layers" in err.value.allowed
+    with pytest.raises(ConfigError) as err:
+        get_preset("pi0-tiny", {"expert.context_cached": True})
+    assert err.value.field == "expert.context_cached"
+
+
+def test_unknown_names():
+    with pytest.raises(ConfigError) as err:
+        get_preset("qwen-vla-tiyn")
+    assert err.value.suggestions[0] == "qwen-vla-tiny"
+    with pytest.raises(ConfigError) as err:
+        get_preset("qwen-vla-tiny", {"expert.widht": 8})
+    assert err.value.field == "expert.widht" and "expert.width" in err.value.suggestions
+    with pytest.raises(ConfigError) as err:
+        get_preset("qwen-vla-tiny", {"nothing.here": 8})
+    assert err.value.field == "nothing.here"
+
+
+def test_name_must_match_family_and_size():
+    data = get_preset("pi0-tiny").model_dump()
+    data["name"] = "pi0-huge"
+    with pytest.raises(ConfigError) as err:
+        validate_preset(data, source="my.yaml")
+    assert err.value.field == "name" and err.value.source == "my.yaml"
