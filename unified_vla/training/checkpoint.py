@@ -1,0 +1,186 @@
+"""Checkpoints: written atomically, pruned to the last N, resumed from the newest complete one.
+
+Layout of a run folder::
+
+    RUN/checkpoints/step_00000200/
+        model.safetensors      weights (safetensors: no pickle)
+        ema.safetensors        EMA weights, when EMA is on
+        training_state.pt      optimiser, scheduler and RNG states (loaded with weights_only=True)
+        trainer_state.json     step, data-sampler position, anything JSON the stage adds
+        lineage.json           stage, preset, parent (path + sha256), config, mixture, norm stats, commit
+
+A checkpoint is first written into ``checkpoints/.tmp-step_...`` and then renamed into place;
+a rename is atomic, so a run killed at any moment leaves either the complete folder or none.
+Leftover ``.tmp-*`` folders are ignored and removed at the next save.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_model, save_model
+from torch import nn
+
+from unified_vla.errors import ConfigError
+from unified_vla.training.lineage import Lineage, sha256_file
+
+CHECKPOINTS = "checkpoints"
+_PREFIX = "step_"
+_REQUIRED = ("model.safetensors", "training_state.pt", "trainer_state.json", "lineage.json")
+
+
+@dataclass
+class LoadedCheckpoint:
+    path: Path
+    step: int
+    trainer_state: dict[str, Any]
+    lineage: Lineage
+
+
+class CheckpointManager:
+    def __init__(self, run_dir: str | Path, keep_last: int = 2) -> None:
+        if keep_last < 1:
+            raise ConfigError("keep_last", keep_last, "must keep at least 1 checkpoint")
+        self.run_dir = Path(run_dir)
+        self.keep_last = keep_last
+        self.folder = self.run_dir / CHECKPOINTS
+
+    # ---- writing ------------------------------------------------------------------------------
+    def save(
+        self,
+        step: int,
+        model: nn.Module,
+        optimizer: torch.optim.Optimizer,
+        scheduler: Any,
+        lineage: Lineage,
+        trainer_state: dict[str, Any] | None = None,
+        rng: dict[str, Any] | None = None,
+        ema: Any | None = None,
+    ) -> Path:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for stale in self.folder.glob(".tmp-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        final = self.folder / f"{_PREFIX}{step:08d}"
+        tmp = self.folder / f".tmp-{final.name}-{os.getpid()}"
+        tmp.mkdir()
+        save_model(unwrap(model), str(tmp / "model.safetensors"))
+        if ema is not None:
+            from safetensors.torch import save_file
+
+            save_file({k: v.contiguous() for k, v in ema.state_dict().items()}, str(tmp / "ema.safetensors"))
+        torch.save(
+            {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {}},
+            tmp / "training_state.pt",
+        )
+        (tmp / "trainer_state.json").write_text(json.dumps({"step": step, **(trainer_state or {})}, indent=2))
+        lineage.step = step
+        (tmp / "lineage.json").write_text(lineage.to_json())
+        _fsync_tree(tmp)
+        if final.exists():  # re-saving the same step (e.g. after a resume): replace it whole
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_dir(self.folder)
+        self._prune()
+        return final
+
+    def _prune(self) -> None:
+        for old in self.complete()[: -self.keep_last]:
+            shutil.rmtree(old, ignore_errors=True)
+
+    # ---- reading ------------------------------------------------------------------------------
+    def complete(self) -> list[Path]:
+        """Complete checkpoints, oldest first."""
+        return list_checkpoints(self.run_dir)
+
+    def latest(self) -> Path | None:
+        found = self.complete()
+        return found[-1] if found else None
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    folder = Path(run_dir) / CHECKPOINTS
+    if not folder.is_dir():
+        return []
+    found = [p for p in folder.glob(f"{_PREFIX}*") if p.is_dir() and all((p / f).exists() for f in _REQUIRED)]
+    return sorted(found, key=lambda p: int(p.name.removeprefix(_PREFIX)))
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint folder, or the newest complete checkpoint of a run folder."""
+    path = Path(path)
+    if all((path / f).exists() for f in _REQUIRED):
+        return path
+    found = list_checkpoints(path)
+    if not found:
+        raise ConfigError("checkpoint", str(path), "no complete checkpoint there (expected RUN/checkpoints/step_*)")
+    return found[-1]
+
+
+def load_checkpoint(
+    path: str | Path,
+    model: nn.Module | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: Any | None = None,
+    ema: Any | None = None,
+    strict: bool = True,
+) -> tuple[LoadedCheckpoint, dict[str, Any]]:
+    """Load whatever parts are given; returns the metadata and the RNG state dict."""
+    folder = resolve_checkpoint(path)
+    if model is not None:
+        missing, unexpected = load_model(unwrap(model), str(folder / "model.safetensors"), strict=strict)
+        if strict and (missing or unexpected):
+            raise ConfigError("checkpoint", str(folder), f"weights do not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
+    state = torch.load(folder / "training_state.pt", weights_only=True, map_location="cpu")
+    if optimizer is not None:
+        optimizer.load_state_dict(state["optimizer"])
+    if scheduler is not None:
+        scheduler.load_state_dict(state["scheduler"])
+    if ema is not None and (folder / "ema.safetensors").exists():
+        from safetensors.torch import load_file
+
+        ema.load_state_dict(load_file(str(folder / "ema.safetensors")))
+    trainer_state = json.loads((folder / "trainer_state.json").read_text())
+    meta = LoadedCheckpoint(
+        path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state,
+        lineage=Lineage.from_file(folder / "lineage.json"),
+    )
+    return meta, state.get("rng", {})
+
+
+def parent_record(path: str | Path) -> dict[str, Any]:
+    """What a child's lineage stores about its parent: path, weights hash, stage, preset."""
+    folder = resolve_checkpoint(path)
+    lineage = Lineage.from_file(folder / "lineage.json")
+    return {
+        "path": str(folder.resolve()),
+        "sha256": sha256_file(folder / "model.safetensors"),
+        "stage": lineage.stage,
+        "preset": lineage.preset,
+        "step": lineage.step,
+    }
+
+
+def unwrap(model: nn.Module) -> nn.Module:
+    """The module inside a DDP wrapper (FSDP2 modules are their own module)."""
+    return model.module if hasattr(model, "module") and isinstance(model.module, nn.Module) else model
+
+
+def _fsync_tree(folder: Path) -> None:
+    for file in folder.iterdir():
+        with open(file, "rb") as handle:
+            os.fsync(handle.fileno())
+    _fsync_dir(folder)
+
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -1,0 +1,105 @@
+"""Lineage: every checkpoint says which stage and preset made it and which checkpoint it grew from.
+
+The recipe is a chain T2A -> CPT -> SFT -> RL. A stage may only initialise from a checkpoint of
+the same preset made by an earlier stage (or resume its own); anything else is a user error,
+caught before a single step is wasted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from unified_vla import __version__
+from unified_vla.errors import ConfigError
+
+STAGE_ORDER = ("t2a", "cpt", "sft", "rl")
+
+# Which stages may feed which. pi0 has no T2A of its own (its recipe is pre-train on the mixture
+# then fine-tune), but a user may still chain it: the rule is only "strictly earlier".
+ALLOWED_PARENTS: dict[str, tuple[str, ...]] = {
+    stage: STAGE_ORDER[:i] for i, stage in enumerate(STAGE_ORDER)
+}
+
+
+@dataclass
+class Lineage:
+    stage: str
+    preset: str
+    family: str
+    size: str
+    step: int
+    parent: dict[str, Any] | None  # {"path", "sha256", "stage", "preset"} or None for a fresh start
+    config: dict[str, Any]
+    mixture: dict[str, Any] | None
+    normalization_stats: dict[str, Any]  # dataset name -> {"mode", "action": ChannelStats dict, ...}
+    package_version: str = __version__
+    git_commit: str | None = field(default_factory=lambda: git_commit())
+    created_utc: str = field(default_factory=lambda: datetime.now(UTC).isoformat(timespec="seconds"))
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2, sort_keys=False, default=_jsonable)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Lineage:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ConfigError("lineage", str(path), f"cannot read a lineage JSON ({err})") from None
+        known = set(cls.__dataclass_fields__)
+        missing = known - set(data) - {"package_version", "git_commit", "created_utc"}
+        if missing:
+            raise ConfigError("lineage", str(path), f"missing fields: {', '.join(sorted(missing))}")
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+
+def check_init(parent: Lineage, parent_path: str, stage: str, preset: str) -> None:
+    """Refuse an ``--init`` from a stage that does not precede ``stage`` or from another preset."""
+    if stage not in ALLOWED_PARENTS:
+        raise ConfigError("stage", stage, f"known stages: {', '.join(STAGE_ORDER)}")
+    allowed = ALLOWED_PARENTS[stage]
+    if parent.stage not in allowed:
+        wanted = ", ".join(allowed) if allowed else "nothing (it starts from scratch)"
+        raise ConfigError(
+            "--init", parent_path,
+            f"is a '{parent.stage}' checkpoint; stage '{stage}' initialises from: {wanted}",
+        )
+    if parent.preset != preset:
+        raise ConfigError(
+            "--init", parent_path,
+            f"was trained with preset '{parent.preset}', but this run uses '{preset}'",
+        )
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def git_commit() -> str | None:
+    """The commit of the source tree this package runs from, if it is a git checkout."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def _jsonable(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
