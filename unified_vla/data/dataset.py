@@ -1,0 +1,250 @@
+"""One LeRobot dataset -> unified samples (model-agnostic, numpy).
+
+A unified sample is a plain dict, the same for every embodiment:
+
+=================  ==========================================================================
+``prompt``         the embodiment sentence (``Embodiment.render_prompt``) for this frame's task
+``images``         list of ``(view, uint8[h, w, 3])`` in the embodiment YAML's camera order
+                   (empty when images are not loaded, e.g. for T2A)
+``state``          float32 ``[K]`` normalised proprio, leading ``c_s`` channels
+``state_mask``     bool ``[K]``
+``actions``        float32 ``[H, K]`` normalised chunk of the next ``H_task`` native actions
+``action_mask``    bool ``[H, K]``: leading ``c`` channels, steps inside the episode only
+``embodiment``     embodiment name (``None`` for VL samples without a body)
+``dataset``        dataset name (its key in the mixture's stats)
+``task``           the raw instruction (``None`` for VL samples)
+``loss``           ``"action"`` or ``"vl"``: which loss term the sample feeds
+``vl_question``    VL samples: the question (else ``None``)
+``vl_answer``      VL samples: the answer (else ``None``)
+``draw``           the sampler position that produced the sample (``-1`` if none)
+=================  ==========================================================================
+
+Frame indexing is LeRobot's: ``delta_timestamps={"action": [0, 1/fps, ...]}`` gathers the
+chunk and reports ``action_is_pad`` for steps past the episode end. LeRobot fills those steps
+by repeating the last action; we zero them and mask them out instead, so no repeated action
+ever reaches the loss.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from unified_vla.action_space import pack_actions, pack_state
+from unified_vla.data.stats import DatasetStats
+from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, image_key
+from unified_vla.embodiment import Embodiment, load_embodiment
+from unified_vla.errors import ConfigError
+
+TASK_PLACEHOLDER = "{task}"
+
+
+def read_info(path: str | os.PathLike, source: str | None = None, field: str = "path") -> dict:
+    """``meta/info.json`` of a LeRobot dataset, or a ConfigError naming the path."""
+    info_path = Path(path) / "meta" / "info.json"
+    if not info_path.is_file():
+        raise ConfigError(
+            field, str(path),
+            "no LeRobot dataset there (meta/info.json missing); create it first, e.g. with `uvla collect ... --out PATH`",
+            source=source,
+        )
+    return json.loads(info_path.read_text())
+
+
+def resolve_embodiment(info: dict, requested: str | None, source: str | None, field: str) -> Embodiment:
+    """The embodiment named by the caller and/or the dataset metadata; they must agree."""
+    recorded = info.get(EMBODIMENT_INFO_KEY)
+    if requested and recorded and requested != recorded:
+        raise ConfigError(field, requested, f"the dataset records embodiment '{recorded}' in meta/info.json", source=source)
+    name = requested or recorded
+    if not name:
+        raise ConfigError(field, None, f"name the embodiment (the dataset has no '{EMBODIMENT_INFO_KEY}' in meta/info.json)", source=source)
+    try:
+        return load_embodiment(name)
+    except ConfigError as err:
+        raise ConfigError(field, name, err.allowed, source=source, suggestions=err.suggestions) from None
+
+
+def fill_template(template: str, task: str) -> str:
+    return template.replace(TASK_PLACEHOLDER, task)
+
+
+class LeRobotSource:
+    """Unified samples from one LeRobot dataset, normalised with that dataset's own stats.
+
+    ``source`` / ``field_prefix`` say where the dataset was named (a mixture file and its
+    ``datasets[i]``), so every error points at the line the user has to fix.
+    """
+
+    loss = "action"
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        name: str | None = None,
+        embodiment: str | None = None,
+        horizon: int = 16,
+        action_dim: int = 32,
+        normalization: str = "quantile",
+        with_images: bool = True,
+        image_size: int | None = None,
+        instructions: Sequence[str] = (),
+        seed: int = 0,
+        source: str | None = None,
+        field_prefix: str = "",
+    ) -> None:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.path = Path(path)
+        self.name = name or self.path.name
+        field = (lambda f: f"{field_prefix}.{f}" if field_prefix else f)
+        info = read_info(self.path, source, field("path"))
+        self.embodiment = resolve_embodiment(info, embodiment, source, field("embodiment"))
+        body = self.embodiment
+        features = info.get("features", {})
+        self.fps = float(info["fps"])
+
+        width = _feature_width(features, ACTION_KEY)
+        if width is None:
+            raise ConfigError(field("path"), str(path), f"the dataset has no '{ACTION_KEY}' feature", source=source)
+        if width != body.num_action_channels:
+            raise ConfigError(
+                field("embodiment"), body.name,
+                f"{body.name} has {body.num_action_channels} action channels but the dataset's '{ACTION_KEY}' is {width} wide",
+                source=source,
+            )
+        state_width = _feature_width(features, STATE_KEY)
+        if state_width is not None and state_width != body.num_state_channels:
+            raise ConfigError(
+                field("embodiment"), body.name,
+                f"{body.name} has {body.num_state_channels} state channels but the dataset's '{STATE_KEY}' is {state_width} wide",
+                source=source,
+            )
+        self.has_state = state_width is not None
+        self.views = body.cameras
+        if with_images:
+            missing = [v for v in self.views if image_key(v) not in features]
+            if missing:
+                raise ConfigError(
+                    field("path"), str(path),
+                    f"{body.name} has cameras {list(self.views)} but the dataset lacks {[image_key(v) for v in missing]}",
+                    source=source,
+                )
+        for i, template in enumerate(instructions):
+            if TASK_PLACEHOLDER not in template:
+                raise ConfigError(field(f"instructions[{i}]"), template, f"a template must contain {TASK_PLACEHOLDER}", source=source)
+        self.instructions = tuple(instructions)
+        self.horizon, self.action_dim = int(horizon), int(action_dim)
+        self.steps = min(body.chunk_size, self.horizon)  # H_task
+        self.with_images = with_images
+        self.image_size = image_size
+        self.seed = int(seed)
+        self.normalization = normalization
+
+        self.lerobot = LeRobotDataset(
+            info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
+            delta_timestamps={ACTION_KEY: [h / self.fps for h in range(self.steps)]},
+        )
+        if not with_images:  # T2A: never decode an image
+            keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_PREFIX)]
+            self.lerobot.hf_dataset = self.lerobot.hf_dataset.select_columns(keep)
+        self.stats = self._compute_stats()
+        self.action_normalizer = self.stats.action_normalizer(normalization)
+        self.state_normalizer = self.stats.state_normalizer(normalization)
+
+    # ---- sizes ----------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self.lerobot.num_frames
+
+    @property
+    def num_episodes(self) -> int:
+        return self.lerobot.num_episodes
+
+    # ---- stats ----------------------------------------------------------------------------
+    def raw_column(self, key: str) -> np.ndarray:
+        """The native ``[N, width]`` float64 column, straight from the Arrow table."""
+        table = self.lerobot.hf_dataset.with_format("arrow")[:]
+        column = table.column(key).combine_chunks()
+        values = column.flatten().to_numpy(zero_copy_only=False)
+        return values.reshape(len(column), -1).astype(np.float64)
+
+    def _compute_stats(self) -> DatasetStats:
+        return DatasetStats.from_arrays(
+            self.name, self.embodiment.name, self.raw_column(ACTION_KEY),
+            self.raw_column(STATE_KEY) if self.has_state else None, self.num_episodes,
+        )
+
+    # ---- samples --------------------------------------------------------------------------
+    def instruction(self, task: str, draw: int) -> str:
+        """The frame's task, or one of the mixture's templates chosen by the draw (reproducible)."""
+        if not self.instructions or draw < 0:
+            return task
+        pick = int(np.random.default_rng([self.seed, draw, 7]).integers(len(self.instructions)))
+        return fill_template(self.instructions[pick], task)
+
+    def sample(self, index: int, draw: int = -1) -> dict:
+        item = self.lerobot[int(index)]
+        native = item[ACTION_KEY].numpy()  # [H_task, c] (LeRobot repeats the last action past the end)
+        is_pad = item[f"{ACTION_KEY}_is_pad"].numpy()  # [H_task]
+        valid = int((~is_pad).sum())
+        if valid == 0 or is_pad[:valid].any():
+            raise RuntimeError(f"{self.name}[{index}]: padding must be trailing, got {is_pad.tolist()}")
+        normalised = self.action_normalizer.normalize(native[:valid]).astype(np.float32)  # [valid, c]
+        actions, action_mask = pack_actions(normalised, self.horizon, self.action_dim)  # [H, K] x2
+        if self.has_state:
+            state_native = item[STATE_KEY].numpy()[None]  # [1, c_s]
+            state, state_mask = pack_state(self.state_normalizer.normalize(state_native)[0].astype(np.float32), self.action_dim)
+        else:
+            state, state_mask = np.zeros(self.action_dim, np.float32), np.zeros(self.action_dim, bool)
+        task = item["task"]
+        images = []
+        if self.with_images:
+            images = [(view, to_uint8_image(item[image_key(view)], self.image_size)) for view in self.views]
+        return {
+            "prompt": self.embodiment.render_prompt(self.instruction(task, draw), fps=self.fps, chunk_size=self.steps),
+            "images": images,
+            "state": state,
+            "state_mask": state_mask,
+            "actions": actions,
+            "action_mask": action_mask,
+            "embodiment": self.embodiment.name,
+            "dataset": self.name,
+            "task": task,
+            "loss": "action",
+            "vl_question": None,
+            "vl_answer": None,
+            "draw": int(draw),
+        }
+
+    def __getitem__(self, index: int) -> dict:
+        return self.sample(index)
+
+
+IMAGE_PREFIX = "observation.images."
+
+
+def to_uint8_image(image, size: int | None = None) -> np.ndarray:
+    """LeRobot's float ``[3, h, w]`` in [0, 1] (or a uint8 array) -> uint8 ``[size, size, 3]``.
+
+    The float form is ``uint8 / 255``, so rounding back is exact.
+    """
+    array = image.numpy() if hasattr(image, "numpy") else np.asarray(image)
+    if array.dtype != np.uint8:
+        array = np.clip(np.rint(array * 255.0), 0, 255).astype(np.uint8).transpose(1, 2, 0)  # [h, w, 3]
+    if size is not None and array.shape[:2] != (size, size):
+        from PIL import Image
+
+        array = np.asarray(Image.fromarray(array).resize((size, size), Image.BILINEAR))
+    return np.ascontiguousarray(array)
+
+
+def _feature_width(features: dict, key: str) -> int | None:
+    if key not in features:
+        return None
+    shape = features[key]["shape"]
+    return int(shape[0]) if len(shape) == 1 else int(np.prod(shape))

@@ -1,0 +1,170 @@
+"""Open a mixture and load it: sources per dataset, the mixture dataset, the resumable loader.
+
+``open_mixture`` turns a validated mixture file into opened sources (one per dataset, each with
+its own stats), their effective shares and the stats dict a checkpoint stores. ``MixtureLoader``
+wraps a ``torch.utils.data.DataLoader`` (worker processes, collation) around the mixture
+sampler; its ``state_dict()`` is the number of draws the *trainer consumed* (not what workers
+prefetched), so resuming from a checkpoint continues the exact sequence.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from unified_vla.data.mixture import DatasetEntry, MixtureSampler, MixtureSpec, load_mixture
+from unified_vla.errors import ConfigError
+
+
+@dataclass
+class OpenedMixture:
+    spec: MixtureSpec
+    source: str
+    entries: list[DatasetEntry]
+    sources: list  # LeRobotSource | VLSource, one per entry
+    shares: np.ndarray  # [D], sums to 1
+
+    @property
+    def sizes(self) -> list[int]:
+        return [len(s) for s in self.sources]
+
+    def stats_dict(self) -> dict:
+        """Per-dataset normalisation stats (never merged), for checkpoints and inference."""
+        return {s.name: s.stats.to_dict() for s in self.sources if s.stats is not None}
+
+    def sampler(self, seed: int = 0, position: int = 0, rank: int = 0, world_size: int = 1) -> MixtureSampler:
+        return MixtureSampler(self.shares, self.sizes, seed=seed, position=position, rank=rank, world_size=world_size)
+
+    def rows(self) -> list[dict]:
+        """One summary row per dataset (what ``uvla data stats`` prints)."""
+        return [
+            {"dataset": s.name, "embodiment": s.embodiment.name if s.embodiment else "-", "loss": e.loss,
+             "group": e.group or "-", "frames": len(s), "episodes": s.num_episodes,
+             "weight": e.weight if e.is_rule else float(e.weight), "share": float(p), "stages": list(e.stages)}
+            for e, s, p in zip(self.entries, self.sources, self.shares, strict=True)
+        ]
+
+
+def open_mixture(
+    mixture: str | os.PathLike,
+    *,
+    stage: str | None = None,
+    horizon: int = 16,
+    action_dim: int = 32,
+    normalization: str = "quantile",
+    with_images: bool = True,
+    image_size: int | None = None,
+    data_root: str | os.PathLike | None = None,
+    seed: int = 0,
+) -> OpenedMixture:
+    """Open every dataset of a mixture (those of ``stage`` only, if given).
+
+    Relative dataset paths are resolved against ``data_root`` (default: the working
+    directory). ``with_images=False`` is T2A's text-only mode: no image is ever decoded.
+    """
+    from unified_vla.data.dataset import LeRobotSource
+    from unified_vla.data.vl_data import VLSource
+
+    spec, source = load_mixture(mixture)
+    root = Path(data_root) if data_root is not None else Path.cwd()
+    indices = [i for i, e in enumerate(spec.datasets) if stage is None or stage in e.stages]
+    if not indices:
+        raise ConfigError("stage", stage, f"no dataset of this mixture feeds that stage (it has: {', '.join(spec.stages)})", source=source)
+    entries, sources = [], []
+    for i in indices:
+        entry = spec.datasets[i]
+        path = Path(entry.path) if Path(entry.path).is_absolute() else root / entry.path
+        prefix = f"datasets[{i}]"
+        if not path.exists():
+            raise ConfigError(f"{prefix}.path", entry.path, f"no dataset at {path}; create it first (see the mixture's description)", source=source)
+        if entry.loss == "vl":
+            opened = VLSource(path, name=entry.display_name, horizon=horizon, action_dim=action_dim,
+                              image_size=image_size, source=source, field_prefix=prefix)
+        else:
+            opened = LeRobotSource(path, name=entry.display_name, embodiment=entry.embodiment, horizon=horizon,
+                                   action_dim=action_dim, normalization=normalization, with_images=with_images,
+                                   image_size=image_size, instructions=entry.instructions, seed=seed,
+                                   source=source, field_prefix=prefix)
+        entries.append(entry)
+        sources.append(opened)
+    frames: list[int | None] = [None] * len(spec.datasets)
+    for i, opened in zip(indices, sources, strict=True):
+        frames[i] = len(opened)
+    shares = spec.shares(frames)[indices]
+    return OpenedMixture(spec=spec, source=source, entries=entries, sources=sources, shares=shares)
+
+
+def open_mixture_for_preset(mixture, preset, *, stage: str | None = None, **kwargs) -> OpenedMixture:
+    """``open_mixture`` with H, K, the normalisation mode and the image size taken from a preset."""
+    return open_mixture(
+        mixture, stage=stage, horizon=preset.action.horizon, action_dim=preset.action.action_dim,
+        normalization=preset.action.normalization,
+        image_size=kwargs.pop("image_size", preset.backbone.image_size), **kwargs,
+    )
+
+
+class MixtureDataset:
+    """Map-style dataset indexed by the sampler's ``(dataset, frame, draw)`` keys."""
+
+    def __init__(self, sources: list) -> None:
+        self.sources = sources
+
+    def __len__(self) -> int:
+        return sum(len(s) for s in self.sources)
+
+    def __getitem__(self, key: tuple[int, int, int]) -> dict:
+        dataset, frame, draw = key
+        return self.sources[dataset].sample(frame, draw)
+
+
+@dataclass
+class MixtureLoader:
+    """Batches from a mixture, forever; ``state_dict`` / ``load_state_dict`` for checkpoints.
+
+    ``rank`` / ``world_size``: each data-parallel process gets a disjoint slice of the same
+    global sequence; ``batch_size`` is per process.
+    """
+
+    mixture: OpenedMixture
+    batch_size: int
+    num_workers: int = 0
+    seed: int = 0
+    rank: int = 0
+    world_size: int = 1
+    position: int = 0  # global draws consumed so far (all ranks)
+    _consumed: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ConfigError("batch_size", self.batch_size, "must be >= 1")
+        if self.num_workers < 0:
+            raise ConfigError("num_workers", self.num_workers, "must be >= 0")
+
+    def __iter__(self) -> Iterator[dict]:
+        import torch
+
+        from unified_vla.data.collate import collate_samples
+
+        sampler = self.mixture.sampler(self.seed, self.position, self.rank, self.world_size)
+        loader = torch.utils.data.DataLoader(
+            MixtureDataset(self.mixture.sources), batch_size=self.batch_size, sampler=sampler,
+            num_workers=self.num_workers, collate_fn=collate_samples,
+            persistent_workers=False, prefetch_factor=2 if self.num_workers else None,
+        )
+        for batch in loader:
+            self.position += self.batch_size * self.world_size
+            yield batch
+
+    def state_dict(self) -> dict:
+        return {"seed": self.seed, "position": self.position, "world_size": self.world_size,
+                "sizes": self.mixture.sizes, "shares": self.mixture.shares.tolist()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if list(state["sizes"]) != self.mixture.sizes or not np.allclose(state["shares"], self.mixture.shares):
+            raise ConfigError("loader state", {"sizes": state["sizes"]},
+                              f"was saved for other data (sizes now {self.mixture.sizes}); resume with the same mixture")
+        self.seed, self.position = int(state["seed"]), int(state["position"])

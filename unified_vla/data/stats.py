@@ -1,0 +1,86 @@
+"""Per-dataset statistics: computed exactly from the raw arrays, never merged across datasets.
+
+LeRobot's own ``meta/stats.json`` holds histogram-approximated quantiles aggregated over
+episodes by weighted means; those are fine for a dashboard but are not the numbers a
+normaliser should use. We therefore recompute every statistic here from the full ``action``
+and ``observation.state`` columns with ``ChannelStats.from_array`` (numpy's mean, population
+std and linear quantiles). Each dataset keeps its own stats; a mixture carries a dict of them,
+keyed by dataset name, and that dict is what a checkpoint stores for un-normalising at
+inference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from unified_vla.action_space import ChannelStats, Normalizer, make_normalizer
+from unified_vla.errors import ConfigError
+
+STATS_FORMAT = "uvla-dataset-stats-v1"
+
+
+@dataclass(frozen=True)
+class DatasetStats:
+    """Everything needed to (un)normalise one dataset's actions and state."""
+
+    dataset: str
+    embodiment: str
+    action: ChannelStats
+    state: ChannelStats | None
+    frames: int
+    episodes: int
+
+    @classmethod
+    def from_arrays(
+        cls, dataset: str, embodiment: str, actions: np.ndarray, states: np.ndarray | None, episodes: int
+    ) -> DatasetStats:
+        """Stats over every frame's native action ``[N, c]`` and state ``[N, c_s]``."""
+        return cls(
+            dataset=dataset,
+            embodiment=embodiment,
+            action=ChannelStats.from_array(actions),
+            state=None if states is None else ChannelStats.from_array(states),
+            frames=int(np.asarray(actions).shape[0]),
+            episodes=int(episodes),
+        )
+
+    def action_normalizer(self, mode: str) -> Normalizer:
+        return make_normalizer(mode, self.action)
+
+    def state_normalizer(self, mode: str) -> Normalizer | None:
+        return None if self.state is None else make_normalizer(mode, self.state)
+
+    def to_dict(self) -> dict:
+        return {
+            "format": STATS_FORMAT,
+            "dataset": self.dataset,
+            "embodiment": self.embodiment,
+            "frames": self.frames,
+            "episodes": self.episodes,
+            "action": self.action.to_dict(),
+            "state": None if self.state is None else self.state.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> DatasetStats:
+        if not isinstance(data, dict) or data.get("format") != STATS_FORMAT:
+            found = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise ConfigError("format", found, f"expected dataset stats of format '{STATS_FORMAT}'")
+        return cls(
+            dataset=str(data["dataset"]),
+            embodiment=str(data["embodiment"]),
+            action=ChannelStats.from_dict(data["action"]),
+            state=None if data.get("state") is None else ChannelStats.from_dict(data["state"]),
+            frames=int(data["frames"]),
+            episodes=int(data["episodes"]),
+        )
+
+
+def unnormalize_chunk(actions: np.ndarray, stats: DatasetStats, mode: str, steps: int | None = None) -> np.ndarray:
+    """A normalised ``[H, K]`` chunk -> native ``[steps, c]`` actions of that dataset's embodiment."""
+    from unified_vla.action_space import unpack_actions
+
+    native = unpack_actions(np.asarray(actions), stats.action.channels, steps)  # [steps, c]
+    return stats.action_normalizer(mode).unnormalize(native)
