@@ -1,0 +1,273 @@
+"""The Qwen-VLA action expert: a single-stream DiT over ``[context ; action tokens]``.
+
+Data flow (seed 004, chapter 3)::
+
+    VLM hidden states  [B, T, d_vlm] --adapter (1 linear)--------> [B, T, d]
+    noisy chunk Y_tau  [B, H, K]     --action MLP + step pos-emb--> [B, H, d]
+    concat                                                         [B, T + H, d]
+    N x DiT block (joint self-attention, adaLN-Zero on tau)        [B, T + H, d]
+    action tokens --output adaLN (shift, scale) + output MLP-----> v [B, H, K]
+
+Block design. The paper's full-size figures (16 blocks x 70.8M at width 1536) imply ~30 d^2 per
+block, more than a plain DiT block (4 d^2 attention + 8 d^2 GELU MLP + 6 d^2 adaLN = 18 d^2).
+We reproduce it with a SwiGLU MLP (the Qwen-family MLP) of hidden ``mlp_dim = 20 d / 3``
+(10240 at d = 1536): 4 d^2 + 3 d mlp_dim + 6 d^2 = 30 d^2 = 70.8M. The other parts are the
+DiT ones: a frequency-256 sinusoidal timestep embedding + 2-layer MLP (256 d + d^2 = 2.8M), the
+action input MLP ``K -> d -> d`` and output MLP ``d -> d -> K`` (2 x (d^2 + K d) = 4.9M), and the
+output adaLN ``d -> 2 d`` (4.7M). ``tests/test_models_params.py`` pins each number.
+
+adaLN-Zero: every block's modulation and the output MLP's last layer are zero-initialised, so a
+fresh expert outputs exactly 0 for every input (a constant), as in DiT.
+
+Context-cached variant (``expert.context_cached``, ours, beyond the paper): context tokens are
+not tau-modulated (their shift / scale are 0 and their gates 1) and do not attend to action
+tokens. Their hidden states, and so their keys / values in every block, are then functions of
+the context alone: ``encode_context`` runs them once per chunk and each Euler step runs only the
+``H`` action tokens against the cached keys / values. The training code path is the same; the
+flag changes only the mask and the modulation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from unified_vla.presets import Preset
+
+TIMESTEP_FREQUENCIES = 256
+
+
+def sinusoidal_embedding(values: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """``[N] -> [N, dim]`` cos / sin features (DiT's ``TimestepEmbedder.timestep_embedding``).
+
+    tau in [0, 1] is scaled by 1000 so its features spread over the frequency range as DiT's
+    integer timesteps do.
+    """
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=values.device) / half)
+    args = values.float()[:, None] * freqs[None]  # [N, half]
+    emb = torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+    if dim % 2:
+        emb = torch.cat([emb, torch.zeros_like(emb[:, :1])], dim=-1)
+    return emb
+
+
+class TimestepEmbedder(nn.Module):
+    """tau -> ``[B, d]``: sinusoidal features then Linear-SiLU-Linear (DiT)."""
+
+    def __init__(self, width: int, frequencies: int = TIMESTEP_FREQUENCIES) -> None:
+        super().__init__()
+        self.frequencies = frequencies
+        self.mlp = nn.Sequential(nn.Linear(frequencies, width), nn.SiLU(), nn.Linear(width, width))
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        return self.mlp(sinusoidal_embedding(tau * 1000.0, self.frequencies).to(self.mlp[0].weight.dtype))
+
+
+class SwiGLU(nn.Module):
+    def __init__(self, width: int, hidden: int) -> None:
+        super().__init__()
+        self.gate = nn.Linear(width, hidden, bias=False)
+        self.up = nn.Linear(width, hidden, bias=False)
+        self.down = nn.Linear(hidden, width, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.down(F.silu(self.gate(x)) * self.up(x))
+
+
+def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale) + shift
+
+
+class DiTBlock(nn.Module):
+    """Joint self-attention + SwiGLU MLP, both adaLN-Zero-modulated by the timestep embedding."""
+
+    def __init__(self, width: int, num_heads: int, mlp_dim: int) -> None:
+        super().__init__()
+        self.num_heads = num_heads
+        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.mlp = SwiGLU(width, mlp_dim)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
+
+    def modulation(self, cond: torch.Tensor) -> list[torch.Tensor]:
+        """``[B, d] -> 6 x [B, 1, d]``: shift / scale / gate for attention and MLP."""
+        return [m.unsqueeze(1) for m in self.adaLN_modulation(cond).chunk(6, dim=-1)]
+
+    def qkv_heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``[B, N, d] -> 3 x [B, heads, N, d_head]``."""
+        b, n, _ = x.shape
+        q, k, v = self.qkv(x).view(b, n, 3, self.num_heads, -1).permute(2, 0, 3, 1, 4)
+        return q, k, v
+
+    def forward(
+        self,
+        x: torch.Tensor,  # [B, N, d]
+        mod: list[torch.Tensor],  # 6 x [B, 1, d] or [B, N, d]
+        attn_mask: torch.Tensor,  # [B, 1, N_q, N_k] bool, True = may attend
+        kv_prefix: tuple[torch.Tensor, torch.Tensor] | None = None,  # cached context keys/values
+    ) -> torch.Tensor:
+        shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = mod
+        q, k, v = self.qkv_heads(modulate(self.norm1(x), shift_msa, scale_msa))
+        if kv_prefix is not None:
+            k = torch.cat([kv_prefix[0], k], dim=2)
+            v = torch.cat([kv_prefix[1], v], dim=2)
+        attn = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)  # [B, heads, N, d_head]
+        attn = attn.transpose(1, 2).reshape(x.shape)
+        x = x + gate_msa * self.proj(attn)
+        x = x + gate_mlp * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
+        return x
+
+
+class FinalLayer(nn.Module):
+    """Output adaLN (shift, scale from tau) and the output MLP ``d -> d -> K``."""
+
+    def __init__(self, width: int, action_dim: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
+        self.out_mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, action_dim))
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        shift, scale = self.adaLN_modulation(cond).unsqueeze(1).chunk(2, dim=-1)
+        return self.out_mlp(modulate(self.norm(x), shift, scale))
+
+
+@dataclass
+class DiTContext:
+    """What one chunk's sampling reuses across Euler steps.
+
+    ``tokens``: adapted context ``[B, T, d]``; ``mask``: ``[B, T]`` bool (False = padding);
+    ``kv``: per block cached context keys / values (context-cached variant only);
+    ``backbone_hidden``: the VLM states ``[B, T, d_vlm]`` it came from (L_vl, RL value head).
+    """
+
+    tokens: torch.Tensor
+    mask: torch.Tensor
+    kv: list[tuple[torch.Tensor, torch.Tensor]] | None = None
+    backbone_hidden: torch.Tensor | None = None
+
+
+class DiTActionExpert(nn.Module):
+    """Velocity field ``v(Y_tau, tau | context)``: ``[B, H, K] -> [B, H, K]``."""
+
+    def __init__(self, preset: Preset, context_width: int) -> None:
+        super().__init__()
+        e, a = preset.expert, preset.action
+        self.width, self.horizon, self.action_dim = e.width, a.horizon, a.action_dim
+        self.context_cached = e.context_cached
+        self.adapter = nn.Linear(context_width, e.width)
+        self.action_in = nn.Sequential(nn.Linear(a.action_dim, e.width), nn.SiLU(), nn.Linear(e.width, e.width))
+        # Fixed sinusoidal step positions: the action MLP is per step, so tokens need their index.
+        self.register_buffer(
+            "step_positions", sinusoidal_embedding(torch.arange(a.horizon), e.width), persistent=False
+        )  # [H, d]
+        self.time_embed = TimestepEmbedder(e.width)
+        self.blocks = nn.ModuleList(DiTBlock(e.width, e.num_heads, e.mlp_dim) for _ in range(e.depth))
+        self.final = FinalLayer(e.width, a.action_dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Xavier linears, N(0, 0.02) timestep MLP, zero adaLN and zero output (DiT's adaLN-Zero)."""
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.xavier_uniform_(module.weight)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+        for layer in (self.time_embed.mlp[0], self.time_embed.mlp[2]):
+            nn.init.normal_(layer.weight, std=0.02)
+        for block in self.blocks:
+            nn.init.zeros_(block.adaLN_modulation[-1].weight)
+            nn.init.zeros_(block.adaLN_modulation[-1].bias)
+        nn.init.zeros_(self.final.adaLN_modulation[-1].weight)
+        nn.init.zeros_(self.final.adaLN_modulation[-1].bias)
+        nn.init.zeros_(self.final.out_mlp[-1].weight)
+        nn.init.zeros_(self.final.out_mlp[-1].bias)
+
+    # ---- context ------------------------------------------------------------------------------
+    def encode_context(self, hidden: torch.Tensor, mask: torch.Tensor, build_cache: bool = True) -> DiTContext:
+        """Adapt VLM states ``[B, T, d_vlm]``; in the cached variant also run the context stream.
+
+        The cached variant's context tokens see only context keys and are not modulated, so their
+        per-block keys / values are computed here once and reused by every ``velocity`` call.
+        """
+        tokens = self.adapter(hidden.to(self.adapter.weight.dtype))  # [B, T, d]
+        mask = mask.bool()
+        if not (self.context_cached and build_cache):
+            return DiTContext(tokens, mask)
+        kv = []
+        x = tokens
+        ctx_mask = mask[:, None, None, :]  # [B, 1, 1, T]
+        unmodulated = _identity_modulation(x)
+        for block in self.blocks:
+            _, k, v = block.qkv_heads(block.norm1(x))
+            kv.append((k, v))
+            x = block(x, unmodulated, ctx_mask)
+        return DiTContext(tokens, mask, kv)
+
+    # ---- velocity -------------------------------------------------------------------------------
+    def forward(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """``v_theta``: noisy chunk ``[B, H, K]`` at times ``tau [B]`` -> velocity ``[B, H, K]``."""
+        if self.context_cached and context.kv is not None:
+            return self._forward_cached(context, noisy_actions, tau)
+        return self._forward_joint(context, noisy_actions, tau)
+
+    def action_tokens(self, noisy_actions: torch.Tensor) -> torch.Tensor:
+        x = self.action_in(noisy_actions.to(self.action_in[0].weight.dtype))  # [B, H, d]
+        return x + self.step_positions.to(x.dtype)
+
+    def joint_attention_mask(self, ctx_mask: torch.Tensor) -> torch.Tensor:
+        """``[B, 1, T + H, T + H]`` bool: padding never attended; cached variant: context blind to actions."""
+        b, t = ctx_mask.shape
+        h = self.horizon
+        keys = torch.cat([ctx_mask, ctx_mask.new_ones(b, h)], dim=1)  # [B, T + H]
+        mask = keys[:, None, None, :].expand(b, 1, t + h, t + h).clone()
+        if self.context_cached:
+            mask[:, :, :t, t:] = False
+        return mask
+
+    def _forward_joint(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        t = context.tokens.shape[1]
+        x = torch.cat([context.tokens, self.action_tokens(noisy_actions)], dim=1)  # [B, T + H, d]
+        cond = self.time_embed(tau)  # [B, d]
+        mask = self.joint_attention_mask(context.mask)
+        for block in self.blocks:
+            mod = block.modulation(cond)
+            if self.context_cached:  # context rows unmodulated: shift = scale = 0, gate = 1
+                is_action = torch.zeros(1, t + self.horizon, 1, dtype=x.dtype, device=x.device)
+                is_action[:, t:] = 1
+                mod = _mask_modulation(mod, is_action)
+            x = block(x, mod, mask)
+        return self.final(x[:, t:], cond)  # [B, H, K]
+
+    def _forward_cached(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        b = noisy_actions.shape[0]
+        x = self.action_tokens(noisy_actions)  # [B, H, d]
+        cond = self.time_embed(tau)
+        keys = torch.cat([context.mask, context.mask.new_ones(b, self.horizon)], dim=1)
+        mask = keys[:, None, None, :]  # [B, 1, 1, T + H]
+        for block, kv in zip(self.blocks, context.kv, strict=True):
+            x = block(x, block.modulation(cond), mask, kv_prefix=kv)
+        return self.final(x, cond)
+
+
+def _identity_modulation(x: torch.Tensor) -> list[torch.Tensor]:
+    zero = x.new_zeros(1, 1, x.shape[-1])
+    one = x.new_ones(1, 1, x.shape[-1])
+    return [zero, zero, one, zero, zero, one]
+
+
+def _mask_modulation(mod: list[torch.Tensor], is_action: torch.Tensor) -> list[torch.Tensor]:
+    """Apply tau-modulation only where ``is_action`` is 1; elsewhere the identity (gate 1)."""
+    shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = mod
+    keep = is_action  # [1, N, 1]
+    return [
+        shift_msa * keep, scale_msa * keep, gate_msa * keep + (1 - keep),
+        shift_mlp * keep, scale_mlp * keep, gate_mlp * keep + (1 - keep),
+    ]

@@ -1,0 +1,235 @@
+"""The two VLA models behind one API, and how to build, save and load them.
+
+API (what the data, training, RL and eval code call)::
+
+    model = build_model(preset)                        # tiny / small: random init, CPU-fast
+    processor = model.processor()                      # VLASample list -> batch dict
+    loss, metrics = model.compute_loss(batch)          # L = lambda_act L_act + lambda_vl L_vl
+    chunk = model.sample_actions(batch, noise=None, num_steps=None)   # [B, H, K], normalised
+    model.configure_stage(freeze_backbone=True, text_only=True)      # T2A: VLM frozen, no vision
+    context = model.prepare_context(batch)             # once per chunk (RL: reuse across steps)
+    v = model.velocity(context, x_tau, tau)            # the flow field, [B, H, K]
+    model.save_pretrained(dir); FlowVLA.from_pretrained(dir)         # safetensors + preset + tokenizer
+
+Padding is invisible to the model: the noisy chunk is multiplied by ``action_mask`` before it
+enters the expert (and the state by ``state_mask``), and the loss ignores mask = 0 cells, so
+what a batch holds in padded cells changes neither the loss nor any gradient. Sampled chunks
+are exactly zero in padded cells.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn as nn
+
+from unified_vla.errors import ConfigError
+from unified_vla.losses import IGNORE_INDEX, masked_flow_matching_loss, next_token_loss, total_loss
+from unified_vla.models.backbone import build_backbone
+from unified_vla.models.dit_expert import DiTActionExpert, DiTContext
+from unified_vla.models.processing import VLAProcessor
+from unified_vla.models.sampling import euler_sample, interpolate, sample_time
+from unified_vla.presets import Preset, validate_preset
+
+WEIGHTS_FILE = "model.safetensors"
+PRESET_FILE = "preset.json"
+
+
+class FlowVLA(nn.Module):
+    """Shared flow-matching logic; subclasses provide ``prepare_context`` and ``velocity``."""
+
+    def __init__(self, preset: Preset, tokenizer) -> None:
+        super().__init__()
+        self.preset = preset
+        self.tokenizer = tokenizer
+        self.backbone_frozen = False
+        self.text_only = False
+
+    # ---- to implement ---------------------------------------------------------------------------
+    def prepare_context(self, batch: dict[str, torch.Tensor], use_cache: bool = True) -> Any:
+        """Everything that does not depend on (Y_tau, tau); ``use_cache`` also precomputes the
+        expert's reusable keys / values (pi0 prefix, context-cached DiT)."""
+        raise NotImplementedError
+
+    def velocity(self, context: Any, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def vl_loss(self, context: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        return None
+
+    # ---- stage switches ---------------------------------------------------------------------------
+    @property
+    def vlm(self) -> nn.Module:
+        return self._modules["vlm"]
+
+    def configure_stage(self, freeze_backbone: bool, text_only: bool) -> None:
+        """T2A: ``freeze_backbone=True, text_only=True``; CPT / SFT: both False.
+
+        A frozen backbone gets no gradients and runs under ``no_grad`` in eval mode; text-only
+        refuses batches with images, so the vision tower is never called.
+        """
+        self.backbone_frozen = freeze_backbone
+        self.text_only = text_only
+        for param in self.vlm.parameters():
+            param.requires_grad_(not freeze_backbone)
+        if freeze_backbone:
+            self.vlm.eval()
+
+    def train(self, mode: bool = True) -> FlowVLA:
+        super().train(mode)
+        if self.backbone_frozen:
+            self.vlm.eval()
+        return self
+
+    def _backbone_context(self):
+        return torch.no_grad() if self.backbone_frozen else nullcontext()
+
+    def _check_batch(self, batch: dict[str, torch.Tensor]) -> None:
+        if self.text_only and "pixel_values" in batch:
+            raise ConfigError("pixel_values", "present", "the model is text-only (T2A stage): build batches without images")
+
+    # ---- training -------------------------------------------------------------------------------
+    def compute_loss(
+        self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """``(L, metrics)`` for one batch; ``batch`` may carry ``noise [B, H, K]`` and ``tau [B]``.
+
+        ``L = lambda_act * L_act + lambda_vl * L_vl``: ``L_act`` the two-level masked flow-matching
+        loss on ``Y_tau = (1 - tau) Y0 + tau Y1`` against ``Y1 - Y0``; ``L_vl`` the next-token loss on
+        ``labels`` (absent labels: no ``L_vl``).
+        """
+        actions, mask = batch["actions"], batch["action_mask"]
+        device = actions.device
+        noise = batch.get("noise")
+        if noise is None:
+            noise = torch.randn(actions.shape, generator=generator).to(device)
+        tau = batch.get("tau")
+        if tau is None:
+            tau = sample_time(self.preset.flow, actions.shape[0], device, generator)
+        x_tau, target = interpolate(actions.float(), noise.float(), tau)
+        # A frozen backbone's prefix is a constant: the cached path is then exact and cheaper.
+        context = self.prepare_context(batch, use_cache=self.backbone_frozen)
+        pred = self.velocity(context, x_tau * mask, tau)
+        l_act = masked_flow_matching_loss(pred, target, mask)
+        l_vl = self.vl_loss(context, batch) if "labels" in batch else None
+        loss = total_loss(l_act, l_vl, self.preset.loss.lambda_act, self.preset.loss.lambda_vl)
+        metrics = {"loss": float(loss.detach()), "loss_act": float(l_act.detach())}
+        if l_vl is not None:
+            metrics["loss_vl"] = float(l_vl.detach())
+        return loss, metrics
+
+    # ---- inference --------------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        batch: dict[str, torch.Tensor],
+        noise: torch.Tensor | None = None,
+        num_steps: int | None = None,
+        generator: torch.Generator | None = None,
+        use_cache: bool = True,
+    ) -> torch.Tensor:
+        """Normalised chunks ``[B, H, K]`` by Euler integration from tau = 1 to 0 (default: preset steps).
+
+        The context (VLM states, and with ``use_cache`` the expert's keys / values) is computed
+        once per call; ``use_cache=False`` recomputes everything at every step (same result).
+        """
+        mask = batch["action_mask"]
+        b = mask.shape[0]
+        shape = (b, self.preset.action.horizon, self.preset.action.action_dim)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator).to(mask.device)
+        context = self.prepare_context(batch, use_cache=use_cache)
+        steps = num_steps or self.preset.flow.num_inference_steps
+        fmask = mask.float()
+        chunk = euler_sample(lambda x, tau: self.velocity(context, x * fmask, tau), noise * fmask, steps)
+        return chunk * fmask
+
+    def processor(self) -> VLAProcessor:
+        if self.tokenizer is None:
+            raise ConfigError("tokenizer", None, "this model was built without a tokenizer (meta-device report)")
+        return VLAProcessor(self.preset, self.tokenizer)
+
+    # ---- persistence -------------------------------------------------------------------------------
+    def save_pretrained(self, folder: str | Path) -> Path:
+        """``preset.json`` + ``model.safetensors`` + the tokenizer, loadable by ``from_pretrained``."""
+        from safetensors.torch import save_model
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / PRESET_FILE).write_text(json.dumps(self.preset.model_dump(), indent=2))
+        save_model(self, str(folder / WEIGHTS_FILE))
+        if self.tokenizer is not None:
+            self.tokenizer.save_pretrained(str(folder / "tokenizer"))
+        return folder
+
+    @classmethod
+    def from_pretrained(cls, folder: str | Path, device: str | torch.device = "cpu") -> FlowVLA:
+        """Rebuild the model saved by ``save_pretrained`` (strict: every weight must match)."""
+        from safetensors.torch import load_model
+
+        from unified_vla.models.tokenizer import load_tokenizer
+
+        folder = Path(folder)
+        if not (folder / PRESET_FILE).is_file() or not (folder / WEIGHTS_FILE).is_file():
+            raise ConfigError("path", str(folder), f"expected {PRESET_FILE} and {WEIGHTS_FILE} from save_pretrained")
+        preset = validate_preset(json.loads((folder / PRESET_FILE).read_text()), source=str(folder / PRESET_FILE))
+        tokenizer = load_tokenizer(str(folder / "tokenizer")) if (folder / "tokenizer").is_dir() else None
+        model = build_model(preset, tokenizer=tokenizer)
+        load_model(model, str(folder / WEIGHTS_FILE), strict=True, device=str(device))
+        return model.to(device)
+
+
+class QwenVLAModel(FlowVLA):
+    """Qwen3.5 backbone -> adapter -> single-stream DiT flow expert (seed 004)."""
+
+    def __init__(self, preset: Preset, vlm: nn.Module, tokenizer) -> None:
+        super().__init__(preset, tokenizer)
+        self.vlm = vlm
+        self.expert = DiTActionExpert(preset, context_width=vlm.config.text_config.hidden_size)
+
+    def encode(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Backbone hidden states over [tagged views + prompt], ``[B, T, d_vlm]`` (after the final norm)."""
+        self._check_batch(batch)
+        kwargs = {}
+        if "pixel_values" in batch:
+            kwargs = {k: batch[k] for k in ("pixel_values", "image_grid_thw", "mm_token_type_ids")}
+        with self._backbone_context():
+            out = self.vlm.model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
+                                 use_cache=False, **kwargs)
+        return out.last_hidden_state
+
+    def prepare_context(self, batch: dict[str, torch.Tensor], use_cache: bool = True) -> DiTContext:
+        hidden = self.encode(batch)
+        context = self.expert.encode_context(hidden, batch["attention_mask"].bool(), build_cache=use_cache)
+        context.backbone_hidden = hidden
+        return context
+
+    def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        return self.expert(context, noisy_actions, tau)
+
+    def vl_loss(self, context: DiTContext, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        labels = batch["labels"]
+        if not bool((labels != IGNORE_INDEX).any()):
+            return None
+        return next_token_loss(self.vlm.lm_head(context.backbone_hidden), labels)
+
+
+def build_model(
+    preset: Preset, tokenizer=None, backbone_path: str | None = None, device: str | torch.device | None = None
+) -> FlowVLA:
+    """The model of a preset. ``device="meta"`` builds full sizes without memory (parameter report).
+
+    ``backbone_path`` (or ``preset.backbone.pretrained_path``) loads the VLM with
+    ``from_pretrained`` from a local folder; the expert is always random-init here.
+    """
+    from unified_vla.models.pi0_expert import Pi0Model
+
+    context = torch.device(device) if device is not None else nullcontext()
+    with context:
+        vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer)
+        model_cls = QwenVLAModel if preset.family == "qwen-vla" else Pi0Model
+        return model_cls(preset, vlm, tokenizer)

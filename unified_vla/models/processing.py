@@ -1,0 +1,199 @@
+"""Processor: (embodiment, instruction, camera views, packed actions) -> the model's batch dict.
+
+The token stream of one sample (DESIGN.md section 4; both presets use the same layout)::
+
+    [<|tag_start|>view<|tag_end|><|vision_start|><|image_pad|> x N<|vision_end|>] per view
+    prompt sentence (the embodiment's template + instruction)
+    [answer <|endoftext|>]   vision-language samples only: the L_vl targets
+
+Views come first so the (causal) Qwen3.5 prompt tokens see every image, and PaliGemma gets its
+usual images-then-text prefix. ``N`` is the backbone's visual tokens per view
+(``configuration.visual_tokens_per_image``). Images are resized to ``image_size`` squared
+(bilinear, antialiased), scaled to [0, 1] and normalised with mean = std = 0.5 (Qwen3.5 and
+SigLIP); for Qwen3.5 they are then cut into its flat patch layout (temporal patch 2, 2 x 2
+merge windows) exactly as ``transformers``' ``Qwen2VLImageProcessor`` does (tested).
+
+The batch (every value a tensor; ``B`` samples, ``T`` tokens after right padding)::
+
+    input_ids       long[B, T]     attention_mask  long[B, T]     mm_token_type_ids int[B, T] (1 = image)
+    num_views       long[B]        views of each sample (a batch mixes embodiments and view counts)
+    pixel_values    Qwen3.5: float[sum patches, 3 * 2 * P * P] + image_grid_thw long[N_img, 3]
+                    PaliGemma: float[N_img, 3, S, S]           (absent when no sample has images)
+    action_mask     bool[B, H, K]  from the embodiment (c channels, min(chunk_size, H) steps)
+    actions         float[B, H, K] normalised, packed (training only)
+    state, state_mask float[B, K], bool[B, K]  (when the preset uses state)
+    labels          long[B, T]     -100 except answer tokens (only when a sample has an answer)
+
+Right padding: both backbones are causal over the text (PaliGemma's prefix is padding-masked),
+so tokens after a sample's end never change its hidden states.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from unified_vla.action_space import action_mask as make_action_mask
+from unified_vla.embodiment import TAG_END, TAG_START, Embodiment, load_embodiment
+from unified_vla.errors import ConfigError
+from unified_vla.losses import IGNORE_INDEX
+from unified_vla.models.configuration import (
+    IMAGE_MEAN,
+    IMAGE_STD,
+    QWEN_SPATIAL_MERGE,
+    QWEN_TEMPORAL_PATCH,
+    visual_tokens_per_image,
+)
+from unified_vla.models.tokenizer import (
+    EOS_TOKEN,
+    IMAGE_PAD_TOKEN,
+    VISION_END_TOKEN,
+    VISION_START_TOKEN,
+    special_token_ids,
+)
+from unified_vla.presets import Preset
+
+
+@dataclass
+class VLASample:
+    """One example before batching.
+
+    ``embodiment`` None means a pure vision-language sample: ``instruction`` is the question,
+    ``answer`` the target text, and its action mask is all zero. ``images`` are
+    ``(view, uint8[H, W, 3])`` in the order they are fed. ``actions`` / ``action_mask`` are the
+    packed, normalised ``[H, K]`` arrays from the data pipeline (omit at inference).
+    """
+
+    embodiment: str | Embodiment | None
+    instruction: str
+    images: Sequence[tuple[str, np.ndarray]] = ()
+    actions: np.ndarray | None = None
+    action_mask: np.ndarray | None = None
+    state: np.ndarray | None = None  # packed [K]
+    state_mask: np.ndarray | None = None
+    answer: str | None = None
+    extras: dict = field(default_factory=dict)
+
+
+class VLAProcessor:
+    """Turns ``VLASample``s into the batch dict the models take (see the module docstring)."""
+
+    def __init__(self, preset: Preset, tokenizer) -> None:
+        self.preset = preset
+        self.tokenizer = tokenizer
+        self.special = special_token_ids(tokenizer)
+        self.image_token_id = self.special[IMAGE_PAD_TOKEN]
+        self.pad_token_id = tokenizer.pad_token_id
+        self.tokens_per_image = visual_tokens_per_image(preset)
+        self.image_size = preset.backbone.image_size
+        self.patch_size = preset.backbone.patch_size
+        self.is_qwen = preset.backbone.architecture == "qwen3_5"
+        self._mean = torch.tensor(IMAGE_MEAN).view(3, 1, 1)
+        self._std = torch.tensor(IMAGE_STD).view(3, 1, 1)
+
+    # ---- text -------------------------------------------------------------------------------
+    def view_marker(self, view: str) -> str:
+        image = f"{VISION_START_TOKEN}{IMAGE_PAD_TOKEN * self.tokens_per_image}{VISION_END_TOKEN}"
+        return f"{TAG_START}{view}{TAG_END}{image}"
+
+    def prompt_text(self, sample: VLASample, body: Embodiment | None) -> str:
+        views = "".join(self.view_marker(view) for view, _ in sample.images)
+        if body is None:
+            return views + sample.instruction
+        for view, _ in sample.images:
+            if view not in body.cameras:
+                raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+        return views + body.render_prompt(sample.instruction, chunk_size=self.chunk_steps(body))
+
+    def chunk_steps(self, body: Embodiment) -> int:
+        return min(body.chunk_size, self.preset.action.horizon)
+
+    # ---- images -----------------------------------------------------------------------------
+    def image_tensor(self, image: np.ndarray) -> torch.Tensor:
+        """uint8 ``[H, W, 3]`` -> normalised float ``[3, S, S]``."""
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
+            raise ConfigError("image", f"{image.dtype}{list(image.shape)}", "expected a uint8 [H, W, 3] RGB image")
+        x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div(255.0)  # [3, H, W]
+        if x.shape[-2:] != (self.image_size, self.image_size):
+            x = F.interpolate(x[None], size=(self.image_size, self.image_size), mode="bilinear",
+                              antialias=True, align_corners=False)[0]
+        return (x - self._mean) / self._std
+
+    def qwen_patches(self, image: torch.Tensor) -> torch.Tensor:
+        """``[3, S, S] -> [g * g, 3 * 2 * P * P]`` in Qwen's merge-window order (temporal patch repeated)."""
+        p, m, t = self.patch_size, QWEN_SPATIAL_MERGE, QWEN_TEMPORAL_PATCH
+        c, h, w = image.shape
+        gh, gw = h // p, w // p
+        x = image.reshape(c, gh // m, m, p, gw // m, m, p).permute(1, 4, 2, 5, 0, 3, 6)  # [gh/m, gw/m, m, m, c, p, p]
+        x = x.unsqueeze(5).expand(-1, -1, -1, -1, -1, t, -1, -1)
+        return x.reshape(gh * gw, c * t * p * p)
+
+    # ---- batch ------------------------------------------------------------------------------
+    def __call__(self, samples: Sequence[VLASample]) -> dict[str, torch.Tensor]:
+        if not samples:
+            raise ConfigError("samples", [], "a batch needs at least one sample")
+        h, k = self.preset.action.horizon, self.preset.action.action_dim
+        rows, label_rows, masks, num_views, images = [], [], [], [], []
+        for sample in samples:
+            body = load_embodiment(sample.embodiment) if isinstance(sample.embodiment, str) else sample.embodiment
+            ids = self.tokenizer(self.prompt_text(sample, body), add_special_tokens=False)["input_ids"]
+            labels = [IGNORE_INDEX] * len(ids)
+            if sample.answer is not None:
+                answer = self.tokenizer(" " + sample.answer + EOS_TOKEN, add_special_tokens=False)["input_ids"]
+                ids, labels = ids + answer, labels + answer
+            rows.append(ids)
+            label_rows.append(labels)
+            num_views.append(len(sample.images))
+            images += [self.image_tensor(image) for _, image in sample.images]
+            if sample.action_mask is not None:
+                mask = np.asarray(sample.action_mask, dtype=bool)
+            elif body is not None:
+                mask = make_action_mask(body.num_action_channels, self.chunk_steps(body), h, k)
+            else:
+                mask = np.zeros((h, k), dtype=bool)
+            if mask.shape != (h, k):
+                raise ConfigError("action_mask.shape", mask.shape, f"the preset's action tensor is [{h}, {k}]")
+            masks.append(mask)
+
+        length = max(len(r) for r in rows)
+        input_ids = torch.full((len(rows), length), self.pad_token_id, dtype=torch.long)
+        attention_mask = torch.zeros((len(rows), length), dtype=torch.long)
+        labels = torch.full((len(rows), length), IGNORE_INDEX, dtype=torch.long)
+        for i, (ids, lab) in enumerate(zip(rows, label_rows, strict=True)):
+            input_ids[i, : len(ids)] = torch.tensor(ids)
+            attention_mask[i, : len(ids)] = 1
+            labels[i, : len(lab)] = torch.tensor(lab)
+        batch: dict[str, torch.Tensor] = {
+            "input_ids": input_ids,
+            "attention_mask": attention_mask,
+            "mm_token_type_ids": (input_ids == self.image_token_id).int(),
+            "num_views": torch.tensor(num_views, dtype=torch.long),
+            "action_mask": torch.from_numpy(np.stack(masks)),
+        }
+        if images:
+            if self.is_qwen:
+                batch["pixel_values"] = torch.cat([self.qwen_patches(x) for x in images])
+                grid = self.image_size // self.patch_size
+                batch["image_grid_thw"] = torch.tensor([[1, grid, grid]] * len(images), dtype=torch.long)
+            else:
+                batch["pixel_values"] = torch.stack(images)
+        if any(s.answer is not None for s in samples):
+            batch["labels"] = labels
+        if any(s.actions is not None for s in samples):
+            batch["actions"] = torch.from_numpy(np.stack([
+                np.zeros((h, k), np.float32) if s.actions is None else np.asarray(s.actions, np.float32)
+                for s in samples
+            ]))
+        if self.preset.action.use_state:
+            batch["state"] = torch.from_numpy(np.stack([
+                np.zeros(k, np.float32) if s.state is None else np.asarray(s.state, np.float32) for s in samples
+            ]))
+            batch["state_mask"] = torch.from_numpy(np.stack([
+                np.zeros(k, bool) if s.state_mask is None else np.asarray(s.state_mask, bool) for s in samples
+            ]))
+        return batch

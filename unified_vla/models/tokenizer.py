@@ -1,0 +1,134 @@
+"""The project's own tokenizer for the tiny / small sizes (nothing may be downloaded).
+
+A byte-level BPE trained with the ``tokenizers`` library over the project's own text: every
+shipped embodiment prompt rendered with a vocabulary of task instructions, plus the camera-view
+names. Byte-level means any text still encodes (unknown words fall back to bytes); the small
+vocabulary keeps the LM head of a tiny model cheap. It is wrapped as a standard
+``PreTrainedTokenizerFast`` so it saves and reloads with ``AutoTokenizer`` like any hub tokenizer.
+
+Special tokens are the ones the VLM classes need (image placeholder, vision start / end, pad,
+bos / eos) plus the camera-view tag markers of DESIGN.md section 4. Full sizes use the tokenizer
+that ships with the user's weights instead; the processor only relies on the names below.
+
+The built tokenizer is shipped in ``assets/tokenizer`` (about 100 kB). Regenerate it with
+``python -m unified_vla.models.tokenizer --rebuild`` (deterministic; a test checks that the
+shipped file equals a fresh build).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from functools import lru_cache
+from pathlib import Path
+
+from unified_vla.embodiment import CAMERA_VIEWS, TAG_END, TAG_START, list_embodiments
+
+ASSET_DIR = Path(__file__).resolve().parent / "assets" / "tokenizer"
+VOCAB_SIZE = 2048
+
+PAD_TOKEN = "<|pad|>"
+BOS_TOKEN = "<|bos|>"
+EOS_TOKEN = "<|endoftext|>"
+IMAGE_PAD_TOKEN = "<|image_pad|>"  # one per visual token; the VLM scatters image features here
+VISION_START_TOKEN = "<|vision_start|>"
+VISION_END_TOKEN = "<|vision_end|>"
+VIDEO_PAD_TOKEN = "<|video_pad|>"  # unused, but Qwen3.5's config needs an id for it
+SPECIAL_TOKENS = (
+    PAD_TOKEN, BOS_TOKEN, EOS_TOKEN, IMAGE_PAD_TOKEN, VISION_START_TOKEN, VISION_END_TOKEN,
+    VIDEO_PAD_TOKEN, TAG_START, TAG_END,
+)
+
+_VERBS = ("pick up", "put", "place", "move", "push", "pull", "open", "close", "stack", "lift", "grasp",
+          "drop", "slide", "rotate", "turn", "fold", "wipe", "pour", "insert", "hand over", "go to",
+          "drive to", "follow", "stop at", "reach", "press", "carry", "sort", "clean", "flip")
+_COLOURS = ("red", "green", "blue", "yellow", "white", "black", "orange", "purple", "pink", "brown", "grey")
+_OBJECTS = ("block", "cube", "cup", "bowl", "plate", "spoon", "towel", "bottle", "can", "drawer", "door",
+            "box", "ball", "sponge", "shirt", "cloth", "lid", "fridge", "kitchen", "table", "chair",
+            "landmark", "lane", "exit", "intersection", "car", "sofa", "sink", "basket", "bin", "tray")
+_PLACES = ("on the", "in the", "into the", "next to the", "left of the", "right of the", "behind the",
+           "in front of the", "onto the", "under the", "near the", "at the")
+
+
+def training_corpus() -> list[str]:
+    """The deterministic text the BPE is trained on (prompts x instructions, views, VL-style text)."""
+    instructions = [
+        f"{verb} the {colour} {obj} {place} {target}"
+        for verb, colour, obj, place, target in itertools.islice(
+            itertools.product(_VERBS, _COLOURS, _OBJECTS, _PLACES, _OBJECTS[:8]), 0, None, 97
+        )
+    ]
+    lines: list[str] = []
+    for body in list_embodiments():
+        for instruction in instructions[:: max(1, len(instructions) // 300)]:
+            lines.append(body.render_prompt(instruction))
+    lines += [f"{TAG_START}{view}{TAG_END}" for view in CAMERA_VIEWS]
+    lines += [f"What colour is the {obj}? The {obj} is {colour}." for obj in _OBJECTS for colour in _COLOURS]
+    lines += instructions
+    return lines
+
+
+def build_tokenizer():
+    """Train the byte-level BPE and wrap it as a ``PreTrainedTokenizerFast``."""
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    tokenizer = Tokenizer(models.BPE())
+    tokenizer.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    tokenizer.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=VOCAB_SIZE,
+        special_tokens=list(SPECIAL_TOKENS),
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    tokenizer.train_from_iterator(training_corpus(), trainer=trainer)
+    return PreTrainedTokenizerFast(
+        tokenizer_object=tokenizer,
+        pad_token=PAD_TOKEN,
+        bos_token=BOS_TOKEN,
+        eos_token=EOS_TOKEN,
+        additional_special_tokens=[IMAGE_PAD_TOKEN, VISION_START_TOKEN, VISION_END_TOKEN, VIDEO_PAD_TOKEN,
+                                   TAG_START, TAG_END],
+        model_max_length=4096,
+        padding_side="right",
+    )
+
+
+@lru_cache(maxsize=4)
+def load_tokenizer(path: str | None = None):
+    """The shipped project tokenizer, or the one saved in ``path`` (e.g. next to a checkpoint)."""
+    from transformers import AutoTokenizer
+
+    folder = Path(path) if path is not None else ASSET_DIR
+    tokenizer = AutoTokenizer.from_pretrained(str(folder), local_files_only=True)
+    tokenizer.padding_side = "right"  # causal backbones: padding after the text leaves it untouched
+    return tokenizer
+
+
+def special_token_ids(tokenizer) -> dict[str, int]:
+    """Ids of the tokens the processor and the VLM configs rely on; a clear error if one is missing."""
+    from unified_vla.errors import ConfigError
+
+    ids = {}
+    for token in SPECIAL_TOKENS:
+        token_id = tokenizer.convert_tokens_to_ids(token)
+        if token_id is None or token_id == tokenizer.unk_token_id:
+            raise ConfigError("tokenizer", token, "this special token is missing from the tokenizer")
+        ids[token] = int(token_id)
+    return ids
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rebuild", action="store_true", help=f"train and write the tokenizer to {ASSET_DIR}")
+    args = parser.parse_args()
+    if args.rebuild:
+        tokenizer = build_tokenizer()
+        ASSET_DIR.mkdir(parents=True, exist_ok=True)
+        tokenizer.save_pretrained(str(ASSET_DIR))
+        print(f"wrote {ASSET_DIR} ({len(tokenizer)} tokens)")
+
+
+if __name__ == "__main__":
+    main()
