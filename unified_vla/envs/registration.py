@@ -1,0 +1,60 @@
+"""Gymnasium ids of the suite; importing ``unified_vla.envs`` registers them.
+
+Entry points are strings, so registering imports neither mujoco, highway-env nor libsumo.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+
+from unified_vla.errors import unknown_name_error
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    id: str
+    entry_point: str
+    embodiment: str
+    family: str  # manipulation | navigation
+    max_episode_steps: int
+    vector_mode: str  # "async" for simulators that want a process each (MuJoCo GL, libsumo)
+
+
+SUITE: dict[str, EnvSpec] = {
+    spec.id: spec
+    for spec in (
+        EnvSpec("uvla/TabletopPickPlace-v0", "unified_vla.envs.tabletop:TabletopPickPlaceEnv", "sim_arm", "manipulation", 60, "async"),
+        EnvSpec("uvla/BimanualHandover-v0", "unified_vla.envs.bimanual:BimanualHandoverEnv", "sim_dual_arm", "manipulation", 80, "async"),
+        EnvSpec("uvla/BimanualLiftBar-v0", "unified_vla.envs.bimanual:BimanualLiftBarEnv", "sim_dual_arm", "manipulation", 60, "async"),
+        EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async"),
+        EnvSpec("uvla/HighwayParking-v0", "unified_vla.envs.highway:HighwayParkingEnv", "sim_car", "navigation", 50, "async"),
+        EnvSpec("uvla/SumoDrive-v0", "unified_vla.envs.sumo:SumoDriveEnv", "sim_car", "navigation", 120, "async"),
+    )
+}
+
+
+def register_all() -> None:
+    for spec in SUITE.values():
+        if spec.id not in gym.registry:
+            gym.register(id=spec.id, entry_point=spec.entry_point, max_episode_steps=spec.max_episode_steps)
+
+
+def suite_spec(env_id: str) -> EnvSpec:
+    """The suite's record of an env id; a ``ConfigError`` with close names if unknown."""
+    if env_id not in SUITE:
+        raise unknown_name_error("env", env_id, SUITE)
+    return SUITE[env_id]
+
+
+def available_envs() -> list[str]:
+    """Ids whose implementation module exists in this checkout."""
+    import importlib.util
+
+    out = []
+    for spec in SUITE.values():
+        module = spec.entry_point.split(":")[0]
+        if importlib.util.find_spec(module) is not None:
+            out.append(spec.id)
+    return out
