@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: success rates with confidence intervals, per-instruction breakdowns."""
