@@ -41,7 +41,31 @@ def presets_table() -> Table:
 
 @app.command()
 @user_errors
-def show(name: str = typer.Argument(..., help="Preset name, e.g. qwen-vla-tiny.")) -> None:
-    """Print one preset's every field."""
+def show(
+    name: str = typer.Argument(..., help="Preset name, e.g. qwen-vla-tiny."),
+    params: bool = typer.Option(True, "--params/--no-params", help="Count parameters on the meta device."),
+) -> None:
+    """Print one preset's every field and its parameter breakdown (meta device, no weights)."""
     preset = get_preset(name)
     console.print(Syntax(yaml.safe_dump(preset.model_dump(), sort_keys=False), "yaml", theme="ansi_dark"))
+    if params:
+        console.print(parameter_table(name))
+
+
+def parameter_table(name: str) -> Table:
+    from unified_vla.models.param_report import parameter_breakdown  # heavy: torch + transformers
+
+    table = Table(title=f"Parameters of {name} (counted on the meta device)", title_justify="left")
+    for column, justify in (("component", "left"), ("ours", "right"), ("paper", "right"), ("diff", "right")):
+        table.add_column(column, justify=justify)
+    for row in parameter_breakdown(get_preset(name)):
+        diff = "" if row.deviation is None else f"{row.deviation:+.1%}"
+        table.add_row(row.component, _human(row.ours), "" if row.paper is None else _human(row.paper), diff)
+    return table
+
+
+def _human(n: float) -> str:
+    for unit, scale in (("B", 1e9), ("M", 1e6), ("k", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g}{unit}" if n < 100 * scale else f"{n / scale:.4g}{unit}"
+    return str(int(n))

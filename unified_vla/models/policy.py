@@ -1,0 +1,78 @@
+"""The policy object envs and eval call: one observation in, one native action chunk out.
+
+    policy = Policy(model, action_stats={"widowx": stats}, state_stats={"widowx": sstats})
+    chunk = policy.predict({"embodiment": "widowx", "instruction": "put the spoon on the towel",
+                            "images": {"third_person": rgb, "cam_wrist": rgb2},   # uint8 [H, W, 3]
+                            "state": proprio})                                    # native [c_s]
+    chunk.shape == (min(chunk_size, H), c)   # native units, un-normalised with the stats
+
+Stats are per dataset (never merged); ``observation["dataset"]`` picks them and defaults to the
+embodiment name. The normaliser is the preset's (quantile for Qwen-VLA, z-score for pi0), so
+``predict`` inverts exactly what the data pipeline applied. Images a prompt's camera list does
+not name are refused; missing views are simply not fed (the prompt tags the ones present).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+from unified_vla.action_space import ChannelStats, make_normalizer, pack_state, unpack_actions
+from unified_vla.embodiment import load_embodiment
+from unified_vla.errors import ConfigError
+from unified_vla.models.modeling import FlowVLA
+from unified_vla.models.processing import VLASample
+
+
+class Policy:
+    def __init__(
+        self,
+        model: FlowVLA,
+        action_stats: Mapping[str, ChannelStats],
+        state_stats: Mapping[str, ChannelStats] | None = None,
+        num_steps: int | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.model = model.eval()
+        self.processor = model.processor()
+        self.action_stats = dict(action_stats)
+        self.state_stats = dict(state_stats or {})
+        self.num_steps = num_steps
+        self.device = torch.device(device)
+
+    def sample(self, observation: Mapping) -> VLASample:
+        body = load_embodiment(observation["embodiment"])
+        key = observation.get("dataset", body.name)
+        images = observation.get("images") or {}
+        views = [(view, np.asarray(image)) for view, image in images.items()]
+        state = state_mask = None
+        if self.model.preset.action.use_state and observation.get("state") is not None:
+            native = np.asarray(observation["state"], dtype=np.float64)
+            if key in self.state_stats:
+                native = make_normalizer(self.model.preset.action.normalization, self.state_stats[key]).normalize(native)
+            state, state_mask = pack_state(native, self.model.preset.action.action_dim)
+        return VLASample(body, observation["instruction"], views, state=state, state_mask=state_mask)
+
+    @torch.no_grad()
+    def predict(self, observation: Mapping, noise: torch.Tensor | None = None) -> np.ndarray:
+        """Native action chunk ``float64[steps, c]`` (steps = min(chunk_size, H))."""
+        return self.predict_batch([observation], None if noise is None else noise[None])[0]
+
+    @torch.no_grad()
+    def predict_batch(self, observations: list[Mapping], noise: torch.Tensor | None = None) -> list[np.ndarray]:
+        samples = [self.sample(obs) for obs in observations]
+        batch = {k: v.to(self.device) for k, v in self.processor(samples).items()}
+        chunks = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps).cpu().numpy()  # [B, H, K]
+        out = []
+        for obs, sample, chunk in zip(observations, samples, chunks, strict=True):
+            body = sample.embodiment
+            key = obs.get("dataset", body.name)
+            if key not in self.action_stats:
+                raise ConfigError("dataset", key, f"no action stats for it; known: {', '.join(self.action_stats)}")
+            steps = self.processor.chunk_steps(body)
+            normalised = unpack_actions(chunk, body.num_action_channels, steps)
+            normalizer = make_normalizer(self.model.preset.action.normalization, self.action_stats[key])
+            out.append(normalizer.unnormalize(normalised))
+        return out
