@@ -1,0 +1,20 @@
+# pi0-tiny T2A: NOT part of pi0's own recipe (pre-train on the mixture, then fine-tune). Shipped so the two designs can be compared with the same warm start; the recipe skips it.
+stage: t2a
+preset: pi0-tiny
+mixture: data_mixtures/t2a.yaml
+steps: 300
+lr: 0.001
+warmup_steps: 20
+save_every: 100
+ema_decay: null
+batch_size: 16
+grad_accum: 1
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: false
+seed: 0
+log_every: 10
+keep_last: 2
+num_workers: 0
+distributed: ddp

@@ -1,0 +1,20 @@
+# qwen-vla-small T2A: DiT expert + adapter learn text -> action with the VLM frozen and no images.
+stage: t2a
+preset: qwen-vla-small
+mixture: data_mixtures/t2a.yaml
+steps: 2000
+lr: 0.0005
+warmup_steps: 100
+save_every: 500
+ema_decay: null
+batch_size: 32
+grad_accum: 1
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: true
+seed: 0
+log_every: 10
+keep_last: 2
+num_workers: 2
+distributed: ddp

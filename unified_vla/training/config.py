@@ -1,0 +1,130 @@
+"""Stage configs: one validated YAML per stage and preset under ``stages/configs/<preset>/<stage>.yaml``.
+
+A config says how long and how hard to train (steps, batch, learning rate, schedule, EMA, bf16,
+checkpoint cadence); the preset says what model. The freeze and input rules of each stage are
+*not* configurable: they are the stage's definition and live in its script.
+
+CLI overrides use dotted ``key=value`` pairs (``--set lr=3e-4 --set steps=200``); values are parsed
+as YAML scalars and the whole config is re-validated, so a typo names the field and the value.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from unified_vla.errors import ConfigError, from_pydantic
+from unified_vla.presets import preset_names
+
+STAGE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "stages" / "configs"
+
+Stage = Literal["t2a", "cpt", "sft", "rl"]
+
+
+class StageConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    stage: Stage
+    preset: str = Field(strict=True)
+    mixture: str = Field(strict=True)  # path of a data_mixtures/*.yaml file
+    branch: Literal["multitask", "teleop"] | None = None  # SFT only
+    steps: int = Field(ge=1, strict=True)
+    batch_size: int = Field(ge=1, strict=True)
+    grad_accum: int = Field(default=1, ge=1, strict=True)
+    lr: float = Field(gt=0, le=1.0)
+    warmup_steps: int = Field(default=0, ge=0, strict=True)
+    min_lr_ratio: float = Field(default=0.1, ge=0, le=1)
+    weight_decay: float = Field(default=0.01, ge=0)
+    grad_clip: float = Field(default=1.0, gt=0)
+    ema_decay: float | None = Field(default=None, gt=0, lt=1)
+    bf16: bool = Field(default=False, strict=True)
+    seed: int = Field(default=0, ge=0, strict=True)
+    log_every: int = Field(default=10, ge=1, strict=True)
+    save_every: int = Field(default=100, ge=1, strict=True)
+    keep_last: int = Field(default=2, ge=1, strict=True)
+    num_workers: int = Field(default=0, ge=0, strict=True)
+    distributed: Literal["ddp", "fsdp2"] = "ddp"
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, preset: str) -> str:
+        if preset not in preset_names():
+            from unified_vla.errors import unknown_name_error
+
+            raise unknown_name_error("preset", preset, preset_names())
+        return preset
+
+    @model_validator(mode="after")
+    def _rules(self) -> StageConfig:
+        if self.stage == "sft" and self.branch is None:
+            raise ConfigError("branch", None, "the SFT stage needs branch: multitask or teleop")
+        if self.stage != "sft" and self.branch is not None:
+            raise ConfigError("branch", self.branch, f"only the SFT stage has branches (stage is {self.stage})")
+        if self.warmup_steps > self.steps:
+            raise ConfigError("warmup_steps", self.warmup_steps, f"must not exceed steps = {self.steps}")
+        return self
+
+    def with_overrides(self, overrides: dict[str, Any], source: str) -> StageConfig:
+        data = self.model_dump()
+        for key, value in overrides.items():
+            if key not in data:
+                import difflib
+
+                raise ConfigError(key, value, "unknown stage-config field", source=source,
+                                  suggestions=difflib.get_close_matches(key, list(data), n=3))
+            data[key] = value
+        return validate_stage_config(data, source=f"{source} (with overrides)")
+
+
+def validate_stage_config(data: Any, source: str) -> StageConfig:
+    if not isinstance(data, dict):
+        raise ConfigError("(root)", data, "a stage config must be a YAML mapping", source=source)
+    try:
+        return StageConfig.model_validate(data)
+    except ValidationError as err:
+        raise from_pydantic(err, source=source) from None
+
+
+def load_stage_config(path: str | Path, overrides: dict[str, Any] | None = None) -> StageConfig:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise ConfigError("config", str(path), f"cannot read the file ({err.strerror})") from None
+    except yaml.YAMLError as err:
+        raise ConfigError("(yaml)", str(path), f"not valid YAML: {err}") from None
+    config = validate_stage_config(data, source=str(path))
+    return config.with_overrides(overrides, source=str(path)) if overrides else config
+
+
+def default_config_path(stage: str, preset: str) -> Path:
+    return STAGE_CONFIG_DIR / preset / f"{stage}.yaml"
+
+
+def shipped_stage_configs() -> list[Path]:
+    return sorted(STAGE_CONFIG_DIR.glob("*/*.yaml"))
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """``["lr=3e-4", "bf16=true"]`` -> ``{"lr": 0.0003, "bf16": True}`` (values parsed as YAML)."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ConfigError("--set", pair, "expected KEY=VALUE, e.g. --set lr=3e-4")
+        key, raw = pair.split("=", 1)
+        value = yaml.safe_load(raw) if raw.strip() else None
+        if isinstance(value, str) and _looks_numeric(raw):
+            value = float(raw)
+        out[key.strip()] = value
+    return out
+
+
+def _looks_numeric(raw: str) -> bool:
+    try:
+        float(raw)
+    except ValueError:
+        return False
+    return True
