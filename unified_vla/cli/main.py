@@ -6,6 +6,7 @@ import typer
 
 from unified_vla import __version__
 from unified_vla.cli import demo, presets, prompt
+from unified_vla.cli import data
 
 app = typer.Typer(
     name="uvla",
@@ -16,6 +17,7 @@ app = typer.Typer(
 )
 app.add_typer(prompt.app, name="prompt")
 app.add_typer(presets.app, name="presets")
+app.add_typer(data.app, name="data")
 app.command("demo")(demo.demo)
 
 

@@ -1,0 +1,155 @@
+"""``uvla data ...``: inspect mixtures (stats, show) and generate the auxiliary datasets.
+
+Heavy imports (torch, lerobot, datasets) happen inside the commands, so ``uvla --help`` and
+``uvla prompt render`` stay fast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from unified_vla.cli._common import console, user_errors
+
+app = typer.Typer(help="Data: mixtures of LeRobot datasets, their stats, decoded samples, generators.", no_args_is_help=True)
+
+MIXTURE_ARG = typer.Argument(..., help="Mixture name (data_mixtures/NAME.yaml) or path to a YAML file.")
+STAGE_OPT = typer.Option(None, "--stage", help="Only the datasets of this stage (t2a, cpt, sft, rl).")
+PRESET_OPT = typer.Option("qwen-vla-tiny", "--preset", help="Preset that fixes H, K and the normalisation mode.")
+ROOT_OPT = typer.Option(None, "--data-root", help="Folder that relative dataset paths start from (default: cwd).")
+
+
+def _open(mixture: str, stage: str | None, preset: str, data_root: Path | None, with_images: bool = True):
+    from unified_vla.data.loader import open_mixture_for_preset
+    from unified_vla.presets import get_preset
+
+    return open_mixture_for_preset(mixture, get_preset(preset), stage=stage, data_root=data_root, with_images=with_images)
+
+
+@app.command()
+@user_errors
+def check(mixture: str = MIXTURE_ARG) -> None:
+    """Validate a mixture file without opening any data; print its datasets and declared shares."""
+    from unified_vla.data.mixture import load_mixture
+
+    spec, source = load_mixture(mixture)
+    console.print(f"[green]✓[/] {escape(source)}: {spec.name}, {len(spec.datasets)} datasets, stages {', '.join(spec.stages)}")
+    if spec.groups:
+        console.print("group shares (exact): " + ", ".join(f"{g} {100 * s:.1f}%" for g, s in spec.groups.items()))
+    for entry in spec.datasets:
+        console.print(f"  {escape(entry.path)}  weight={entry.weight}  loss={entry.loss}  group={entry.group or '-'}"
+                      f"  stages={','.join(entry.stages)}")
+
+
+@app.command()
+@user_errors
+def stats(
+    mixture: str = MIXTURE_ARG, stage: str | None = STAGE_OPT, preset: str = PRESET_OPT,
+    data_root: Path | None = ROOT_OPT,
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the rows and per-dataset stats as JSON."),
+) -> None:
+    """Table of the mixture: dataset, embodiment, frames, episodes, weight, effective share."""
+    opened = _open(mixture, stage, preset, data_root, with_images=False)
+    table = Table(title=f"Mixture {opened.spec.name} ({escape(opened.source)})", title_justify="left")
+    for column in ("dataset", "embodiment", "loss", "group", "frames", "episodes", "weight", "share", "stages"):
+        table.add_column(column, justify="right" if column in ("frames", "episodes", "share") else "left")
+    rows = opened.rows()
+    for row in rows:
+        weight = row["weight"] if isinstance(row["weight"], str) else f"{row['weight']:g}"
+        weight = weight.replace("alpha", f"{opened.spec.alpha:g}")  # n^alpha -> n^0.43
+        table.add_row(row["dataset"], row["embodiment"], row["loss"], row["group"], str(row["frames"]),
+                      str(row["episodes"]), weight, f"{100 * row['share']:.2f}%", ",".join(row["stages"]))
+    console.print(table)
+    if opened.spec.groups:
+        totals: dict[str, float] = {}
+        for row in rows:
+            totals[row["group"]] = totals.get(row["group"], 0.0) + row["share"]
+        console.print("group shares: " + ", ".join(f"{g} {100 * s:.2f}% (file: {100 * opened.spec.groups[g]:.1f}%)"
+                                                   for g, s in totals.items()))
+    console.print("normalisation stats are per dataset (never merged); a checkpoint stores them all.")
+    if json_out is not None:
+        import json
+
+        json_out.write_text(json.dumps({"mixture": opened.spec.name, "rows": rows, "stats": opened.stats_dict()}, indent=2))
+        console.print(f"wrote {escape(str(json_out))}")
+
+
+@app.command()
+@user_errors
+def show(
+    mixture: str = MIXTURE_ARG, n: int = typer.Option(4, "--n", help="How many samples to decode."),
+    seed: int = typer.Option(0, "--seed", help="Sampler seed (the same seed gives the same samples)."),
+    stage: str | None = STAGE_OPT, preset: str = PRESET_OPT, data_root: Path | None = ROOT_OPT,
+) -> None:
+    """Decode samples drawn by the mixture sampler: prompt, images, active channels, mask summary."""
+    import numpy as np
+
+    from unified_vla.errors import ConfigError
+
+    if n < 1:
+        raise ConfigError("--n", n, "must be >= 1")
+    opened = _open(mixture, stage, preset, data_root)
+    for dataset, frame, draw in opened.sampler(seed=seed).take(n):
+        source = opened.sources[dataset]
+        sample = source.sample(frame, draw)
+        mask = sample["action_mask"]  # [H, K]
+        steps, channels = int(mask.any(axis=1).sum()), int(mask.any(axis=0).sum())
+        console.rule(f"draw {draw}: {escape(sample['dataset'])}[{frame}]  ({sample['loss']})")
+        views = ", ".join(f"{v} {img.shape[1]}x{img.shape[0]}" for v, img in sample["images"]) or "(none)"
+        console.print(f"images: {views}")
+        if sample["loss"] == "vl":
+            console.print(f"question: {escape(sample['vl_question'])}\nanswer:   {escape(sample['vl_answer'])}")
+            console.print(f"actions: none (mask all zero, {mask.shape[0]}x{mask.shape[1]})")
+            continue
+        names = source.embodiment.action_names
+        shown = ", ".join(names[:6]) + (f", ... ({len(names)} in all)" if len(names) > 6 else "")
+        console.print(f"prompt: {escape(sample['prompt'])}")
+        console.print(f"embodiment: {sample['embodiment']}  active channels {channels}/{mask.shape[1]}: {shown}")
+        console.print(f"mask: {steps}/{mask.shape[0]} steps x {channels} channels valid "
+                      f"({int(mask.sum())} of {mask.size} entries)"
+                      + ("" if steps == source.steps else f"; episode ends after {steps} of {source.steps} steps"))
+        active = sample["actions"][:steps, :channels]
+        console.print(f"normalised actions ({opened_norm(preset)}): min {active.min():+.3f} max {active.max():+.3f}; "
+                      f"state channels {int(sample['state_mask'].sum())}")
+        first = source.action_normalizer.unnormalize(active[:1])[0]
+        console.print("first native action: " + escape(np.array2string(first[:8], precision=4, suppress_small=True))
+                      + (" ..." if channels > 8 else ""))
+
+
+def opened_norm(preset: str) -> str:
+    from unified_vla.presets import get_preset
+
+    return get_preset(preset).action.normalization
+
+
+@app.command()
+@user_errors
+def vl(
+    out: Path = typer.Option(..., "--out", help="Folder to create, e.g. runs/data/vl_scenes."),
+    samples: int = typer.Option(512, "--samples", help="Number of (image, question, answer) samples."),
+    image_size: int = typer.Option(64, "--image-size", help="Rendered image side in pixels."),
+    seed: int = typer.Option(0, "--seed"),
+) -> None:
+    """Generate the vision-language dataset (rendered tabletop scenes with questions and answers)."""
+    from unified_vla.data.vl_data import generate_vl_dataset
+
+    path = generate_vl_dataset(out, samples=samples, image_size=image_size, seed=seed)
+    console.print(f"wrote {samples} VL samples to {escape(str(path))}")
+
+
+@app.command()
+@user_errors
+def hands(
+    out: Path = typer.Option(..., "--out", help="Folder to create, e.g. runs/data/human_hands."),
+    episodes: int = typer.Option(8, "--episodes"),
+    image_size: int = typer.Option(64, "--image-size"),
+    seed: int = typer.Option(0, "--seed"),
+) -> None:
+    """Generate SYNTHETIC two-hand demonstrations (32 channels) as a LeRobot dataset."""
+    from unified_vla.data.human_hands import generate_human_hands_dataset
+
+    path = generate_human_hands_dataset(out, episodes=episodes, image_size=image_size, seed=seed)
+    console.print(f"wrote {episodes} synthetic human-hands episodes to {escape(str(path))} (labelled synthetic)")
