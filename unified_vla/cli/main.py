@@ -7,6 +7,7 @@ import typer
 from unified_vla import __version__
 from unified_vla.cli import demo, presets, prompt
 from unified_vla.cli import data
+from unified_vla.cli import collect, view
 
 app = typer.Typer(
     name="uvla",
@@ -19,6 +20,8 @@ app.add_typer(prompt.app, name="prompt")
 app.add_typer(presets.app, name="presets")
 app.add_typer(data.app, name="data")
 app.command("demo")(demo.demo)
+app.command("collect")(collect.collect_command)
+app.command("view")(view.view_command)
 
 
 def _version(value: bool) -> None:

@@ -180,4 +180,4 @@ class TabletopPickPlaceEnv(TaskEnv):
         return {"images": self.cameras.render(self.data), "state": state, "instruction": self.instruction}
 
     def _info(self, success: bool) -> dict[str, Any]:
-        return {"success": bool(success), "task": self.instruction, "colours": dict(self.colours)}
+        return {"success": bool(success), "task": self.instruction}

@@ -1,0 +1,380 @@
+"""``uvla collect``: scripted-expert demonstrations written as a LeRobot (v3) dataset.
+
+Layout (the one ``unified_vla.data`` reads): ``observation.images.<view>`` (dtype ``image``,
+not video), ``observation.state``, ``action`` (native channels), the instruction as the frame's
+task, ``next.reward`` / ``next.done`` / ``next.success``; ``meta/info.json`` records
+``uvla_embodiment``, the env id, split, resolution, expert noise and each episode's seed.
+
+Diversity without label noise (DART-style): with ``--noise s`` the *executed* action is the
+expert's plus Gaussian noise of ``s`` times each channel's half-range, while the *recorded*
+action is the expert's clean action for the state actually visited. Only successful episodes
+are kept unless ``--keep-failures``. Episodes are written in seed order, so the dataset is the
+same for any ``--num-envs``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from unified_vla.cli._common import console, user_errors
+from unified_vla.errors import ConfigError
+
+FRAME_EXTRA_FEATURES = {
+    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+}
+ENV_INFO_KEY = "uvla_env"
+SEEDS_INFO_KEY = "uvla_episode_seeds"
+
+
+@dataclass
+class CollectSummary:
+    root: Path
+    env_id: str
+    embodiment: str
+    episodes_written: int
+    frames_written: int
+    attempts: int
+    successes: int
+    seeds: list[int] = field(default_factory=list)
+
+    @property
+    def expert_success_rate(self) -> float:
+        return self.successes / max(self.attempts, 1)
+
+
+def collect(
+    env_id: str,
+    episodes: int,
+    out: str | Path,
+    seed: int | None = None,
+    noise: float = 0.0,
+    split: str = "train",
+    resolution: int = 64,
+    num_envs: int = 1,
+    overwrite: bool = False,
+    append: bool = False,
+    keep_failures: bool = False,
+    rerun: str | Path | None = None,
+    repo_id: str | None = None,
+    show_progress: bool = False,
+) -> CollectSummary:
+    """Run the env's expert for ``episodes`` kept episodes and write them to ``out``."""
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, image_key, update_info
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.envs import suite_spec
+    from unified_vla.envs.base import check_split
+    from unified_vla.envs.rendering import check_resolution
+    from unified_vla.envs.vector import make_vector_env, reset_envs
+
+    spec = suite_spec(env_id)
+    body = load_embodiment(spec.embodiment)
+    if episodes < 1:
+        raise ConfigError("episodes", episodes, "at least 1")
+    if not 0.0 <= noise <= 1.0:
+        raise ConfigError("noise", noise, "a fraction of each channel's half-range, in [0, 1]")
+    check_split(split)
+    height, width = check_resolution(resolution)
+    root = Path(out)
+    repo_id = repo_id or f"uvla/{root.name}"
+
+    features: dict[str, Any] = {
+        image_key(view): {"dtype": "image", "shape": (height, width, 3), "names": ["height", "width", "channel"]}
+        for view in body.cameras
+    }
+    features[STATE_KEY] = {"dtype": "float32", "shape": (body.num_state_channels,), "names": [c.name for c in body.state_channels]}
+    features[ACTION_KEY] = {"dtype": "float32", "shape": (body.num_action_channels,), "names": list(body.action_names)}
+    features.update(FRAME_EXTRA_FEATURES)
+
+    previous_seeds: list[int] = []
+    dataset = None
+    if root.exists() and any(root.iterdir()):
+        if overwrite and append:
+            raise ConfigError("--overwrite/--append", "both", "choose one")
+        info_path = root / "meta" / "info.json"
+        if not info_path.is_file():
+            raise ConfigError("--out", str(root), "exists and is not a LeRobot dataset; refusing to touch it")
+        info = json.loads(info_path.read_text())
+        if overwrite:
+            shutil.rmtree(root)
+        elif append:
+            _check_appendable(info, root, env_id, body.name, features)
+            previous_seeds = list(info.get(SEEDS_INFO_KEY, []))
+            dataset = LeRobotDataset(repo_id, root=root)
+        else:
+            raise ConfigError("--out", str(root), "the dataset exists already; pass --overwrite or --append")
+    elif root.exists():
+        root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
+    if dataset is None:
+        dataset = LeRobotDataset.create(
+            repo_id, fps=int(round(body.control_frequency_hz)), features=features, root=root,
+            robot_type=body.name, use_videos=False, image_writer_threads=2,
+        )
+    if seed is None:
+        seed = max(previous_seeds) + 1 if previous_seeds else 0
+
+    envs = make_vector_env(env_id, num_envs, expert=True, split=split, resolution=(height, width))
+    low, high = envs.single_action_space.low, envs.single_action_space.high
+    half_range = (high - low) / 2
+    recorder = _RerunEpisodes(rerun, body) if rerun else None
+    summary = CollectSummary(root, env_id, body.name, 0, 0, 0, 0)
+    max_attempts = 2 * episodes + 10
+    next_seed = seed
+    running: list[int | None] = [None] * num_envs  # episode seed per worker (None: idle)
+    buffers: list[list[dict]] = [[] for _ in range(num_envs)]
+    finished: dict[int, tuple[list[dict], bool]] = {}  # seed -> (frames, success)
+    write_seed = seed
+
+    def launch(mask: np.ndarray) -> tuple[dict, dict]:
+        nonlocal next_seed
+        seeds = []
+        for index in np.flatnonzero(mask):
+            if next_seed - seed < max_attempts:
+                running[index] = next_seed
+                seeds.append(next_seed)
+                next_seed += 1
+            else:
+                running[index] = None
+                seeds.append(None)
+            buffers[index] = []
+        return reset_envs(envs, mask, seeds)
+
+    progress = _progress(show_progress, episodes)
+    try:
+        obs, info = launch(np.ones(num_envs, dtype=bool))
+        current = _split_batch(obs, info, num_envs)
+        rngs = {i: np.random.default_rng([running[i] or 0, 1]) for i in range(num_envs)}
+        while summary.episodes_written < episodes and (any(r is not None for r in running) or finished):
+            actions = np.zeros((num_envs, *low.shape), np.float32)
+            for i, (o, inf) in enumerate(current):
+                expert = np.asarray(inf["expert_action"], np.float32)
+                executed = expert
+                if noise > 0:
+                    executed = np.clip(expert + noise * half_range * rngs[i].standard_normal(expert.shape), low, high)
+                actions[i] = executed
+                buffers[i].append({"obs": o, "action": expert})
+            obs, reward, terminated, truncated, info = envs.step(actions)
+            stepped = _split_batch(obs, info, num_envs)
+            done = np.logical_or(terminated, truncated)
+            for i in range(num_envs):
+                frame = buffers[i][-1]
+                frame.update(reward=float(reward[i]), done=bool(done[i]), success=bool(stepped[i][1]["success"]))
+                if done[i] and running[i] is not None:
+                    finished[running[i]] = (buffers[i], frame["success"])
+            current = stepped
+            if done.any():
+                obs, info = launch(done)
+                relaunched = _split_batch(obs, info, num_envs)
+                for i in np.flatnonzero(done):
+                    current[i] = relaunched[i]
+                    rngs[i] = np.random.default_rng([running[i] or 0, 1])
+            while write_seed in finished and summary.episodes_written < episodes:
+                frames, success = finished.pop(write_seed)
+                summary.attempts += 1
+                summary.successes += int(success)
+                if success or keep_failures:
+                    _write_episode(dataset, frames, body)
+                    if recorder is not None:
+                        recorder.log(frames, summary.episodes_written, success)
+                    summary.episodes_written += 1
+                    summary.frames_written += len(frames)
+                    summary.seeds.append(write_seed)
+                write_seed += 1
+                progress.update(summary)
+            if next_seed - seed >= max_attempts and all(r is None for r in running) and write_seed not in finished:
+                break
+    finally:
+        progress.close()
+        envs.close()
+        dataset.finalize()
+        if recorder is not None:
+            recorder.close()
+    if summary.episodes_written < episodes:
+        raise ConfigError(
+            "episodes", episodes,
+            f"the expert succeeded in only {summary.successes} of {summary.attempts} attempts; wrote {summary.episodes_written}",
+        )
+    update_info(root, {
+        EMBODIMENT_INFO_KEY: body.name,
+        ENV_INFO_KEY: env_id,
+        "uvla_split": split,
+        "uvla_resolution": [height, width],
+        "uvla_expert_noise": noise,
+        SEEDS_INFO_KEY: previous_seeds + summary.seeds,
+    })
+    write_exact_stats(root, [ACTION_KEY, STATE_KEY])
+    return summary
+
+
+def write_exact_stats(root: Path, keys: list[str]) -> None:
+    """Replace LeRobot's per-episode-aggregated stats of ``keys`` by numpy's over all frames.
+
+    LeRobot merges episode quantiles by weighted means (an approximation); a normaliser
+    wants the dataset's true q01/q99, so ``meta/stats.json`` gets the exact values.
+    """
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    columns: dict[str, list] = {key: [] for key in keys}
+    for path in sorted((root / "data").rglob("*.parquet")):
+        part = pq.read_table(path, columns=keys)
+        for key in keys:
+            columns[key].extend(part.column(key).to_pylist())
+    stats_path = root / "meta" / "stats.json"
+    stats = json.loads(stats_path.read_text())
+    for key in keys:
+        values = np.asarray(columns[key], dtype=np.float64)  # [N, c]
+        entry = stats.setdefault(key, {})
+        entry.update(
+            min=values.min(0).tolist(), max=values.max(0).tolist(), mean=values.mean(0).tolist(),
+            std=values.std(0).tolist(), count=[int(values.shape[0])],
+        )
+        for q in (1, 10, 50, 90, 99):
+            entry[f"q{q:02d}"] = np.quantile(values, q / 100, axis=0).tolist()
+    tmp = stats_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(stats, indent=4))
+    tmp.replace(stats_path)
+
+
+def _check_appendable(info: dict, root: Path, env_id: str, embodiment: str, features: dict) -> None:
+    from unified_vla.data.writer import EMBODIMENT_INFO_KEY
+
+    if info.get(EMBODIMENT_INFO_KEY) != embodiment or info.get(ENV_INFO_KEY) != env_id:
+        raise ConfigError(
+            "--append", str(root),
+            f"the dataset holds {info.get(ENV_INFO_KEY)} / {info.get(EMBODIMENT_INFO_KEY)}, not {env_id} / {embodiment}",
+        )
+    for key, feature in features.items():
+        have = info.get("features", {}).get(key)
+        if have is None or tuple(have["shape"]) != tuple(feature["shape"]):
+            raise ConfigError("--append", str(root), f"feature {key} differs ({have and have['shape']} vs {feature['shape']}); same --resolution?")
+
+
+def _split_batch(obs: dict, info: dict, num_envs: int) -> list[tuple[dict, dict]]:
+    """A batched (obs, info) -> one (obs, info) per env."""
+    out = []
+    for i in range(num_envs):
+        single = {
+            "images": {view: batch[i] for view, batch in obs["images"].items()},
+            "state": obs["state"][i],
+            "instruction": obs["instruction"][i],
+        }
+        out.append((single, {k: v[i] for k, v in info.items() if not k.startswith("_") and not isinstance(v, dict)}))
+    return out
+
+
+def _write_episode(dataset, frames: list[dict], body) -> None:
+    import numpy as np
+
+    from unified_vla.data.writer import ACTION_KEY, STATE_KEY, image_key
+
+    for frame in frames:
+        obs = frame["obs"]
+        row = {image_key(view): obs["images"][view] for view in body.cameras}
+        row[STATE_KEY] = np.asarray(obs["state"], np.float32)
+        row[ACTION_KEY] = np.asarray(frame["action"], np.float32)
+        row["next.reward"] = np.array([frame["reward"]], np.float32)
+        row["next.done"] = np.array([frame["done"]], bool)
+        row["next.success"] = np.array([frame["success"]], bool)
+        row["task"] = str(obs["instruction"])
+        dataset.add_frame(row)
+    with warnings.catch_warnings():  # LeRobot's histogram of the bool columns warns per episode
+        warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
+        dataset.save_episode()
+
+
+class _RerunEpisodes:
+    """``--rerun out.rrd``: every written episode, logged as it is written."""
+
+    def __init__(self, path: str | Path, body) -> None:
+        from unified_vla.cli.view import RerunEpisodeLogger
+
+        self.logger = RerunEpisodeLogger(Path(path), body, application="uvla-collect")
+
+    def log(self, frames: list[dict], episode_index: int, success: bool) -> None:
+        self.logger.log_episode(
+            episode_index,
+            images={view: [f["obs"]["images"][view] for f in frames] for view in frames[0]["obs"]["images"]},
+            states=[f["obs"]["state"] for f in frames],
+            actions=[f["action"] for f in frames],
+            task=str(frames[0]["obs"]["instruction"]),
+            success=success,
+        )
+
+    def close(self) -> None:
+        self.logger.close()
+
+
+class _progress:
+    """A rich progress bar (or nothing, for library calls and tests)."""
+
+    def __init__(self, enabled: bool, total: int) -> None:
+        self.bar = None
+        if enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(
+                TextColumn("collect"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[detail]}"),
+                TimeElapsedColumn(), console=console,
+            )
+            self.task = self.bar.add_task("collect", total=total, detail="")
+            self.bar.start()
+
+    def update(self, summary: CollectSummary) -> None:
+        if self.bar is not None:
+            self.bar.update(
+                self.task, completed=summary.episodes_written,
+                detail=f"expert success {summary.successes}/{summary.attempts}, {summary.frames_written} frames",
+            )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+@user_errors
+def collect_command(
+    env: str = typer.Option(..., "--env", help="Suite env id, e.g. uvla/TabletopPickPlace-v0."),
+    episodes: int = typer.Option(..., "--episodes", "-n", help="Number of episodes to write (successful ones unless --keep-failures)."),
+    out: Path = typer.Option(..., "--out", help="Dataset folder to create."),
+    seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 0, or after the last one with --append)."),
+    noise: float = typer.Option(0.0, "--noise", help="Executed-action noise, a fraction of each channel's half-range; labels stay clean."),
+    split: str = typer.Option("train", "--split", help="Instruction/layout split: train or heldout."),
+    resolution: int = typer.Option(64, "--resolution", help="Camera image side in pixels (64..224)."),
+    num_envs: int = typer.Option(1, "--num-envs", help="Parallel envs (subprocesses for MuJoCo and SUMO)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out."),
+    append: bool = typer.Option(False, "--append", help="Add episodes to an existing dataset at --out."),
+    keep_failures: bool = typer.Option(False, "--keep-failures", help="Also write episodes the expert failed."),
+    rerun: Path | None = typer.Option(None, "--rerun", help="Also record the written episodes to this .rrd file."),
+    repo_id: str | None = typer.Option(None, "--repo-id", help="LeRobot repo id stored in the dataset (default uvla/<folder name>)."),
+) -> None:
+    """Run the scripted expert and write a LeRobot dataset of its demonstrations."""
+    summary = collect(
+        env, episodes, out, seed=seed, noise=noise, split=split, resolution=resolution, num_envs=num_envs,
+        overwrite=overwrite, append=append, keep_failures=keep_failures, rerun=rerun, repo_id=repo_id,
+        show_progress=True,
+    )
+    from rich.table import Table
+
+    table = Table(title=f"uvla collect: {summary.root}", title_justify="left")
+    for column in ("env", "embodiment", "episodes", "frames", "expert success", "seeds"):
+        table.add_column(column)
+    seeds = f"{summary.seeds[0]}..{summary.seeds[-1]}" if summary.seeds else "-"
+    table.add_row(
+        summary.env_id, summary.embodiment, str(summary.episodes_written), str(summary.frames_written),
+        f"{summary.successes}/{summary.attempts} ({100 * summary.expert_success_rate:.0f}%)", seeds,
+    )
+    console.print(table)
+    if rerun:
+        console.print(f"rerun recording: {rerun}")

@@ -1,0 +1,132 @@
+"""``uvla view DATASET``: log an episode to Rerun (images per view, state and action curves,
+trajectory, task and success), saved to an ``.rrd`` file offline or shown in a spawned viewer.
+
+Entity layout: ``camera/<view>`` images, ``state/<channel>`` and ``action/<channel>`` scalar
+series named after the embodiment YAML, ``trajectory`` (the EEF path of an arm, or the
+ground path of a base, from the state channels of family ``eef_position`` / ``base_pose``),
+``task`` text and ``success`` scalar, all on the ``step`` timeline with episode ``episode``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from unified_vla.cli._common import console, user_errors
+from unified_vla.errors import ConfigError
+
+
+class RerunEpisodeLogger:
+    """Writes episodes of one embodiment into one Rerun recording."""
+
+    def __init__(self, path: Path | None, body, application: str = "uvla-view", spawn: bool = False) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.body = body
+        self.stream = rr.RecordingStream(application)
+        if path is not None:
+            self.path = Path(path)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.stream.save(str(self.path))
+        elif spawn:
+            self.stream.spawn()
+        self._step = 0  # a global step so several episodes follow one another
+        position_families = ("eef_position", "base_pose")
+        self._trajectory_channels = [
+            i for i, c in enumerate(body.state_channels)
+            if c.family in position_families and c.name in ("x", "y", "z")
+        ]
+
+    def log_episode(
+        self,
+        episode_index: int,
+        images: dict[str, list[Any]],
+        states: list[Any],
+        actions: list[Any],
+        task: str,
+        success: bool,
+    ) -> None:
+        import numpy as np
+
+        rr, stream = self.rr, self.stream
+        states = np.asarray(states, dtype=np.float64)  # [T, c_s]
+        actions = np.asarray(actions, dtype=np.float64)  # [T, c]
+        stream.set_time("step", sequence=self._step)
+        stream.log("task", rr.TextDocument(f"episode {episode_index}: {task}"))
+        for t in range(actions.shape[0]):
+            stream.set_time("step", sequence=self._step + t)
+            stream.set_time("episode", sequence=episode_index)
+            for view, frames in images.items():
+                stream.log(f"camera/{view}", rr.Image(np.asarray(frames[t], dtype=np.uint8)))
+            for k, channel in enumerate(self.body.state_channels):
+                stream.log(f"state/{channel.name}", rr.Scalars(states[t, k]))
+            for k, channel in enumerate(self.body.action_channels):
+                stream.log(f"action/{channel.name}", rr.Scalars(actions[t, k]))
+            if self._trajectory_channels:
+                path = states[: t + 1, self._trajectory_channels]
+                if path.shape[1] == 2:
+                    path = np.concatenate([path, np.zeros((path.shape[0], 1))], axis=1)
+                stream.log("trajectory", rr.LineStrips3D([path]))
+        stream.set_time("step", sequence=self._step + actions.shape[0] - 1)
+        stream.log("success", rr.Scalars(1.0 if success else 0.0))
+        self._step += actions.shape[0]
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()
+
+
+def view_dataset(root: Path, episodes: list[int] | None, save: Path | None, spawn: bool = False) -> list[int]:
+    """Log episodes of a LeRobot dataset written by ``uvla collect`` (default: episode 0)."""
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, IMAGE_KEY_PREFIX, STATE_KEY
+    from unified_vla.embodiment import load_embodiment
+
+    root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise ConfigError("DATASET", str(root), "not a LeRobot dataset (no meta/info.json)")
+    dataset = LeRobotDataset(f"uvla/{root.name}", root=root)
+    name = dataset.meta.info.get(EMBODIMENT_INFO_KEY) or dataset.meta.robot_type
+    body = load_embodiment(name)
+    episodes = [0] if episodes is None else episodes
+    total = dataset.meta.total_episodes
+    for index in episodes:
+        if not 0 <= index < total:
+            raise ConfigError("--episode", index, f"the dataset has episodes 0..{total - 1}")
+    logger = RerunEpisodeLogger(save, body, spawn=spawn)
+    try:
+        ends = np.cumsum([dataset.meta.episodes[i]["length"] for i in range(total)])
+        for index in episodes:
+            start, stop = (0 if index == 0 else int(ends[index - 1])), int(ends[index])
+            frames = [dataset[i] for i in range(start, stop)]
+            views = [key.removeprefix(IMAGE_KEY_PREFIX) for key in dataset.meta.camera_keys]
+            images = {
+                view: [(f[IMAGE_KEY_PREFIX + view].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for f in frames]
+                for view in views
+            }
+            success = bool(frames[-1]["next.success"].item()) if "next.success" in frames[-1] else False
+            logger.log_episode(
+                index, images=images,
+                states=[f[STATE_KEY].numpy() for f in frames] if STATE_KEY in frames[0] else [[]] * len(frames),
+                actions=[f[ACTION_KEY].numpy() for f in frames], task=frames[0]["task"], success=success,
+            )
+    finally:
+        logger.close()
+    return episodes
+
+
+@user_errors
+def view_command(
+    dataset: Path = typer.Argument(..., help="Dataset folder written by uvla collect."),
+    episode: list[int] = typer.Option(None, "--episode", "-e", help="Episode index (repeatable; default 0)."),
+    save: Path | None = typer.Option(None, "--save", help="Write a .rrd file instead of spawning the viewer."),
+) -> None:
+    """Log an episode to Rerun: camera images, state/action curves, trajectory, success."""
+    logged = view_dataset(dataset, episode or None, save, spawn=save is None)
+    where = f"saved {save} ({save.stat().st_size} bytes); open it with `rerun {save}`" if save else "sent to the viewer"
+    console.print(f"episodes {', '.join(map(str, logged))} of {dataset}: {where}")

@@ -1,0 +1,113 @@
+"""The one way to make batched envs: ``make_vector_env`` for collection, RL and evaluation.
+
+MuJoCo (one GL context each) and libsumo (one simulation per process) run asynchronously, one
+subprocess per env; highway-env and single envs run synchronously. Observations hold a
+``Text`` instruction, which shared memory cannot carry, so sub-envs pipe their observations.
+
+Autoreset is *disabled*: the caller resets finished envs itself with ``reset_envs``, passing
+the seed of each new episode. An episode's content then depends on its seed only, not on which
+worker ran it or what ran before, so 1 env and N envs produce the same episodes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+from unified_vla.envs.base import execute_chunk
+from unified_vla.envs.registration import register_all, suite_spec
+from unified_vla.errors import ConfigError
+
+VECTOR_MODES = ("auto", "sync", "async")
+
+
+class ExpertActionInInfo(gym.Wrapper):
+    """Puts the scripted expert's next action in ``info["expert_action"]``.
+
+    The expert reads simulator ground truth, which lives inside the sub-process of an async
+    vector env; computing it there keeps collection batched.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        from unified_vla.envs.experts import make_expert
+
+        self.expert = make_expert(env)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return obs, {**info, "expert_action": self.expert.act(obs)[0]}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "expert_action": self.expert.act(obs)[0]}
+
+
+class ChunkedActions(gym.Wrapper):
+    """One ``step`` executes a whole chunk ``[n, c]`` (one PPO step = one chunk, DESIGN.md §7).
+
+    The reward is the chunk's sum; ``info["chunk_steps"]`` says how many low-level steps ran
+    before the episode ended (the rest of the chunk is not executed).
+    """
+
+    def __init__(self, env: gym.Env, chunk_size: int) -> None:
+        super().__init__(env)
+        if chunk_size < 1:
+            raise ConfigError("chunk_size", chunk_size, "a chunk has at least one step")
+        low, high = env.action_space.low, env.action_space.high
+        self.action_space = gym.spaces.Box(
+            np.broadcast_to(low, (chunk_size, *low.shape)).copy(),
+            np.broadcast_to(high, (chunk_size, *high.shape)).copy(),
+            dtype=np.float32,
+        )
+
+    def step(self, chunk):
+        obs, reward, terminated, truncated, info, steps = execute_chunk(self.env, chunk)
+        return obs, reward, terminated, truncated, {**info, "chunk_steps": steps}
+
+
+def _factory(env_id: str, expert: bool, chunk_size: int | None, env_kwargs: dict[str, Any]):
+    def make() -> gym.Env:
+        register_all()  # a fresh subprocess has not imported unified_vla.envs yet
+        env = gym.make(env_id, **env_kwargs)
+        if expert:
+            env = ExpertActionInInfo(env)
+        if chunk_size is not None:
+            env = ChunkedActions(env, chunk_size)
+        return env
+
+    return make
+
+
+def make_vector_env(
+    env_id: str,
+    num_envs: int,
+    mode: str = "auto",
+    expert: bool = False,
+    chunk_size: int | None = None,
+    **env_kwargs: Any,
+) -> gym.vector.VectorEnv:
+    """``num_envs`` copies of a suite env, with autoreset disabled (see ``reset_envs``)."""
+    spec = suite_spec(env_id)
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ConfigError("num_envs", num_envs, "at least 1")
+    if mode not in VECTOR_MODES:
+        raise ConfigError("mode", mode, f"allowed: {', '.join(VECTOR_MODES)}")
+    if mode == "auto":
+        mode = "async" if num_envs > 1 and spec.vector_mode == "async" else "sync"
+    factories = [_factory(env_id, expert, chunk_size, dict(env_kwargs)) for _ in range(num_envs)]
+    if mode == "async":
+        return AsyncVectorEnv(factories, shared_memory=False, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+    return SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
+
+
+def reset_envs(envs: gym.vector.VectorEnv, mask: np.ndarray, seeds: list[int | None]) -> tuple[dict, dict]:
+    """Reset the envs where ``mask`` is True, each with its own episode seed."""
+    mask = np.asarray(mask, dtype=bool)
+    full = [None] * envs.num_envs
+    for index, seed in zip(np.flatnonzero(mask), seeds, strict=True):
+        full[index] = seed
+    return envs.reset(seed=full, options={"reset_mask": mask})
