@@ -1,0 +1,79 @@
+"""``uvla data ...``: the table, decoded samples, generators and clean errors (exit 2)."""
+
+from __future__ import annotations
+
+import re
+import textwrap
+
+import pytest
+from typer.testing import CliRunner
+
+from unified_vla.cli.main import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    from unified_vla.data.fake import write_fake_dataset
+
+    root = tmp_path_factory.mktemp("cli")
+    write_fake_dataset(root / "arm", "widowx", [5, 6], image_size=8)
+    write_fake_dataset(root / "nav", "ground_robot", [7], image_size=8)
+    (root / "mini.yaml").write_text(textwrap.dedent("""\
+        name: mini
+        groups: {manipulation: 0.75, navigation: 0.25}
+        datasets:
+          - {path: arm, weight: n^alpha, group: manipulation, stages: [cpt]}
+          - {path: nav, weight: 1, group: navigation, stages: [cpt]}
+        """))
+    return root
+
+
+def run(*args):
+    return runner.invoke(app, ["data", *map(str, args)], env={"COLUMNS": "200"})
+
+
+def test_stats_prints_the_table(data_root, tmp_path):
+    result = run("stats", data_root / "mini.yaml", "--data-root", data_root, "--json", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    lines = {line.split("│")[1].strip(): line for line in result.output.splitlines() if line.count("│") > 5}
+    assert re.search(r"widowx .* 11 .* 2 .* n\^0\.43 .* 75\.00%", lines["arm"])
+    assert re.search(r"ground_robot .* 7 .* 1 .* 1 .* 25\.00%", lines["nav"])
+    assert "manipulation 75.00% (file: 75.0%)" in result.output
+    import json
+
+    saved = json.loads((tmp_path / "s.json").read_text())
+    assert set(saved["stats"]) == {"arm", "nav"} and saved["stats"]["arm"]["action"]["count"] == 11
+
+
+def test_show_decodes_samples(data_root):
+    result = run("show", data_root / "mini.yaml", "--data-root", data_root, "--n", "4")
+    assert result.exit_code == 0, result.output
+    assert result.output.count("draw ") == 4
+    assert "prompt: The robot is" in result.output
+    assert re.search(r"mask: \d+/16 steps x (7|3) channels valid", result.output)
+
+
+def test_check_prints_declared_group_shares():
+    result = run("check", "cpt")
+    assert result.exit_code == 0, result.output
+    assert "manipulation 74.0%" in result.output
+
+
+def test_unknown_dataset_path_is_a_clean_error(data_root, tmp_path):
+    result = run("stats", data_root / "mini.yaml", "--data-root", tmp_path)
+    assert result.exit_code == 2
+    assert "error:" in result.output and "datasets[0].path" in result.output and "'arm'" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_generators_write_datasets(tmp_path):
+    result = run("vl", "--out", tmp_path / "vl", "--samples", "8", "--image-size", "16")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "vl" / "uvla_vl.json").is_file()
+    result = run("hands", "--out", tmp_path / "hands", "--episodes", "1", "--image-size", "16")
+    assert result.exit_code == 0, result.output
+    assert "synthetic" in result.output and (tmp_path / "hands" / "meta" / "eigengrasp_pca.safetensors").is_file()
+    again = run("vl", "--out", tmp_path / "vl")
+    assert again.exit_code == 2 and "exists" in again.output
