@@ -3,9 +3,10 @@
 name: sft-multitask
 description: Balanced multitask SFT over manipulation, navigation and VL data (equal weights).
 datasets:
-  - {path: runs/data/tabletop_single, weight: 1.0, loss: action, stages: [sft]}
-  - {path: runs/data/tabletop_dual, weight: 1.0, loss: action, stages: [sft]}
-  - {path: runs/data/nav_room, weight: 1.0, loss: action, stages: [sft]}
-  - {path: runs/data/highway, weight: 1.0, loss: action, stages: [sft]}
-  - {path: runs/data/sumo, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/tabletop_pickplace, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/bimanual_handover, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/bimanual_liftbar, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/mobile_nav, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/highway_parking, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/sumo_drive, weight: 1.0, loss: action, stages: [sft]}
   - {path: runs/data/vl_scenes, weight: 1.0, loss: vl, stages: [sft]}

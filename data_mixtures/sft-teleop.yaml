@@ -1,6 +1,6 @@
 # Stage III (SFT, teleop branch): one target embodiment's demonstrations only (here the
-# single-arm tabletop, standing in for in-house teleoperation data).
+# single-arm tabletop pick-place, standing in for in-house teleoperation data).
 name: sft-teleop
-description: Single-embodiment SFT on the single-arm tabletop demonstrations.
+description: Single-embodiment SFT on the single-arm tabletop pick-place demonstrations.
 datasets:
-  - {path: runs/data/tabletop_single, weight: 1.0, loss: action, stages: [sft]}
+  - {path: runs/data/tabletop_pickplace, weight: 1.0, loss: action, stages: [sft]}

@@ -85,6 +85,7 @@ def test_pool_may_not_mix_explicit_weights_and_rules(tmp_path):
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], instructions: [do it]}\n", "datasets[0].instructions[0]"),
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], colour: red}\n", "datasets[0].colour"),
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt]}\n  - {path: x/a, weight: 1, stages: [cpt]}\n", "datasets"),
+    ("name: g\ndatasets:\n  - {path: a, embodiment: frank, weight: 1, stages: [cpt]}\n", "datasets[0].embodiment"),
     ("name: other\ndatasets:\n  - {path: a, weight: 1, stages: [cpt]}\n", "name"),
 ])
 def test_schema_errors_name_the_field(tmp_path, body, field):

@@ -149,6 +149,7 @@ class LeRobotSource:
         self.lerobot = LeRobotDataset(
             info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
             delta_timestamps={ACTION_KEY: [h / self.fps for h in range(self.steps)]},
+            video_backend="pyav",  # images are stored as PNG frames; naming a backend skips LeRobot's probe
         )
         if not with_images:  # T2A: never decode an image
             keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_PREFIX)]

@@ -71,6 +71,19 @@ class DatasetEntry(BaseModel):
             return weight.replace(" ", "")
         raise ConfigError("weight", weight, "a positive number or the rule 'n^alpha' / 'n^<exponent>' (n = frames)")
 
+    @field_validator("embodiment")
+    @classmethod
+    def _known_embodiment(cls, name: str | None) -> str | None:
+        if name is not None:
+            from unified_vla.embodiment import embodiment_files
+            from unified_vla.errors import unknown_name_error
+
+            known = embodiment_files()
+            if name not in known:
+                error = unknown_name_error("embodiment", name, known)
+                raise ConfigError("embodiment", name, error.allowed, suggestions=error.suggestions)
+        return name
+
     @field_validator("instructions")
     @classmethod
     def _templates(cls, templates: tuple[str, ...]) -> tuple[str, ...]:
