@@ -14,7 +14,7 @@ from unified_vla.envs.base import execute_chunk
 from unified_vla.envs.experts import make_expert
 from unified_vla.errors import ConfigError
 
-MUJOCO_ENVS = ["uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0"]
+MUJOCO_ENVS = ["uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0", "uvla/BimanualHandover-v0", "uvla/BimanualLiftBar-v0"]
 
 
 def rollout(env: gym.Env, seed: int, max_steps: int = 200) -> tuple[list[np.ndarray], list[np.ndarray], bool]:
@@ -101,14 +101,11 @@ def test_execute_chunk_stops_at_episode_end(env):
 
 @pytest.mark.parametrize("env_id", MUJOCO_ENVS)
 def test_heldout_split_uses_unseen_instructions(env_id):
-    from importlib import import_module
-
-    module = import_module(gym.spec(env_id).entry_point.split(":")[0])
     train, heldout = gym.make(env_id), gym.make(env_id, split="heldout")
     train_tasks = {train.reset(seed=s)[0]["instruction"] for s in range(30)}
     heldout_tasks = {heldout.reset(seed=s)[0]["instruction"] for s in range(30)}
     assert train_tasks.isdisjoint(heldout_tasks)
-    prefixes = {t.format(cube="", pad="", colour="", kind="").split()[0] for t in module.INSTRUCTIONS.heldout_templates}
+    prefixes = {t.split()[0] for t in train.unwrapped.instructions.heldout_templates}
     assert all(task.split()[0] in prefixes for task in heldout_tasks)
     train.close(), heldout.close()
 

@@ -48,11 +48,11 @@
       <geom name="link" class="visual" type="cylinder" pos="0 0 0.36" size="0.012 0.2" rgba="0.8 0.8 0.82 1"/>
       <camera name="cam_wrist" pos="0 -0.08 0.07" xyaxes="1 0 0 0 0.82 0.57" fovy="75"/>
       <body name="finger_left" pos="0 0.046 0.035" gravcomp="1">
-        <joint name="finger_left" type="slide" axis="0 -1 0" range="0 0.04" damping="1" armature="0.01"/>
+        <joint name="arm_finger_left" type="slide" axis="0 -1 0" range="0 0.04" damping="1" armature="0.01"/>
         <geom name="finger_left" type="box" size="0.012 0.006 0.035" mass="0.05" friction="2 0.02 0.002" condim="4" rgba="0.3 0.3 0.32 1"/>
       </body>
       <body name="finger_right" pos="0 -0.046 0.035" gravcomp="1">
-        <joint name="finger_right" type="slide" axis="0 1 0" range="0 0.04" damping="1" armature="0.01"/>
+        <joint name="arm_finger_right" type="slide" axis="0 1 0" range="0 0.04" damping="1" armature="0.01"/>
         <geom name="finger_right" type="box" size="0.012 0.006 0.035" mass="0.05" friction="2 0.02 0.002" condim="4" rgba="0.3 0.3 0.32 1"/>
       </body>
     </body>
@@ -65,7 +65,7 @@
     <position name="arm_x" joint="arm_x" kp="3000" kv="110" ctrlrange="-0.2 0.2"/>
     <position name="arm_y" joint="arm_y" kp="3000" kv="110" ctrlrange="-0.2 0.2"/>
     <position name="arm_z" joint="arm_z" kp="3000" kv="110" ctrlrange="0 0.25"/>
-    <position name="finger_left" joint="finger_left" kp="300" kv="4" ctrlrange="0 0.04"/>
-    <position name="finger_right" joint="finger_right" kp="300" kv="4" ctrlrange="0 0.04"/>
+    <position name="arm_finger_left" joint="arm_finger_left" kp="300" kv="4" ctrlrange="0 0.04"/>
+    <position name="arm_finger_right" joint="arm_finger_right" kp="300" kv="4" ctrlrange="0 0.04"/>
   </actuator>
 </mujoco>

@@ -86,6 +86,7 @@ class TaskEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     embodiment_name: str = ""
+    instructions: InstructionSet  # the task family's templates and held-out split
 
     def __init__(self, split: str = "train", render_mode: str | None = None) -> None:
         self.split = check_split(split)
@@ -96,8 +97,8 @@ class TaskEnv(gym.Env):
         self.instruction = ""
 
     # ---- helpers for subclasses -----------------------------------------------------------
-    def _pick_instruction(self, instructions: InstructionSet, **attributes: str) -> str:
-        templates = instructions.templates(self.split)
+    def _pick_instruction(self, **attributes: str) -> str:
+        templates = self.instructions.templates(self.split)
         template = templates[int(self.np_random.integers(len(templates)))]
         return template.format(**attributes)
 

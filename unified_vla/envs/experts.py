@@ -56,7 +56,7 @@ class TabletopExpert(Expert):
     """Hover over the cube, descend, close, lift, carry over the square, lower, open."""
 
     HOVER_Z = 0.09  # grasp-point height for travel: fingers clear a resting cube
-    GRASP_Z = 0.02
+    GRASP_Z = 0.025
     PLACE_Z = 0.032
     STEP = 0.04  # m per step, inside the env's 0.05 bound
     XY_TOL = 0.008
@@ -149,3 +149,96 @@ class MobileNavExpert(Expert):
 
 
 EXPERTS["MobileNavEnv"] = MobileNavExpert
+
+
+# ---- dual-arm tabletop --------------------------------------------------------------------------
+
+ARM_STEP = 0.04  # m per step for the dual-arm experts, inside the env's 0.05 bound
+
+
+def approach_and_grasp(hand: np.ndarray, aperture: float, point: np.ndarray, hover: float = 0.06) -> np.ndarray:
+    """One arm's (dx, dy, dz, gripper) toward grasping ``point``: over it, down, close."""
+    xy_error = np.linalg.norm(point[:2] - hand[:2])
+    hover_z = point[2] + hover
+    if xy_error > 0.008:
+        if hand[2] < hover_z - 0.01 and xy_error > 0.02:  # lift before travelling sideways
+            return np.array([0.0, 0.0, *_toward(hand[2:], [hover_z], ARM_STEP), 1.0])
+        return np.array([*_toward(hand, [*point[:2], hover_z], ARM_STEP), 1.0])
+    if hand[2] > point[2] + 0.008:
+        return np.array([*_toward(hand, point, ARM_STEP), 1.0])
+    if aperture < 0.5:  # closed on nothing: open and retry
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    return np.array([0.0, 0.0, 0.0, 0.0])
+
+
+def move_to(hand: np.ndarray, target: np.ndarray, gripper: float) -> np.ndarray:
+    return np.array([*_toward(hand, target, ARM_STEP), gripper])
+
+
+def _both(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    return np.concatenate([left, right])
+
+
+class _BimanualExpert(Expert):
+    def predict(self, s: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
+        """Ideal tracking of both hands; held objects are not re-predicted (replan each call)."""
+        hands = {"left": s["hands"]["left"] + action[0:3], "right": s["hands"]["right"] + action[4:7]}
+        return {**s, "hands": hands}
+
+
+class BimanualHandoverExpert(_BimanualExpert):
+    """Giver grasps its end and brings the block to the middle; receiver waits above, then
+    grasps the other end; the giver opens."""
+
+    def rule(self, s: dict[str, Any]) -> np.ndarray:
+        giver, receiver = s["giver"], s["receiver"]
+        hands, apertures, points, holds = s["hands"], s["apertures"], s["grasp_points"], s["holds"]
+        handover = s["handover_point"]
+        side = -1.0 if giver == "left" else 1.0  # giver's side of the block along x
+        offset = np.array([side * 0.045, 0.0, 0.0])
+        receiver_wait = handover - offset + [0.0, 0.0, 0.08]
+        act: dict[str, np.ndarray] = {}
+        if holds[receiver] and holds[giver]:
+            act[giver] = np.array([0.0, 0.0, 0.0, 1.0])  # let go
+            act[receiver] = np.array([0.0, 0.0, 0.0, 0.0])
+        elif holds[receiver]:
+            act[giver] = np.array([0.0, 0.0, *_toward(hands[giver][2:], [0.2], ARM_STEP), 1.0])
+            act[receiver] = np.array([0.0, 0.0, 0.0, 0.0])
+        elif holds[giver]:
+            block = s["block"]
+            if np.all(np.abs(block - handover) < 0.012):
+                act[giver] = np.array([0.0, 0.0, 0.0, 0.0])
+                act[receiver] = approach_and_grasp(hands[receiver], apertures[receiver], points[receiver])
+            else:
+                if hands[giver][2] < handover[2] - 0.01 and np.linalg.norm(block[:2] - handover[:2]) > 0.03:
+                    act[giver] = np.array([0.0, 0.0, *_toward(hands[giver][2:], [handover[2]], ARM_STEP), 0.0])
+                else:
+                    act[giver] = move_to(hands[giver], hands[giver] + (handover - block), 0.0)
+                act[receiver] = move_to(hands[receiver], receiver_wait, 1.0)
+        else:
+            act[giver] = approach_and_grasp(hands[giver], apertures[giver], points[giver])
+            act[receiver] = move_to(hands[receiver], receiver_wait, 1.0)
+        return _both(act["left"], act["right"])
+
+
+class BimanualLiftBarExpert(_BimanualExpert):
+    """Each arm grasps its end of the bar; once both hold it, both rise together."""
+
+    LIFT_Z = 0.13
+
+    def rule(self, s: dict[str, Any]) -> np.ndarray:
+        hands, apertures, points, holds = s["hands"], s["apertures"], s["grasp_points"], s["holds"]
+        if holds["left"] and holds["right"]:
+            rise = {arm: np.array([0.0, 0.0, *_toward(hands[arm][2:], [self.LIFT_Z], ARM_STEP / 2), 0.0]) for arm in hands}
+            return _both(rise["left"], rise["right"])
+        act = {}
+        for arm in ("left", "right"):
+            if holds[arm]:
+                act[arm] = np.array([0.0, 0.0, 0.0, 0.0])  # hold and wait for the other arm
+            else:
+                act[arm] = approach_and_grasp(hands[arm], apertures[arm], points[arm])
+        return _both(act["left"], act["right"])
+
+
+EXPERTS["BimanualHandoverEnv"] = BimanualHandoverExpert
+EXPERTS["BimanualLiftBarEnv"] = BimanualLiftBarExpert

@@ -54,6 +54,7 @@ class MobileNavEnv(TaskEnv):
     """``uvla/MobileNav-v0``: language-specified landmark navigation from an ego camera."""
 
     embodiment_name = "sim_base"
+    instructions = INSTRUCTIONS
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / CONTROL_DT)}
 
     def __init__(self, resolution: int | tuple[int, int] = DEFAULT_RESOLUTION, split: str = "train", render_mode: str | None = None) -> None:
@@ -100,7 +101,7 @@ class MobileNavEnv(TaskEnv):
                 self.model.geom(name).rgba[:3] = COLOURS[colours[i]]
             self.landmarks.append({"colour": colours[i], "kind": kinds[i], "xy": np.array([x, ys[i]])})
         goal = self.landmarks[self.target]
-        self.instruction = self._pick_instruction(INSTRUCTIONS, colour=goal["colour"], kind=goal["kind"])
+        self.instruction = self._pick_instruction(colour=goal["colour"], kind=goal["kind"])
 
         mujoco.mj_resetData(self.model, self.data)
         self._start = np.array([rng.uniform(-1.9, -1.4), rng.uniform(-0.8, 0.8), rng.uniform(-0.25, 0.25)])

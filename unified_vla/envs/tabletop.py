@@ -44,8 +44,8 @@ INSTRUCTIONS = InstructionSet(
 
 CONTROL_DT = 0.1  # s per env step (10 Hz, as prompts/sim_arm.yaml says)
 MAX_DELTA = 0.05  # m per step on each axis
-WORKSPACE_LOW = np.array([-0.2, -0.2, 0.0])  # grasp-point bounds (the slide-joint ranges)
-WORKSPACE_HIGH = np.array([0.2, 0.2, 0.25])
+WORKSPACE_LOW = np.array([-0.2, -0.2, 0.025])  # grasp-point bounds (the slide-joint ranges)
+WORKSPACE_HIGH = np.array([0.2, 0.2, 0.275])
 HAND_ORIGIN = np.array([0.0, 0.0, 0.025])  # world position of the grasp point at zero joints
 FINGER_TRAVEL = 0.04  # m; finger joint 0 = open
 CUBE_HALF = 0.025
@@ -54,10 +54,48 @@ LAYOUT_HALF = 0.14  # objects spawn in [-LAYOUT_HALF, LAYOUT_HALF]^2
 MAX_EPISODE_STEPS = 60
 
 
+class CartesianArm:
+    """One gantry arm of a scene: three slide joints for the grasp point, two fingers.
+
+    ``prefix`` names the joints and actuators (``{prefix}x``, ``{prefix}finger_left``...);
+    ``origin`` is the grasp point's world position at zero joints.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, prefix: str, origin, low, high) -> None:
+        self.data = data
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.low, self.high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+        self._qpos = [model.joint(f"{prefix}{a}").qposadr[0] for a in ("x", "y", "z")]
+        self._fingers = [model.joint(f"{prefix}finger_{s}").qposadr[0] for s in ("left", "right")]
+        self._act = [model.actuator(f"{prefix}{a}").id for a in ("x", "y", "z")]
+        self._finger_act = [model.actuator(f"{prefix}finger_{s}").id for s in ("left", "right")]
+
+    def position(self) -> np.ndarray:
+        return self.data.qpos[self._qpos] + self.origin
+
+    def aperture(self) -> float:
+        """0 closed .. 1 open, from the measured finger joints."""
+        return float(1.0 - np.mean(self.data.qpos[self._fingers]) / FINGER_TRAVEL)
+
+    def place(self, position) -> None:
+        """Teleport (at reset): joints and targets at ``position``, gripper open."""
+        joints = np.asarray(position) - self.origin
+        self.data.qpos[self._qpos] = joints
+        self.data.ctrl[self._act] = joints
+        self.data.ctrl[self._finger_act] = 0.0
+
+    def command(self, delta, gripper: float) -> None:
+        """Target = measured grasp point + delta (clipped to the workspace); gripper aperture."""
+        target = np.clip(self.position() + np.asarray(delta), self.low, self.high)
+        self.data.ctrl[self._act] = target - self.origin
+        self.data.ctrl[self._finger_act] = (1.0 - float(gripper)) * FINGER_TRAVEL
+
+
 class TabletopPickPlaceEnv(TaskEnv):
     """``uvla/TabletopPickPlace-v0``: instruction-conditioned pick and place with distractors."""
 
     embodiment_name = "sim_arm"
+    instructions = INSTRUCTIONS
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / CONTROL_DT)}
 
     def __init__(self, resolution: int | tuple[int, int] = DEFAULT_RESOLUTION, split: str = "train", render_mode: str | None = None) -> None:
@@ -72,12 +110,8 @@ class TabletopPickPlaceEnv(TaskEnv):
             state_low=[*WORKSPACE_LOW, 0.0], state_high=[*WORKSPACE_HIGH, 1.0],
         )
         self.action_space = action_space(self.embodiment, low=[-MAX_DELTA] * 3 + [0.0], high=[MAX_DELTA] * 3 + [1.0])
-        m = self.model
-        self._arm_qpos = [m.joint(n).qposadr[0] for n in ("arm_x", "arm_y", "arm_z")]
-        self._finger_qpos = [m.joint(n).qposadr[0] for n in ("finger_left", "finger_right")]
-        self._cube_qpos = {n: m.joint(n).qposadr[0] for n in ("cube_a", "cube_b")}
-        self._arm_act = [m.actuator(n).id for n in ("arm_x", "arm_y", "arm_z")]
-        self._finger_act = [m.actuator(n).id for n in ("finger_left", "finger_right")]
+        self.arm = CartesianArm(self.model, self.data, "arm_", HAND_ORIGIN, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self._cube_qpos = {n: self.model.joint(n).qposadr[0] for n in ("cube_a", "cube_b")}
         self.target_cube = "cube_a"  # the env always names cube_a / pad_a as the target
         self.colours: dict[str, str] = {}
 
@@ -89,7 +123,7 @@ class TabletopPickPlaceEnv(TaskEnv):
         other_cube = str(rng.choice([c for c in CUBE_COLOURS if c != pair[0]]))
         other_pad = str(rng.choice([p for p in PAD_COLOURS if p != pair[1]]))
         self.colours = {"cube_a": pair[0], "cube_b": other_cube, "pad_a": pair[1], "pad_b": other_pad}
-        self.instruction = self._pick_instruction(INSTRUCTIONS, cube=pair[0], pad=pair[1])
+        self.instruction = self._pick_instruction(cube=pair[0], pad=pair[1])
 
         mujoco.mj_resetData(self.model, self.data)
         pads, cubes = self._sample_layout()
@@ -101,17 +135,13 @@ class TabletopPickPlaceEnv(TaskEnv):
             self.data.qpos[adr : adr + 7] = [xy[0], xy[1], CUBE_HALF, 1, 0, 0, 0]
             self.model.geom(name).rgba[:3] = CUBE_COLOURS[self.colours[name]]
         start = np.array([*rng.uniform(-0.05, 0.05, size=2), rng.uniform(0.1, 0.14)])
-        self.data.qpos[self._arm_qpos] = start - HAND_ORIGIN
-        self.data.ctrl[self._arm_act] = start - HAND_ORIGIN
-        self.data.ctrl[self._finger_act] = 0.0
+        self.arm.place(start)
         mujoco.mj_forward(self.model, self.data)
         return self._observation(), self._info(success=False)
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64), self.action_space.low, self.action_space.high)
-        target = np.clip(self.hand_position() + action[:3], WORKSPACE_LOW, WORKSPACE_HIGH)
-        self.data.ctrl[self._arm_act] = target - HAND_ORIGIN
-        self.data.ctrl[self._finger_act] = (1.0 - action[3]) * FINGER_TRAVEL
+        self.arm.command(action[:3], action[3])
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         success = self.is_success()
         return self._observation(), float(success), success, False, self._info(success)
@@ -126,11 +156,10 @@ class TabletopPickPlaceEnv(TaskEnv):
 
     # ---- task ---------------------------------------------------------------------------------
     def hand_position(self) -> np.ndarray:
-        return self.data.qpos[self._arm_qpos] + HAND_ORIGIN
+        return self.arm.position()
 
     def aperture(self) -> float:
-        """0 closed .. 1 open, from the measured finger joints."""
-        return float(1.0 - np.mean(self.data.qpos[self._finger_qpos]) / FINGER_TRAVEL)
+        return self.arm.aperture()
 
     def cube_position(self, name: str) -> np.ndarray:
         adr = self._cube_qpos[name]
