@@ -7,7 +7,14 @@ Layers (imports point down only):
     action_space, embodiment, presets, errors   the shared contracts
 """
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# OpenMP threads that spin while waiting turn every MKL call into a stall when another process
+# (a vectorised env, a data worker, a second DDP rank) holds a core: on 2 cores we measured a
+# triangular solve at 1.5 s median with the default policy and 8 ms with PASSIVE. It only takes
+# effect if set before torch is imported; a user's own setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 try:
     __version__ = version("unified_vla")

@@ -42,6 +42,14 @@ class Lineage:
     git_commit: str | None = field(default_factory=lambda: git_commit())
     created_utc: str = field(default_factory=lambda: datetime.now(UTC).isoformat(timespec="seconds"))
 
+    @classmethod
+    def for_run(cls, stage: str, preset: Any, parent: dict[str, Any] | None, config: Any, mixture: Any) -> Lineage:
+        """The lineage of a new run: ``preset`` a ``Preset``, ``config`` a ``StageConfig``,
+        ``mixture`` an opened mixture (its spec and per-dataset stats are recorded)."""
+        return cls(stage=stage, preset=preset.name, family=preset.family, size=preset.size, step=0,
+                   parent=parent, config=config.model_dump(), mixture=mixture.spec.model_dump(),
+                   normalization_stats=mixture.stats_dict())
+
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, sort_keys=False, default=_jsonable)
 

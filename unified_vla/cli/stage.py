@@ -1,0 +1,119 @@
+"""``uvla stage {t2a,cpt,sft}``: run one training stage (single process, or ``--nproc N`` via torchrun).
+
+The same options parse ``python stages/<stage>.py ...`` and ``torchrun ... stages/<stage>.py ...``
+(see ``run_script``), so a stage behaves identically however it is launched.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import typer
+
+from unified_vla.cli._common import console, user_errors
+from unified_vla.errors import ConfigError
+from unified_vla.presets import DEFAULT_PRESET
+
+STAGES_DIR = Path(__file__).resolve().parents[2] / "stages"
+STAGES = ("t2a", "cpt", "sft")
+
+app = typer.Typer(help="Run a training stage: t2a -> cpt -> sft (rl when it lands).", no_args_is_help=True)
+
+
+def load_stage_module(stage: str) -> ModuleType:
+    path = STAGES_DIR / f"{stage}.py"
+    if not path.exists():
+        raise ConfigError("stage", stage, f"no stage script at {path}")
+    spec = importlib.util.spec_from_file_location(f"uvla_stage_{stage}", path)
+    module = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(module)
+    return module
+
+
+def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | None,
+                   branch: str | None, sets: list[str]):
+    """The stage config: the shipped one for (preset, stage) or ``--config``, then the overrides."""
+    from unified_vla.training.config import default_config_path, load_stage_config, parse_overrides
+
+    path = config if config is not None else default_config_path(stage, preset)
+    if config is None and not path.exists():
+        raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path}); pass --config FILE")
+    overrides = parse_overrides(sets)
+    if branch is not None:
+        if stage != "sft":
+            raise ConfigError("--branch", branch, f"only the SFT stage has branches (this is {stage})")
+        overrides["branch"] = branch
+        if mixture is None:
+            mixture = load_stage_module("sft").BRANCH_MIXTURES.get(branch)
+    if mixture is not None:
+        overrides["mixture"] = mixture
+    resolved = load_stage_config(path, overrides)
+    if resolved.preset != preset:
+        raise ConfigError("--preset", preset, f"but the config {path} is for preset '{resolved.preset}'")
+    return resolved
+
+
+def _stage_command(stage: str):
+    @user_errors
+    def command(
+        out: Path = typer.Option(..., "--out", help="Run folder: config, metrics, TensorBoard events, checkpoints."),
+        preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets)."),
+        config: Path | None = typer.Option(None, "--config", help="Stage config YAML (default: stages/configs/PRESET/STAGE.yaml)."),
+        mixture: str | None = typer.Option(None, "--mixture", help="Data mixture YAML (default: the config's)."),
+        init: str | None = typer.Option(None, "--init", help="Checkpoint or run folder of an earlier stage to start from."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint."),
+        branch: str | None = typer.Option(None, "--branch", help="SFT only: multitask | teleop."),
+        sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set steps=200 (repeatable)."),
+        nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel processes (torchrun, gloo on CPU)."),
+    ) -> None:
+        resolved = resolve_config(stage, preset, config, mixture, branch, sets)
+        if nproc > 1 and "WORLD_SIZE" not in os.environ:
+            _launch_torchrun(stage, nproc, {"out": out, "preset": preset, "config": config, "mixture": mixture,
+                                            "init": init, "resume": resume, "branch": branch, "set": sets})
+        result = load_stage_module(stage).main(resolved, out, init=init, resume=resume)
+        if int(os.environ.get("RANK", "0")) == 0:
+            console.print(f"[bold green]{stage}[/] done: step {result.step}, loss {result.final_loss:.4f}, "
+                          f"checkpoint {result.checkpoint}")
+
+    command.__doc__ = {
+        "t2a": "T2A: train the DiT expert + adapter from prompt text only; the VLM is frozen, no image is encoded.",
+        "cpt": "CPT: train everything on the mixture with images, L = lambda_act L_act + lambda_vl L_vl.",
+        "sft": "SFT: fine-tune everything, --branch multitask (balanced) or teleop (one embodiment).",
+    }[stage]
+    return command
+
+
+def _launch_torchrun(stage: str, nproc: int, options: dict) -> None:
+    """Run the same stage as ``torchrun --nproc_per_node N stages/<stage>.py <options>``."""
+    args: list[str] = []
+    for name, value in options.items():
+        flag = "--" + name
+        if value is None or value is False:
+            continue
+        if value is True:
+            args.append(flag)
+        elif isinstance(value, list):
+            for item in value:
+                args += [flag, str(item)]
+        else:
+            args += [flag, str(value)]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+           str(STAGES_DIR / f"{stage}.py"), *args]
+    raise typer.Exit(subprocess.call(cmd))
+
+
+for _stage in STAGES:
+    app.command(_stage)(_stage_command(_stage))
+
+
+def run_script(stage: str) -> None:
+    """Entry point of ``python stages/<stage>.py ...`` (also what torchrun launches)."""
+    single = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    single.command()(_stage_command(stage))
+    single()

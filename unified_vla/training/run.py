@@ -1,0 +1,180 @@
+"""Run folders, initialisation from a parent stage, and the supervised training loop.
+
+The stage scripts in ``stages/`` decide *what* trains on *which* data (their freeze and input
+rules); this module does the rest the same way for every stage: the run folder, resume, the
+loop (grad accumulation, bf16 autocast, clipping, EMA), metrics and checkpoints.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Callable, Iterator
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from torch import nn
+
+from unified_vla.errors import ConfigError
+from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, load_checkpoint, parent_record
+from unified_vla.training.config import StageConfig, validate_stage_config
+from unified_vla.training.distributed import DistContext, all_reduce_mean
+from unified_vla.training.ema import EMA
+from unified_vla.training.lineage import Lineage, check_init
+from unified_vla.training.metrics import MetricsLogger
+from unified_vla.training.optim import build_optimizer, build_scheduler
+from unified_vla.training.seeding import rng_state, set_rng_state
+
+CONFIG_FILE = "config.yaml"
+SUMMARY_FILE = "summary.json"
+# Fault injection for the resume test: the process SIGKILLs itself right after this step's checkpoint.
+FAULT_KILL_ENV = "UVLA_FAULT_KILL_AFTER_STEP"
+
+
+def prepare_run_dir(out: str | Path, config: StageConfig, resume: bool, ctx: DistContext) -> Path:
+    """Create ``out`` (or check it for ``--resume``); never overwrite a previous run's checkpoints."""
+    out = Path(out)
+    saved = out / CONFIG_FILE
+    if resume:
+        if not list_checkpoints(out):
+            raise ConfigError("--resume", str(out), "no complete checkpoint to resume from there")
+        previous = validate_stage_config(yaml.safe_load(saved.read_text()), source=str(saved))
+        changed = {k for k, v in config.model_dump().items() if previous.model_dump()[k] != v}
+        if changed:
+            raise ConfigError("--resume", sorted(changed),
+                              f"differ from the run's saved {saved}; resume with the same config")
+        return out
+    if list_checkpoints(out) or (out / "metrics.jsonl").exists():  # a start that failed early holds neither
+        raise ConfigError("--out", str(out), "already holds a run; pass --resume to continue it or choose another folder")
+    if ctx.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
+    return out
+
+
+def init_from(model: nn.Module, init: str | None, stage: str, preset: str) -> dict[str, Any] | None:
+    """Load a parent stage's weights into ``model`` after checking the lineage rules."""
+    if init is None:
+        return None
+    record = parent_record(init)
+    parent = Lineage.from_file(Path(record["path"]) / "lineage.json")
+    check_init(parent, str(init), stage, preset)
+    load_checkpoint(record["path"], model=model)
+    return record
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    step: int
+    final_loss: float
+    checkpoint: Path
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def train_supervised(
+    *,
+    stage: str,
+    config: StageConfig,
+    run_dir: Path,
+    model: nn.Module,
+    wrapped: nn.Module,
+    batches: Any,
+    to_model_batch: Callable[[dict], dict],
+    lineage: Lineage,
+    ctx: DistContext,
+    resume: bool,
+    progress: bool = True,
+) -> TrainResult:
+    """The loop shared by T2A, CPT and SFT.
+
+    ``model`` is the bare model (checkpoints, EMA), ``wrapped`` the DDP/FSDP view of it that runs
+    forward; ``batches`` is a ``MixtureLoader`` (it has ``state_dict``) yielding collated data
+    batches; ``to_model_batch`` turns one into the model's input dict.
+    """
+    optimizer = build_optimizer(model, config.lr, config.weight_decay)
+    scheduler = build_scheduler(optimizer, config.warmup_steps, config.steps, config.min_lr_ratio)
+    ema = EMA(model, config.ema_decay) if config.ema_decay else None
+    checkpoints = CheckpointManager(run_dir, keep_last=config.keep_last)
+    start = 0
+    if resume:
+        meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, ema=ema)
+        batches.load_state_dict(meta.trainer_state["data"])
+        set_rng_state(rng)
+        start = meta.step
+    logger = MetricsLogger(run_dir, enabled=ctx.is_main)
+    autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
+    stream: Iterator[dict] = iter(batches)
+    history: list[dict[str, Any]] = []
+    loss_value = float("nan")
+    kill_after = int(os.environ.get(FAULT_KILL_ENV, "-1"))
+
+    bar = _progress(stage, start, config.steps) if (progress and ctx.is_main) else None
+    wrapped.train()
+    tick, samples = time.perf_counter(), 0
+    for step in range(start, config.steps):
+        optimizer.zero_grad(set_to_none=True)
+        metrics_sum: dict[str, float] = {}
+        for _ in range(config.grad_accum):
+            batch = to_model_batch(next(stream))
+            with autocast():
+                loss, metrics = _forward_loss(wrapped, batch)
+            (loss / config.grad_accum).backward()
+            for key, value in metrics.items():
+                metrics_sum[key] = metrics_sum.get(key, 0.0) + value / config.grad_accum
+            samples += batch["action_mask"].shape[0] * ctx.world_size
+        grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], config.grad_clip)
+        lr = optimizer.param_groups[0]["lr"]
+        optimizer.step()
+        scheduler.step()
+        if ema is not None:
+            ema.update(model)
+        done = step + 1
+        loss_value = float(all_reduce_mean(torch.tensor(metrics_sum["loss"]), ctx))
+        if done % config.log_every == 0 or done == config.steps:
+            elapsed = time.perf_counter() - tick
+            row = {**metrics_sum, "loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
+                   "samples_per_s": samples / max(elapsed, 1e-9)}
+            logger.log(done, row)
+            history.append({"step": done, **row})
+            tick, samples = time.perf_counter(), 0
+        if bar is not None:
+            bar[0].update(bar[1], advance=1, loss=loss_value, lr=lr)
+        if done % config.save_every == 0 or done == config.steps:
+            if ctx.is_main:
+                checkpoints.save(done, model, optimizer, scheduler, lineage,
+                                 trainer_state={"data": batches.state_dict(), "loss": loss_value},
+                                 rng=rng_state(), ema=ema)
+            if done == kill_after:
+                os.kill(os.getpid(), signal.SIGKILL)
+    if bar is not None:
+        bar[0].stop()
+    logger.close()
+    latest = checkpoints.latest()
+    return TrainResult(run_dir=run_dir, step=config.steps, final_loss=loss_value,
+                       checkpoint=latest if latest is not None else run_dir, history=history)
+
+
+def _forward_loss(wrapped: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    # DDP must see a forward() call to synchronise gradients; the bare model exposes compute_loss.
+    if hasattr(wrapped, "module") and isinstance(wrapped.module, nn.Module):
+        return wrapped(batch)
+    return wrapped.compute_loss(batch)
+
+
+def _progress(stage: str, start: int, total: int):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn(f"[bold]{stage}[/]"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}"), TextColumn("lr {task.fields[lr]:.2e}"),
+        TimeRemainingColumn(), transient=False,
+    )
+    task = bar.add_task(stage, total=total, completed=start, loss=float("nan"), lr=0.0)
+    bar.start()
+    return bar, task
