@@ -122,6 +122,10 @@ class FlowVLA(nn.Module):
             metrics["loss_vl"] = float(l_vl.detach())
         return loss, metrics
 
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """``compute_loss``: DDP synchronises gradients only through ``forward``."""
+        return self.compute_loss(batch)
+
     # ---- inference --------------------------------------------------------------------------------
     @torch.no_grad()
     def sample_actions(

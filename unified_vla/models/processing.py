@@ -77,6 +77,9 @@ class VLASample:
     state_mask: np.ndarray | None = None
     answer: str | None = None
     extras: dict = field(default_factory=dict)
+    # The embodiment sentence as the data pipeline rendered it (dataset fps, instruction
+    # templates); None: render it here from ``embodiment`` + ``instruction``.
+    prompt: str | None = None
 
 
 class VLAProcessor:
@@ -107,6 +110,8 @@ class VLAProcessor:
         for view, _ in sample.images:
             if view not in body.cameras:
                 raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+        if sample.prompt is not None:
+            return views + sample.prompt
         return views + body.render_prompt(sample.instruction, chunk_size=self.chunk_steps(body))
 
     def chunk_steps(self, body: Embodiment) -> int:
