@@ -1,8 +1,8 @@
 """The project's own tokenizer for the tiny / small sizes (nothing may be downloaded).
 
-A byte-level BPE trained with the ``tokenizers`` library over the project's own text: every
-shipped embodiment prompt rendered with a vocabulary of task instructions, plus the camera-view
-names. Byte-level means any text still encodes (unknown words fall back to bytes); the small
+A byte-level BPE trained with the ``tokenizers`` library over the project's own text: the
+embodiment prompt template rendered for a fixed set of bodies with a vocabulary of task
+instructions, plus the camera-view names. Byte-level means any text still encodes (unknown words fall back to bytes); the small
 vocabulary keeps the LM head of a tiny model cheap. It is wrapped as a standard
 ``PreTrainedTokenizerFast`` so it saves and reloads with ``AutoTokenizer`` like any hub tokenizer.
 
@@ -22,7 +22,7 @@ import itertools
 from functools import lru_cache
 from pathlib import Path
 
-from unified_vla.embodiment import CAMERA_VIEWS, TAG_END, TAG_START, list_embodiments
+from unified_vla.embodiment import CAMERA_VIEWS, TAG_END, TAG_START, Embodiment
 
 ASSET_DIR = Path(__file__).resolve().parent / "assets" / "tokenizer"
 VOCAB_SIZE = 2048
@@ -50,6 +50,34 @@ _PLACES = ("on the", "in the", "into the", "next to the", "left of the", "right 
            "in front of the", "onto the", "under the", "near the", "at the")
 
 
+# The bodies the corpus renders prompts for. Fixed here (not read from prompts/) so that adding a
+# robot YAML never changes the vocabulary under existing checkpoints.
+_CORPUS_BODIES = (
+    ("widowx", "manipulation", "single", False, False, 5, 16),
+    ("franka", "manipulation", "single", False, False, 15, 16),
+    ("aloha", "manipulation", "dual", False, False, 50, 16),
+    ("mobile_aloha", "manipulation", "dual", False, True, 50, 16),
+    ("humanoid_upper", "manipulation", "dual", True, False, 30, 16),
+    ("human_hands", "human", "dual", False, False, 30, 16),
+    ("ground_robot", "navigation", "none", False, True, 2, 8),
+    ("car", "navigation", "none", False, True, 10, 8),
+)
+_WAYPOINTS = "(dx, dy, dtheta) relative to the current pose in the robot's ground frame, x forward, y left, in metres and radians"
+
+
+def _corpus_embodiments() -> list[Embodiment]:
+    bodies = []
+    for tag, kind, arms, waist, base, fps, chunk in _CORPUS_BODIES:
+        family = "waypoint" if kind == "navigation" else "gripper"
+        bodies.append(Embodiment.model_validate({
+            "name": tag, "robot_tag": tag, "kind": kind, "arms": arms, "waist": waist, "mobile_base": base,
+            "control_frequency_hz": float(fps), "chunk_size": chunk, "cameras": ["ego"],
+            "action_channels": [{"name": "a", "unit": "m", "family": family}],
+            "navigation": {"waypoint_convention": _WAYPOINTS} if kind == "navigation" else None,
+        }))
+    return bodies
+
+
 def training_corpus() -> list[str]:
     """The deterministic text the BPE is trained on (prompts x instructions, views, VL-style text)."""
     instructions = [
@@ -59,7 +87,7 @@ def training_corpus() -> list[str]:
         )
     ]
     lines: list[str] = []
-    for body in list_embodiments():
+    for body in _corpus_embodiments():
         for instruction in instructions[:: max(1, len(instructions) // 300)]:
             lines.append(body.render_prompt(instruction))
     lines += [f"{TAG_START}{view}{TAG_END}" for view in CAMERA_VIEWS]
