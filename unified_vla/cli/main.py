@@ -8,6 +8,7 @@ from unified_vla import __version__
 from unified_vla.cli import demo, presets, prompt
 from unified_vla.cli import data
 from unified_vla.cli import collect, view
+from unified_vla.cli import eval as eval_cli
 from unified_vla.cli import stage
 
 app = typer.Typer(
@@ -21,6 +22,7 @@ app.add_typer(prompt.app, name="prompt")
 app.add_typer(presets.app, name="presets")
 app.add_typer(data.app, name="data")
 app.add_typer(stage.app, name="stage")
+app.command("eval")(eval_cli.eval_command)
 app.command("demo")(demo.demo)
 app.command("collect")(collect.collect_command)
 app.command("view")(view.view_command)

@@ -1,0 +1,194 @@
+"""Closed-loop evaluation of a checkpoint in the simulation suite.
+
+The policy predicts one chunk per decision from the current observation; the env executes
+its first ``execute_steps`` actions (default: the whole chunk) and the policy re-plans. Each
+episode is seeded from ``seed + i`` — a range disjoint from the seeds ``uvla collect`` uses for
+demonstrations (0, 1, 2, ...), so evaluation layouts are never training layouts.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from unified_vla.errors import ConfigError
+from unified_vla.evaluation.stats import summarize
+
+EVAL_SEED_BASE = 1_000_000
+
+
+def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | None = None):
+    """A ``Policy`` from a stage checkpoint: preset and per-dataset stats come from its lineage."""
+    from safetensors.torch import load_file
+
+    from unified_vla.data.stats import DatasetStats
+    from unified_vla.models.modeling import build_model
+    from unified_vla.models.policy import Policy
+    from unified_vla.presets import get_preset
+    from unified_vla.training.checkpoint import load_checkpoint, resolve_checkpoint
+
+    folder = resolve_checkpoint(checkpoint)
+    meta, _ = load_checkpoint(folder)
+    model = build_model(get_preset(meta.lineage.preset))
+    load_checkpoint(folder, model=model)
+    if use_ema and (folder / "ema.safetensors").exists():
+        ema = load_file(str(folder / "ema.safetensors"))
+        params = dict(model.named_parameters())
+        for name, value in ema.items():
+            params[name].data.copy_(value.to(params[name].dtype))
+    stats = {name: DatasetStats.from_dict(d) for name, d in meta.lineage.normalization_stats.items()}
+    policy = Policy(model, action_stats={n: s.action for n, s in stats.items()},
+                    state_stats={n: s.state for n, s in stats.items() if s.state is not None}, num_steps=num_steps)
+    return policy, meta, stats
+
+
+def dataset_for_embodiment(stats: dict, embodiment: str, requested: str | None) -> str:
+    """The dataset whose stats un-normalise this embodiment's actions."""
+    if requested is not None:
+        if requested not in stats:
+            raise ConfigError("--dataset", requested, f"the checkpoint has stats for: {', '.join(stats)}")
+        return requested
+    matches = [name for name, s in stats.items() if s.embodiment == embodiment]
+    if len(matches) != 1:
+        raise ConfigError("--dataset", None, f"{len(matches)} datasets of embodiment '{embodiment}' in the checkpoint "
+                          f"({', '.join(matches) or 'none'}); name one with --dataset")
+    return matches[0]
+
+
+def evaluate(
+    policy,
+    env_id: str,
+    episodes: int,
+    *,
+    dataset: str,
+    split: str = "train",
+    num_envs: int = 1,
+    seed: int = EVAL_SEED_BASE,
+    execute_steps: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    recorder: Any | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run ``episodes`` closed-loop episodes; returns the summary with one record per episode."""
+    import gymnasium as gym
+
+    from unified_vla.envs.registration import register_all
+    from unified_vla.envs.vector import make_vector_env, reset_envs
+
+    if episodes < 1:
+        raise ConfigError("--episodes", episodes, "at least 1")
+    register_all()
+    probe = gym.make(env_id, split=split, **(env_kwargs or {}))
+    body = probe.unwrapped.embodiment
+    low, high = probe.action_space.low, probe.action_space.high
+    probe.close()
+    chunk_steps = policy.processor.chunk_steps(body)
+    steps = chunk_steps if execute_steps is None else execute_steps
+    if not 1 <= steps <= chunk_steps:
+        raise ConfigError("--execute-steps", execute_steps, f"must be within 1..{chunk_steps} (the predicted chunk)")
+    num_envs = min(num_envs, episodes)
+    envs = make_vector_env(env_id, num_envs, chunk_size=steps, split=split, **(env_kwargs or {}))
+    records: list[dict] = []
+    running: list[int | None] = [None] * num_envs
+    decisions = [0] * num_envs
+    next_episode = 0
+
+    def launch(mask: np.ndarray):
+        nonlocal next_episode
+        seeds = []
+        for index in np.flatnonzero(mask):
+            if next_episode < episodes:
+                running[index] = next_episode
+                seeds.append(seed + next_episode)
+                next_episode += 1
+            else:
+                running[index] = None
+                seeds.append(None)
+            decisions[index] = 0
+        return reset_envs(envs, mask, seeds)
+
+    bar = _progress(env_id, episodes) if progress else None
+    try:
+        obs, _ = launch(np.ones(num_envs, dtype=bool))
+        while any(r is not None for r in running):
+            observations = [_observation(obs, i, body.name, dataset) for i in range(num_envs)]
+            chunks = policy.predict_batch(observations)
+            actions = np.stack([np.clip(c[:steps], low, high) for c in chunks]).astype(np.float32)  # [N, steps, c]
+            if recorder is not None and running[0] is not None:
+                recorder.log_decision(running[0], decisions[0], observations[0], actions[0])
+            obs, _, terminated, truncated, info = envs.step(actions)
+            done = np.logical_or(terminated, truncated)
+            for i in range(num_envs):
+                decisions[i] += 1
+                if done[i] and running[i] is not None:
+                    records.append({"episode": running[i], "seed": seed + running[i],
+                                    "instruction": observations[i]["instruction"],
+                                    "success": bool(info["success"][i]), "decisions": decisions[i]})
+                    if recorder is not None and i == 0:
+                        recorder.log_outcome(running[i], bool(info["success"][i]))
+                    if bar is not None:
+                        bar[0].update(bar[1], advance=1)
+            if done.any():
+                obs, _ = launch(done)
+    finally:
+        if bar is not None:
+            bar[0].stop()
+        envs.close()
+    records.sort(key=lambda r: r["episode"])
+    summary = summarize(records)
+    summary.update(env=env_id, split=split, dataset=dataset, execute_steps=steps, seed=seed, records=records)
+    return summary
+
+
+def save_results(summary: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=2))
+    return path
+
+
+def _observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:
+    return {
+        "embodiment": embodiment,
+        "dataset": dataset,
+        "instruction": obs["instruction"][i],
+        "images": {view: batch[i] for view, batch in obs["images"].items()},
+        "state": obs["state"][i],
+    }
+
+
+class RerunRecorder:
+    """Logs the first env's decisions (images per view, executed chunk) and outcomes to a .rrd file."""
+
+    def __init__(self, path: str | Path) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        rr.init("uvla_eval", spawn=False)
+        rr.save(str(path))
+        self.t = 0
+
+    def log_decision(self, episode: int, decision: int, observation: dict, chunk: np.ndarray) -> None:
+        rr = self.rr
+        rr.set_time("decision", sequence=self.t)
+        for view, image in observation["images"].items():
+            rr.log(f"episode_{episode}/camera/{view}", rr.Image(image))
+        for channel in range(chunk.shape[1]):
+            rr.log(f"episode_{episode}/action/ch{channel}", rr.Scalars([float(chunk[0, channel])]))
+        rr.log(f"episode_{episode}/instruction", rr.TextLog(observation["instruction"]))
+        self.t += 1
+
+    def log_outcome(self, episode: int, success: bool) -> None:
+        self.rr.log(f"episode_{episode}/success", self.rr.Scalars([1.0 if success else 0.0]))
+
+
+def _progress(env_id: str, total: int):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn(f"[bold]eval[/] {env_id}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    task = bar.add_task("eval", total=total)
+    bar.start()
+    return bar, task
