@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import textwrap
 
 import numpy as np
@@ -144,7 +145,7 @@ def test_workers_give_the_same_batches_and_resume_continues_exactly(opened):
     same_batches(batches(MixtureLoader(opened, batch_size=4, num_workers=2, seed=1), 5), reference)
     first = MixtureLoader(opened, batch_size=4, num_workers=2, seed=1)
     same_batches(batches(first, 2), reference[:2])  # workers prefetched further; state counts consumed only
-    state = first.state_dict()
+    state = json.loads(json.dumps(first.state_dict()))  # a checkpoint stores it as JSON
     assert state["position"] == 8
     resumed = MixtureLoader(opened, batch_size=4, num_workers=0, seed=0)
     resumed.load_state_dict(state)

@@ -89,3 +89,20 @@ def test_stats_dict_round_trip_and_bad_format():
     assert back.state is None and back.frames == 50 and back.embodiment == "ground_robot"
     with pytest.raises(ConfigError, match="format"):
         DatasetStats.from_dict({"format": "lerobot", "action": {}})
+
+
+def test_checkpoint_stats_un_normalise_at_inference(franka_root):
+    """The stats dict a checkpoint stores (JSON) is enough to turn a model chunk back into native actions."""
+    import json
+
+    from unified_vla.data.loader import open_mixture
+
+    mixture = franka_root.parent / "one.yaml"
+    mixture.write_text("name: one\ndatasets:\n  - {path: franka, weight: 1, stages: [sft]}\n")
+    opened = open_mixture(mixture, data_root=franka_root.parent, with_images=False, normalization="zscore")
+    stored = json.loads(json.dumps(opened.stats_dict()))  # what lineage.json holds
+    stats = DatasetStats.from_dict(stored["franka"])
+    sample = opened.sources[0].sample(LENGTHS[0])
+    native = unnormalize_chunk(sample["actions"], stats, "zscore", LENGTHS[1])
+    actions, _ = raw_arrays()
+    np.testing.assert_allclose(native, actions[LENGTHS[0]:LENGTHS[0] + LENGTHS[1]], atol=1e-3)

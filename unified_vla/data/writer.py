@@ -69,7 +69,7 @@ def write_lerobot_dataset(
 
     dataset = LeRobotDataset.create(
         repo_id or f"uvla/{root.name}", fps=int(fps), root=root, features=features,
-        robot_type=body.name, use_videos=False,
+        robot_type=body.name, use_videos=False, video_backend="pyav",  # no video: skip the codec probe
     )
     for number, episode in enumerate(episodes):
         actions = np.asarray(episode["action"], dtype=np.float32)  # [T, c]
