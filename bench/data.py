@@ -67,7 +67,7 @@ def train_rate(mixture, steps: int) -> dict:
     torch.manual_seed(0)
     model = build_model(preset)
     model.train()
-    convert = batch_converter(model.processor())
+    convert = batch_converter(model.processor(), 0)
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
     batches = [convert(b) for _, b in zip(range(steps + 2), MixtureLoader(mixture, batch_size=BATCH, seed=0))]
 
