@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -82,11 +83,28 @@ def test_vl_answers_match_the_rendered_scene():
         assert matching
 
 
+def test_vl_caption_describes_the_move_between_the_two_images():
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        sample = vl.make_sample("caption", rng, 48)
+        before, after = sample["images"]
+        changed = np.argwhere((before != after).any(axis=2))  # [n, 2] pixels that differ
+        cells = {(int(y) // 16, int(x) // 16) for y, x in changed}
+        assert len(cells) == 2  # one object left one cell and appeared in another
+        colour, shape, source_at, target_at = re.fullmatch(r"it moved the (\w+) (\w+) from (.+) to (.+)", sample["answer"]).groups()
+        src = next(c for c in cells if tuple(before[c[0] * 16 + 8, c[1] * 16 + 8]) == vl.COLOURS[colour])
+        dst = next(c for c in cells if c != src)
+        assert source_at == vl.cell_name(*src).split(" ", 1)[1] and target_at == vl.cell_name(*dst).split(" ", 1)[1]
+        assert tuple(after[dst[0] * 16 + 8, dst[1] * 16 + 8]) == vl.COLOURS[colour] and shape in vl.SHAPES
+
+
 def test_vl_dataset_round_trip(tmp_path):
     root = vl.generate_vl_dataset(tmp_path / "vl", samples=12, image_size=24, seed=1)
     source = vl.VLSource(root, horizon=16, action_dim=32)
     assert len(source) == 12
     kinds = [source.table[i]["kind"] for i in range(12)]
+    caption = source.sample(kinds.index("caption"))
+    assert [v for v, _ in caption["images"]] == ["third_person", "third_person"]
     assert set(kinds) == set(vl.VL_KINDS)
     sample = source.sample(3, draw=9)
     assert sample["loss"] == "vl" and sample["vl_question"].endswith("?") and sample["vl_answer"]

@@ -5,10 +5,12 @@ SFT keep a next-token loss on VL data. Until the simulation suite's envs can be 
 the generator draws scenes of its own: a tabletop seen from above with coloured cubes and balls
 on a 3 x 3 grid of cells (so "top left" and "in the middle" are unambiguous). Questions are
 about colours, positions, counts and which object an instruction refers to; answers are short
-text. It is clearly synthetic (``uvla_vl.json`` says so) and small on purpose.
+text. Captions of what the arm did show two images, before and after one object was moved
+("it moved the red cube from the top left to the middle"). It is clearly synthetic
+(``uvla_vl.json`` says so) and small on purpose.
 
 Format (a folder): ``uvla_vl.json`` (metadata) and ``data/`` (a Hugging Face ``datasets``
-Arrow table with columns ``image``, ``view``, ``kind``, ``question``, ``answer``).
+Arrow table with columns ``images`` (list), ``views`` (list), ``kind``, ``question``, ``answer``).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from unified_vla.errors import ConfigError
 
 VL_FORMAT = "uvla-vl-v1"
 VL_INFO_FILE = "uvla_vl.json"
-VL_KINDS = ("colour", "position", "count", "referring")
+VL_KINDS = ("colour", "position", "count", "referring", "caption")
 VL_VIEW = "third_person"
 
 COLOURS = {
@@ -84,8 +86,23 @@ def _describe(obj: dict) -> str:
     return f"the {obj['colour']} {obj['shape']}"
 
 
+def move_one_object(objects: list[dict], rng: np.random.Generator) -> tuple[list[dict], str]:
+    """The scene after the arm moved one object to an empty cell, and the caption saying so."""
+    index = int(rng.integers(len(objects)))
+    free = sorted(set(range(9)) - {o["row"] * 3 + o["column"] for o in objects})
+    cell = int(rng.choice(free))
+    moved = dict(objects[index], row=cell // 3, column=cell % 3)
+    after = [moved if i == index else o for i, o in enumerate(objects)]
+    before_at = cell_name(objects[index]["row"], objects[index]["column"]).split(" ", 1)[1]  # "the top left"
+    after_at = cell_name(moved["row"], moved["column"]).split(" ", 1)[1]
+    return after, f"it moved {_describe(moved)} from {before_at} to {after_at}"
+
+
 def make_question(objects: list[dict], kind: str, rng: np.random.Generator) -> tuple[str, str]:
-    """One (question, answer) pair of the given kind whose answer the scene makes unambiguous."""
+    """One (question, answer) pair of the given kind whose answer the scene makes unambiguous.
+
+    (``caption`` needs two images: see ``make_sample``.)
+    """
     if kind == "colour":
         obj = objects[int(rng.integers(len(objects)))]
         return f"What colour is the {obj['shape']} {cell_name(obj['row'], obj['column'])}?", obj["colour"]
@@ -107,6 +124,20 @@ def make_question(objects: list[dict], kind: str, rng: np.random.Generator) -> t
     raise ConfigError("kind", kind, f"allowed: {', '.join(VL_KINDS)}")
 
 
+def make_sample(kind: str, rng: np.random.Generator, image_size: int) -> dict:
+    """One VL sample: ``images`` (list of uint8 arrays), ``views``, ``kind``, ``question``, ``answer``."""
+    objects = random_scene(rng)
+    if kind == "caption":
+        after, answer = move_one_object(objects, rng)
+        return {"images": [render_scene(objects, image_size), render_scene(after, image_size)],
+                "views": [VL_VIEW, VL_VIEW], "kind": kind,
+                "question": "The first image is before, the second after the arm acted. What did the arm do?",
+                "answer": answer}
+    question, answer = make_question(objects, kind, rng)
+    return {"images": [render_scene(objects, image_size)], "views": [VL_VIEW], "kind": kind,
+            "question": question, "answer": answer}
+
+
 def generate_vl_dataset(out: str | os.PathLike, samples: int = 512, image_size: int = 64, seed: int = 0) -> Path:
     """Write ``samples`` rendered scenes with one question each (kinds in turn)."""
     import datasets
@@ -117,18 +148,17 @@ def generate_vl_dataset(out: str | os.PathLike, samples: int = 512, image_size: 
     if samples < 1:
         raise ConfigError("--samples", samples, "must be >= 1")
     rng = np.random.default_rng(seed)
-    rows = {"image": [], "view": [], "kind": [], "question": [], "answer": []}
+    from PIL import Image
+
+    rows: dict[str, list] = {"images": [], "views": [], "kind": [], "question": [], "answer": []}
     for i in range(samples):
-        objects = random_scene(rng)
-        kind = VL_KINDS[i % len(VL_KINDS)]
-        question, answer = make_question(objects, kind, rng)
-        rows["image"].append(render_scene(objects, image_size))
-        rows["view"].append(VL_VIEW)
-        rows["kind"].append(kind)
-        rows["question"].append(question)
-        rows["answer"].append(answer)
+        sample = make_sample(VL_KINDS[i % len(VL_KINDS)], rng, image_size)
+        sample["images"] = [Image.fromarray(image) for image in sample["images"]]
+        for key, value in sample.items():
+            rows[key].append(value)
     features = datasets.Features({
-        "image": datasets.Image(), "view": datasets.Value("string"), "kind": datasets.Value("string"),
+        "images": datasets.Sequence(datasets.Image()), "views": datasets.Sequence(datasets.Value("string")),
+        "kind": datasets.Value("string"),
         "question": datasets.Value("string"), "answer": datasets.Value("string"),
     })
     datasets.Dataset.from_dict(rows, features=features).save_to_disk(str(out / "data"))
@@ -187,10 +217,11 @@ class VLSource:
         from unified_vla.data.dataset import to_uint8_image
 
         row = self.table[int(index)]
-        image = to_uint8_image(np.asarray(row["image"].convert("RGB")), self.image_size)
+        images = [(view, to_uint8_image(np.asarray(image.convert("RGB")), self.image_size))
+                  for view, image in zip(row["views"], row["images"], strict=True)]
         return {
             "prompt": "",
-            "images": [(row["view"], image)],
+            "images": images,
             "state": np.zeros(self.action_dim, np.float32),
             "state_mask": np.zeros(self.action_dim, bool),
             "actions": np.zeros((self.horizon, self.action_dim), np.float32),
