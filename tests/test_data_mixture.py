@@ -6,6 +6,8 @@ import textwrap
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from unified_vla.data.mixture import (
     BLOCK,
@@ -175,3 +177,16 @@ def test_ranks_split_one_global_sequence():
 def test_block_counts_are_largest_remainder():
     counts = block_counts(np.array([1 / 3, 1 / 3, 1 / 3]), 100)
     assert counts.sum() == 100 and sorted(counts.tolist()) == [33, 33, 34]
+
+
+@given(st.lists(st.floats(min_value=0.01, max_value=1.0), min_size=1, max_size=12))
+def test_block_counts_sum_to_the_block_and_stay_within_one_draw(weights):
+    shares = np.array(weights) / sum(weights)
+    counts = block_counts(shares)
+    assert counts.sum() == BLOCK
+    assert np.all(np.abs(counts - shares * BLOCK) < 1.0)
+
+
+def test_a_share_too_small_to_ever_be_drawn_is_refused():
+    with pytest.raises(ConfigError, match="never be drawn"):
+        MixtureSampler(np.array([1 - 1e-6, 1e-6]), [10, 10])

@@ -263,6 +263,10 @@ class MixtureSampler:
         if not 0 <= self.rank < self.world_size:
             raise ConfigError("rank", self.rank, f"must be in [0, world_size = {self.world_size})")
         self.counts = block_counts(self.shares, self.block)
+        starved = [i for i, (p, n) in enumerate(zip(self.shares, self.counts, strict=True)) if p > 0 and n == 0]
+        if starved:
+            raise ConfigError("shares", [float(self.shares[i]) for i in starved],
+                              f"below 1/{self.block}: such a dataset would never be drawn; raise its weight or drop it")
 
     # ---- pure functions of the draw -------------------------------------------------------
     def _block_assignment(self, block_index: int) -> np.ndarray:
