@@ -112,17 +112,11 @@ def show(
                       f"({int(mask.sum())} of {mask.size} entries)"
                       + ("" if steps == source.steps else f"; episode ends after {steps} of {source.steps} steps"))
         active = sample["actions"][:steps, :channels]
-        console.print(f"normalised actions ({opened_norm(preset)}): min {active.min():+.3f} max {active.max():+.3f}; "
+        console.print(f"normalised actions ({source.normalization}): min {active.min():+.3f} max {active.max():+.3f}; "
                       f"state channels {int(sample['state_mask'].sum())}")
         first = source.action_normalizer.unnormalize(active[:1])[0]
         console.print("first native action: " + escape(np.array2string(first[:8], precision=4, suppress_small=True))
                       + (" ..." if channels > 8 else ""))
-
-
-def opened_norm(preset: str) -> str:
-    from unified_vla.presets import get_preset
-
-    return get_preset(preset).action.normalization
 
 
 @app.command()

@@ -169,7 +169,7 @@ class LeRobotSource:
     # ---- stats ----------------------------------------------------------------------------
     def raw_column(self, key: str) -> np.ndarray:
         """The native ``[N, width]`` float64 column, straight from the Arrow table."""
-        table = self.lerobot.hf_dataset.with_format("arrow")[:]
+        table = self.lerobot.hf_dataset.select_columns([key]).with_format("arrow")[:]  # no image is decoded
         column = table.column(key).combine_chunks()
         values = column.flatten().to_numpy(zero_copy_only=False)
         return values.reshape(len(column), -1).astype(np.float64)
