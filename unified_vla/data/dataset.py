@@ -241,7 +241,7 @@ def to_uint8_image(image, size: int | None = None) -> np.ndarray:
         from PIL import Image
 
         array = np.asarray(Image.fromarray(array).resize((size, size), Image.BILINEAR))
-    return np.ascontiguousarray(array)
+    return np.require(array, requirements=["C", "W"])  # PIL gives read-only views; torch wants writable
 
 
 def _feature_width(features: dict, key: str) -> int | None:
