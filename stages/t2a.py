@@ -46,7 +46,7 @@ def main(config: StageConfig, out: str | Path, init: str | None = None, resume: 
     lineage = Lineage.for_run(STAGE, preset, parent, config, mixture)
     result = train_supervised(stage=STAGE, config=config, run_dir=run_dir, model=model,
                               wrapped=wrap_model(model, ctx, config.distributed), batches=batches,
-                              to_model_batch=batch_converter(model.processor()), lineage=lineage,
+                              to_model_batch=batch_converter(model.processor(), config.seed), lineage=lineage,
                               ctx=ctx, resume=resume)
     shutdown(ctx)
     return result

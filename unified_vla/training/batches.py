@@ -9,7 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import torch
+
 from unified_vla.models.processing import VLAProcessor, VLASample
+from unified_vla.models.sampling import sample_time
 
 
 def data_to_samples(batch: dict) -> list[VLASample]:
@@ -31,8 +34,27 @@ def data_to_samples(batch: dict) -> list[VLASample]:
     return samples
 
 
-def batch_converter(processor: VLAProcessor) -> Callable[[dict], dict]:
+def draw_noise(draws: torch.Tensor, seed: int, processor: VLAProcessor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Flow noise ``[B, H, K]`` and times ``tau [B]`` as a pure function of ``(seed, draw)``.
+
+    Seeding per global draw (not from the process RNG) makes a sample's training target the
+    same whichever rank or resumed process sees it: 2 DDP ranks at B/2 reproduce 1 process at B.
+    """
+    preset = processor.preset
+    h, k = preset.action.horizon, preset.action.action_dim
+    noise = torch.empty(len(draws), h, k)
+    tau = torch.empty(len(draws))
+    for i, draw in enumerate(draws.tolist()):
+        generator = torch.Generator().manual_seed(seed * 1_000_003 + int(draw) + 1)
+        noise[i] = torch.randn(h, k, generator=generator)
+        tau[i] = sample_time(preset.flow, 1, generator=generator)[0]
+    return noise, tau
+
+
+def batch_converter(processor: VLAProcessor, seed: int) -> Callable[[dict], dict]:
     def convert(batch: dict) -> dict:
-        return processor(data_to_samples(batch))
+        model_batch = processor(data_to_samples(batch))
+        model_batch["noise"], model_batch["tau"] = draw_noise(batch["draw"], seed, processor)
+        return model_batch
 
     return convert

@@ -1,0 +1,218 @@
+"""The training stages end to end on tiny data: freeze rules, lineage, resume after SIGKILL, DDP, eval."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from typer.testing import CliRunner
+
+from unified_vla.cli.main import app
+from unified_vla.cli.stage import STAGES_DIR, load_stage_module
+from unified_vla.errors import ConfigError
+from unified_vla.training.checkpoint import list_checkpoints
+from unified_vla.training.config import default_config_path, load_stage_config
+from unified_vla.training.metrics import read_metrics
+from unified_vla.training.run import FAULT_KILL_ENV
+
+runner = CliRunner()
+QUICK = {"batch_size": 4, "warmup_steps": 1, "log_every": 1, "save_every": 2, "num_workers": 0}
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory) -> Path:
+    """Tiny datasets (two sim envs + VL) and a mixture naming them, in a fresh working directory."""
+    from unified_vla.cli.collect import collect
+    from unified_vla.data.vl_data import generate_vl_dataset
+
+    root = tmp_path_factory.mktemp("stages")
+    collect("uvla/TabletopPickPlace-v0", 3, root / "data" / "tabletop")
+    collect("uvla/MobileNav-v0", 3, root / "data" / "nav")
+    generate_vl_dataset(root / "data" / "vl", samples=16)
+    (root / "mix.yaml").write_text(
+        "name: mix\ndescription: test mixture\nalpha: 0.43\ndatasets:\n"
+        f"  - {{path: {root}/data/tabletop, weight: 1.0, loss: action, stages: [t2a, cpt, sft]}}\n"
+        f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [t2a, cpt, sft]}}\n"
+        f"  - {{path: {root}/data/vl, weight: 0.5, loss: vl, stages: [cpt]}}\n"
+    )
+    return root
+
+
+def _config(stage: str, workspace: Path, **changes):
+    overrides = {**QUICK, "mixture": str(workspace / "mix.yaml"), **changes}
+    if stage == "sft":
+        overrides["branch"] = "multitask"
+    return load_stage_config(default_config_path(stage, "qwen-vla-tiny"), overrides)
+
+
+def _run_with_spy(stage: str, config, out: Path, init=None, monkeypatch=None):
+    """Run a stage in-process, keeping a handle on the model it builds and counting vision calls."""
+    module = load_stage_module(stage)
+    seen = {}
+    real_build = module.build_model
+
+    def spy(preset):
+        model = real_build(preset)
+        seen["model"] = model
+        seen["initial"] = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        seen["vision_calls"] = 0
+
+        def count(*_):
+            seen["vision_calls"] += 1
+
+        model.vlm.model.visual.register_forward_hook(count)
+        return model
+
+    module.build_model = spy
+    result = module.main(config, out, init=init)
+    return result, seen
+
+
+def _groups(model) -> dict[str, list[str]]:
+    """Parameter names by trainable group: the VLM's vision tower, language model, LM head; the expert parts."""
+    groups: dict[str, list[str]] = {}
+    for name, _ in model.named_parameters():
+        parts = name.split(".")
+        key = ".".join(parts[:3]) if parts[0] == "vlm" else ".".join(parts[:2])
+        groups.setdefault(key, []).append(name)
+    return groups
+
+
+def test_t2a_freezes_the_vlm_and_never_sees_an_image(workspace, tmp_path):
+    result, seen = _run_with_spy("t2a", _config("t2a", workspace, steps=3), tmp_path / "t2a")
+    model, initial = seen["model"], seen["initial"]
+    assert seen["vision_calls"] == 0
+    final = load_file(str(result.checkpoint / "model.safetensors"))
+    vlm = [k for k in initial if k.startswith("vlm.")]
+    expert = [k for k in initial if not k.startswith("vlm.")]
+    assert vlm and expert
+    assert all(torch.equal(final[k], initial[k]) for k in vlm if k in final), "every VLM parameter is bit-identical"
+    assert all(not p.requires_grad for n, p in model.named_parameters() if n.startswith("vlm."))
+    unchanged = [k for k in expert if torch.equal(final[k], initial[k])]
+    assert not unchanged, unchanged
+    lineage = json.loads((result.checkpoint / "lineage.json").read_text())
+    assert lineage["stage"] == "t2a" and lineage["parent"] is None
+    assert set(lineage["normalization_stats"]) == {"tabletop", "nav"}
+
+
+def test_cpt_trains_every_group_and_names_its_parent(workspace, tmp_path):
+    t2a = tmp_path / "t2a"
+    runner.invoke(app, ["stage", "t2a", "--out", str(t2a), "--mixture", str(workspace / "mix.yaml"),
+                        *[f"--set={k}={v}" for k, v in {**QUICK, "steps": 1}.items()]], catch_exceptions=False)
+    result, seen = _run_with_spy("cpt", _config("cpt", workspace, steps=3), tmp_path / "cpt", init=str(t2a))
+    assert seen["vision_calls"] > 0
+    final = load_file(str(result.checkpoint / "model.safetensors"))
+    initial = load_file(str(list_checkpoints(t2a)[-1] / "model.safetensors"))  # CPT starts from the T2A weights
+    unchanged = [group for group, names in _groups(seen["model"]).items()
+                 if all(torch.equal(final[n], initial[n]) for n in names if n in final)]
+    assert unchanged == [], f"groups that did not train in CPT: {unchanged}"
+    lineage = json.loads((result.checkpoint / "lineage.json").read_text())
+    assert lineage["parent"]["stage"] == "t2a" and len(lineage["parent"]["sha256"]) == 64
+    assert lineage["git_commit"] is None or len(lineage["git_commit"]) == 40
+    metrics = read_metrics(tmp_path / "cpt")
+    assert "loss_vl" in metrics[-1] and "loss_act" in metrics[-1]
+
+
+def test_init_from_the_wrong_stage_or_preset_is_refused(workspace, tmp_path):
+    t2a = tmp_path / "t2a"
+    args = [f"--set={k}={v}" for k, v in {**QUICK, "steps": 1}.items()]
+    result = runner.invoke(app, ["stage", "t2a", "--out", str(t2a), "--mixture", str(workspace / "mix.yaml"), *args])
+    assert result.exit_code == 0, result.output
+    # a checkpoint that claims to come from SFT
+    fake_sft = tmp_path / "sft_like"
+    shutil.copytree(t2a, fake_sft)
+    lineage_path = list_checkpoints(fake_sft)[-1] / "lineage.json"
+    lineage = json.loads(lineage_path.read_text())
+    lineage["stage"] = "sft"
+    lineage_path.write_text(json.dumps(lineage))
+    result = runner.invoke(app, ["stage", "cpt", "--out", str(tmp_path / "cpt"), "--init", str(fake_sft),
+                                 "--mixture", str(workspace / "mix.yaml"), *args])
+    assert result.exit_code == 2 and "'sft' checkpoint" in result.stderr and "t2a" in result.stderr
+    result = runner.invoke(app, ["stage", "sft", "--branch", "multitask", "--preset", "pi0-tiny",
+                                 "--out", str(tmp_path / "sft"), "--init", str(t2a), "--mixture", str(workspace / "mix.yaml"), *args])
+    assert result.exit_code == 2 and "qwen-vla-tiny" in result.stderr and "pi0-tiny" in result.stderr
+    result = runner.invoke(app, ["stage", "t2a", "--out", str(tmp_path / "again"), "--init", str(t2a),
+                                 "--mixture", str(workspace / "mix.yaml"), *args])
+    assert result.exit_code == 2 and "starts from scratch" in result.stderr
+    assert not (tmp_path / "cpt" / "checkpoints").exists() and not (tmp_path / "sft" / "checkpoints").exists()
+    # an existing run is never overwritten
+    result = runner.invoke(app, ["stage", "t2a", "--out", str(t2a), "--mixture", str(workspace / "mix.yaml"), *args])
+    assert result.exit_code == 2 and "--resume" in result.stderr
+
+
+def _script(stage: str, out: Path, workspace: Path, *extra: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    sets = [f"--set={k}={v}" for k, v in {**QUICK, "steps": 4}.items()]
+    return subprocess.run(
+        [sys.executable, str(STAGES_DIR / f"{stage}.py"), "--out", str(out), "--mixture", str(workspace / "mix.yaml"),
+         *sets, *extra],
+        cwd=workspace, env={**os.environ, **(env or {})}, capture_output=True, text=True, timeout=600,
+    )
+
+
+def test_resume_after_sigkill_is_bit_identical(workspace, tmp_path):
+    straight = _script("t2a", tmp_path / "straight", workspace)
+    assert straight.returncode == 0, straight.stderr[-2000:]
+    killed = _script("t2a", tmp_path / "killed", workspace, env={FAULT_KILL_ENV: "2"})
+    assert killed.returncode == -9, "the fault hook SIGKILLs the process after step 2's checkpoint"
+    assert [p.name for p in list_checkpoints(tmp_path / "killed")] == ["step_00000002"]
+    resumed = _script("t2a", tmp_path / "killed", workspace, "--resume")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    a = list_checkpoints(tmp_path / "straight")[-1]
+    b = list_checkpoints(tmp_path / "killed")[-1]
+    assert a.name == b.name == "step_00000004"
+    weights_a, weights_b = load_file(str(a / "model.safetensors")), load_file(str(b / "model.safetensors"))
+    assert weights_a.keys() == weights_b.keys()
+    assert all(torch.equal(weights_a[k], weights_b[k]) for k in weights_a)
+    state_a = torch.load(a / "training_state.pt", weights_only=True)["optimizer"]["state"]
+    state_b = torch.load(b / "training_state.pt", weights_only=True)["optimizer"]["state"]
+    assert state_a.keys() == state_b.keys()
+    for key in state_a:
+        assert all(torch.equal(state_a[key][k], state_b[key][k]) for k in ("exp_avg", "exp_avg_sq", "step"))
+    losses_a = [m["loss"] for m in read_metrics(tmp_path / "straight")]
+    losses_b = {m["step"]: m["loss"] for m in read_metrics(tmp_path / "killed")}
+    assert [losses_b[s] for s in (1, 2, 3, 4)] == losses_a
+
+
+def test_ddp_two_processes_match_one_process(workspace, tmp_path):
+    single = _script("t2a", tmp_path / "one", workspace, "--set=steps=3", "--set=batch_size=4")
+    assert single.returncode == 0, single.stderr[-2000:]
+    double = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+         str(STAGES_DIR / "t2a.py"), "--out", str(tmp_path / "two"), "--mixture", str(workspace / "mix.yaml"),
+         *[f"--set={k}={v}" for k, v in {**QUICK, "steps": 3, "batch_size": 2}.items()]],
+        cwd=workspace, capture_output=True, text=True, timeout=600,
+    )
+    assert double.returncode == 0, double.stderr[-3000:]
+    one = [m["loss"] for m in read_metrics(tmp_path / "one")]
+    two = [m["loss"] for m in read_metrics(tmp_path / "two")]
+    assert len(one) == len(two) == 3
+    assert all(abs(a - b) <= 1e-5 for a, b in zip(one, two)), (one, two)
+
+
+def test_eval_reports_success_with_an_interval(workspace, tmp_path):
+    result, _ = _run_with_spy("t2a", _config("t2a", workspace, steps=1), tmp_path / "t2a")
+    out = tmp_path / "eval.json"
+    cli = runner.invoke(app, ["eval", str(tmp_path / "t2a"), "--env", "uvla/MobileNav-v0", "--episodes", "2",
+                              "--out", str(out), "--rerun", str(tmp_path / "eval.rrd")], env={"COLUMNS": "200"})
+    assert cli.exit_code == 0, cli.output
+    summary = json.loads(out.read_text())
+    assert summary["episodes"] == 2 and len(summary["records"]) == 2
+    assert summary["dataset"] == "nav" and summary["stage"] == "t2a"
+    low, high = summary["ci95"]
+    assert 0.0 <= low <= summary["success_rate"] <= high <= 1.0
+    assert [r["seed"] for r in summary["records"]] == [1_000_000, 1_000_001]
+    assert (tmp_path / "eval.rrd").stat().st_size > 0
+    assert "all" in cli.stdout
+
+
+def test_teleop_branch_needs_one_embodiment(workspace, tmp_path):
+    config = _config("sft", workspace, steps=1).with_overrides({"branch": "teleop"}, source="test")
+    with pytest.raises(ConfigError, match="exactly one embodiment"):
+        load_stage_module("sft").main(config, tmp_path / "sft")
