@@ -1,0 +1,55 @@
+"""Golden values per preset (tiny, fixed seeds): the loss and the first sampled values.
+
+A change of initialisation, tokenizer, prompt layout, masking or sampling moves these numbers.
+If the change is intended, regenerate them with
+
+    .venv/bin/python tests/test_models_golden.py
+
+and paste the printed dictionary over ``GOLDEN`` below.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from unified_vla.models.fake import fake_samples
+from unified_vla.models.modeling import build_model
+from unified_vla.presets import get_preset
+
+GOLDEN = {
+    'pi0-tiny': {'loss': 1.651556, 'sample': [-1.031693, 0.189089, -0.572942, -0.581945, 0.008789, 1.041967, -2.366193, -0.763148, 0.776945, -1.143122, 1.775184]},
+    'qwen-vla-tiny': {'loss': 1.243058, 'sample': [0.733885, 0.06997, -0.164558, -0.420178, 1.849726, -1.005673, -0.943808, 1.33043, -1.264859, 1.253945, -1.967577]},
+}
+
+
+def golden_values(name: str) -> dict:
+    torch.manual_seed(0)
+    model = build_model(get_preset(name)).eval()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():  # leave adaLN-Zero so the DiT's output is not identically zero
+        for param_name, param in model.named_parameters():
+            if not param_name.startswith("vlm."):
+                param.add_(torch.randn(param.shape, generator=g) * 0.05)
+    batch = model.processor()(fake_samples(model.preset, 4, seed=0))
+    batch["noise"] = torch.randn(batch["actions"].shape, generator=g)
+    batch["tau"] = torch.rand(4, generator=g)
+    with torch.no_grad():
+        loss, _ = model.compute_loss(batch)
+        sample = model.sample_actions(batch, noise=batch["noise"])
+    first = torch.cat([sample[0, 0, :4], sample[1, 0, :3], sample[3, 1, 28:32]])
+    return {"loss": round(float(loss), 6), "sample": [round(float(x), 6) for x in first]}
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN))
+def test_golden_values(name):
+    values = golden_values(name)
+    assert values["loss"] == pytest.approx(GOLDEN[name]["loss"], rel=1e-4, abs=1e-6)
+    assert values["sample"] == pytest.approx(GOLDEN[name]["sample"], rel=1e-3, abs=1e-5)
+
+
+if __name__ == "__main__":
+    print("GOLDEN = {")
+    for preset_name in sorted(GOLDEN):
+        print(f"    {preset_name!r}: {golden_values(preset_name)!r},")
+    print("}")

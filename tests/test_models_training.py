@@ -1,0 +1,216 @@
+"""Whole-model behaviour: padding invariance, the T2A switch, L_vl, save / load, the policy, overfitting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from unified_vla.action_space import ChannelStats, make_normalizer, unpack_actions
+from unified_vla.embodiment import load_embodiment
+from unified_vla.errors import ConfigError
+from unified_vla.models.fake import fake_samples
+from unified_vla.models.modeling import FlowVLA, build_model
+from unified_vla.models.policy import Policy
+from unified_vla.models.processing import VLASample
+from unified_vla.presets import get_preset
+
+PRESETS = ["qwen-vla-tiny", "pi0-tiny"]
+
+
+def model_and_batch(name, batch_size=5, images=True, seed=0, overrides=None):
+    torch.manual_seed(seed)
+    model = build_model(get_preset(name, overrides))
+    batch = model.processor()(fake_samples(model.preset, batch_size, seed=seed, images=images))
+    g = torch.Generator().manual_seed(seed + 1)
+    batch["noise"] = torch.randn(batch["actions"].shape, generator=g)
+    batch["tau"] = torch.rand(batch_size, generator=g)
+    return model, batch
+
+
+def randomize_expert_(model):
+    """Leave adaLN-Zero so that gradients reach every expert weight (not only the last layer)."""
+    with torch.no_grad():
+        for name, param in model.named_parameters():
+            if not name.startswith("vlm."):
+                param.add_(torch.randn_like(param) * 0.05)
+
+
+def loss_and_grads(model, batch):
+    model.zero_grad()
+    loss, _ = model.compute_loss(batch)
+    loss.backward()
+    return loss.detach(), {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_padding_changes_neither_loss_nor_any_gradient(name):
+    model, batch = model_and_batch(name, overrides={"expert.depth": 2} if name.startswith("qwen") else None)
+    randomize_expert_(model)
+    loss, grads = loss_and_grads(model, batch)
+    mask = batch["action_mask"]
+    garbage = dict(batch)
+    garbage["actions"] = torch.where(mask, batch["actions"], torch.randn(mask.shape) * 50)
+    garbage["noise"] = torch.where(mask, batch["noise"], torch.randn(mask.shape) * 50)
+    if "state" in batch:
+        garbage["state"] = torch.where(batch["state_mask"], batch["state"], torch.randn(batch["state"].shape) * 50)
+    loss2, grads2 = loss_and_grads(model, garbage)
+    assert torch.equal(loss, loss2)
+    assert grads.keys() == grads2.keys() and len(grads) > 10
+    for key in grads:
+        assert torch.allclose(grads[key], grads2[key], atol=1e-6, rtol=1e-5), key
+    # the test can fail: a change inside the mask does move the loss
+    moved = dict(batch, actions=batch["actions"] + 0.5 * mask)
+    assert not torch.allclose(model.compute_loss(moved)[0], loss)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_t2a_switch_freezes_the_vlm_and_never_calls_the_vision_tower(name):
+    model, batch = model_and_batch(name, images=False)
+    randomize_expert_(model)  # a zero-init expert passes no gradient back to the VLM at all
+    vision = model.vlm.model.visual if name.startswith("qwen") else model.vlm.model.vision_tower
+    calls = []
+    vision.register_forward_hook(lambda *args: calls.append(1))
+    model.configure_stage(freeze_backbone=True, text_only=True)
+    model.train()
+    assert not model.vlm.training and model.expert.training
+    loss, metrics = model.compute_loss(batch)
+    loss.backward()
+    assert calls == []
+    assert all(p.grad is None for p in model.vlm.parameters())
+    expert_grads = [p.grad for n, p in model.named_parameters() if not n.startswith("vlm.")]
+    assert expert_grads and all(g is not None for g in expert_grads)
+    with_images = model.processor()(fake_samples(model.preset, 2, images=True))
+    with pytest.raises(ConfigError, match="text-only"):
+        model.compute_loss(with_images)
+    # unfreezing (CPT) brings gradients back to the VLM and calls the vision tower
+    model.configure_stage(freeze_backbone=False, text_only=False)
+    model.zero_grad()
+    model.compute_loss(with_images)[0].backward()
+    assert calls and any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.vlm.parameters())
+
+
+def test_frozen_backbone_training_loss_equals_the_joint_path():
+    """pi0 with a frozen VLM trains through the prefix KV cache: same loss as the joint pass."""
+    model, batch = model_and_batch("pi0-tiny")
+    joint, _ = model.compute_loss(batch)
+    model.configure_stage(freeze_backbone=True, text_only=False)
+    cached, _ = model.compute_loss(batch)
+    assert torch.allclose(joint, cached, atol=1e-5)
+
+
+def test_vl_loss_enters_the_total_and_reaches_the_lm_head():
+    torch.manual_seed(0)
+    model = build_model(get_preset("qwen-vla-tiny"))
+    samples = fake_samples(model.preset, 3, images=True)
+    samples.append(VLASample(None, "What colour is the cup?", [("ego", np.zeros((32, 32, 3), np.uint8))],
+                             actions=np.zeros((16, 32), np.float32), answer="The cup is red."))
+    batch = model.processor()(samples)
+    loss, metrics = model.compute_loss(batch, generator=torch.Generator().manual_seed(0))
+    assert metrics["loss"] == pytest.approx(metrics["loss_act"] + 0.1 * metrics["loss_vl"], rel=1e-5)
+    assert metrics["loss_vl"] == pytest.approx(np.log(len(model.tokenizer)), rel=0.1)  # random init ~ uniform
+    loss.backward()
+    assert model.vlm.lm_head.weight.grad is not None and model.vlm.lm_head.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_save_and_from_pretrained_give_identical_outputs(name, tmp_path):
+    model, batch = model_and_batch(name)
+    randomize_expert_(model)
+    model.eval()
+    model.save_pretrained(tmp_path / "ckpt")
+    again = FlowVLA.from_pretrained(tmp_path / "ckpt").eval()
+    assert type(again) is type(model) and again.preset == model.preset
+    with torch.no_grad():
+        assert torch.equal(model.compute_loss(batch)[0], again.compute_loss(batch)[0])
+        assert torch.equal(model.sample_actions(batch, noise=batch["noise"]),
+                           again.sample_actions(batch, noise=batch["noise"]))
+    assert again.processor()(fake_samples(again.preset, 2))["input_ids"].equal(
+        model.processor()(fake_samples(model.preset, 2))["input_ids"])
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_backbone_loads_with_transformers_from_pretrained(name, tmp_path):
+    """The full-size path (``backbone.pretrained_path``) on a tiny VLM we save ourselves."""
+    model, batch = model_and_batch(name)
+    model.vlm.save_pretrained(str(tmp_path))
+    model.tokenizer.save_pretrained(str(tmp_path))
+    loaded = build_model(model.preset, backbone_path=str(tmp_path))
+    mine, theirs = model.vlm.state_dict(), loaded.vlm.state_dict()
+    assert mine.keys() == theirs.keys()
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine)
+    model.eval(), loaded.eval()
+    with torch.no_grad():
+        if name.startswith("qwen"):
+            assert torch.equal(model.encode(batch), loaded.encode(batch))
+        else:
+            assert torch.equal(model.prefix_hidden_states(batch), loaded.prefix_hidden_states(batch))
+    with pytest.raises(ConfigError, match="pretrained_path"):
+        build_model(model.preset, backbone_path=str(tmp_path / "missing"))
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_policy_predicts_a_native_chunk_unnormalised_with_the_stats(name):
+    torch.manual_seed(0)
+    model = build_model(get_preset(name))
+    randomize_expert_(model)
+    body = load_embodiment("widowx")
+    rng = np.random.default_rng(0)
+    stats = ChannelStats.from_array(rng.normal(size=(200, body.num_action_channels)) * 3 + 1)
+    state_stats = ChannelStats.from_array(rng.normal(size=(200, body.num_state_channels)))
+    policy = Policy(model, {"widowx": stats}, {"widowx": state_stats})
+    obs = {"embodiment": "widowx", "instruction": "put the spoon on the towel",
+           "images": {"third_person": rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)},
+           "state": rng.normal(size=body.num_state_channels)}
+    noise = torch.randn(model.preset.action.horizon, model.preset.action.action_dim)
+    chunk = policy.predict(obs, noise=noise)
+    steps = min(body.chunk_size, model.preset.action.horizon)
+    assert chunk.shape == (steps, body.num_action_channels)
+    batch = model.processor()([policy.sample(obs)])
+    normalised = model.sample_actions(batch, noise=noise[None])[0].numpy()
+    expected = make_normalizer(model.preset.action.normalization, stats).unnormalize(
+        unpack_actions(normalised, body.num_action_channels, steps))
+    assert np.allclose(chunk, expected, atol=1e-6)
+    assert np.abs(chunk - unpack_actions(normalised, body.num_action_channels, steps)).max() > 0.1
+    with pytest.raises(ConfigError, match="no action stats"):
+        policy.predict({**obs, "dataset": "bridge"})
+
+
+def train_fixed_batch(name, steps, lr=3e-3, images=True, seed=0):
+    torch.manual_seed(seed)
+    model = build_model(get_preset(name))
+    batch = model.processor()(fake_samples(model.preset, 5, seed=seed, images=images))
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.0)
+    generator = torch.Generator().manual_seed(seed)
+    losses = []
+    model.train()
+    for _ in range(steps):
+        loss, metrics = model.compute_loss(batch, generator=generator)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        optimizer.zero_grad()
+        losses.append(metrics["loss"])
+    model.eval()
+    noise = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(seed + 1))
+    sampled = model.sample_actions(batch, noise=noise)
+    mask = batch["action_mask"]
+    error = (sampled - batch["actions"]).abs()[mask].mean().item()
+    baseline = batch["actions"].abs()[mask].mean().item()  # the error of predicting zeros
+    return losses, error, baseline
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_a_few_steps_on_one_batch_reduce_the_loss(name):
+    losses, _, _ = train_fixed_batch(name, steps=30, images=False)
+    assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", PRESETS)
+def test_overfit_one_mixed_batch(name):
+    """400 steps on one fixed batch of 5 embodiments (with images): loss < 0.35 and the chunk
+    sampled from fixed noise lands within 0.2 mean |error| of the target (zero-prediction ~0.39)."""
+    losses, error, baseline = train_fixed_batch(name, steps=400)
+    assert np.mean(losses[-20:]) < 0.35
+    assert error < 0.2 < baseline
