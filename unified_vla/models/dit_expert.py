@@ -112,9 +112,12 @@ class DiTBlock(nn.Module):
         mod: list[torch.Tensor],  # 6 x [B, 1, d] or [B, N, d]
         attn_mask: torch.Tensor,  # [B, 1, N_q, N_k] bool, True = may attend
         kv_prefix: tuple[torch.Tensor, torch.Tensor] | None = None,  # cached context keys/values
+        kv_out: list | None = None,  # when given, this block's own (keys, values) are appended
     ) -> torch.Tensor:
         shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = mod
         q, k, v = self.qkv_heads(modulate(self.norm1(x), shift_msa, scale_msa))
+        if kv_out is not None:
+            kv_out.append((k, v))
         if kv_prefix is not None:
             k = torch.cat([kv_prefix[0], k], dim=2)
             v = torch.cat([kv_prefix[1], v], dim=2)
@@ -201,14 +204,12 @@ class DiTActionExpert(nn.Module):
         mask = mask.bool()
         if not (self.context_cached and build_cache):
             return DiTContext(tokens, mask)
-        kv = []
+        kv: list[tuple[torch.Tensor, torch.Tensor]] = []
         x = tokens
         ctx_mask = mask[:, None, None, :]  # [B, 1, 1, T]
         unmodulated = _identity_modulation(x)
         for block in self.blocks:
-            _, k, v = block.qkv_heads(block.norm1(x))
-            kv.append((k, v))
-            x = block(x, unmodulated, ctx_mask)
+            x = block(x, unmodulated, ctx_mask, kv_out=kv)
         return DiTContext(tokens, mask, kv)
 
     # ---- velocity -------------------------------------------------------------------------------
@@ -237,11 +238,11 @@ class DiTActionExpert(nn.Module):
         x = torch.cat([context.tokens, self.action_tokens(noisy_actions)], dim=1)  # [B, T + H, d]
         cond = self.time_embed(tau)  # [B, d]
         mask = self.joint_attention_mask(context.mask)
+        is_action = torch.zeros(1, t + self.horizon, 1, dtype=x.dtype, device=x.device)  # [1, T + H, 1]
+        is_action[:, t:] = 1
         for block in self.blocks:
             mod = block.modulation(cond)
             if self.context_cached:  # context rows unmodulated: shift = scale = 0, gate = 1
-                is_action = torch.zeros(1, t + self.horizon, 1, dtype=x.dtype, device=x.device)
-                is_action[:, t:] = 1
                 mod = _mask_modulation(mod, is_action)
             x = block(x, mod, mask)
         return self.final(x[:, t:], cond)  # [B, H, K]

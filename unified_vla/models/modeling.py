@@ -61,11 +61,7 @@ class FlowVLA(nn.Module):
     def vl_loss(self, context: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
         return None
 
-    # ---- stage switches ---------------------------------------------------------------------------
-    @property
-    def vlm(self) -> nn.Module:
-        return self._modules["vlm"]
-
+    # ---- stage switches (subclasses hold the backbone as ``self.vlm``) -----------------------------
     def configure_stage(self, freeze_backbone: bool, text_only: bool) -> None:
         """T2A: ``freeze_backbone=True, text_only=True``; CPT / SFT: both False.
 
