@@ -154,6 +154,9 @@ class LeRobotSource:
         if not with_images:  # T2A: never decode an image
             keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_PREFIX)]
             self.lerobot.hf_dataset = self.lerobot.hf_dataset.select_columns(keep)
+        # LeRobot turns each PNG into a float [3, h, w] tensor; we want the uint8 [h, w, 3] it came
+        # from, so decode straight to uint8 (same values, no float round trip, ~2x faster at 224).
+        self.lerobot.hf_dataset.set_transform(_to_torch_keeping_uint8_images)
         self.stats = self._compute_stats()
         self.action_normalizer = self.stats.action_normalizer(normalization)
         self.state_normalizer = self.stats.state_normalizer(normalization)
@@ -229,8 +232,22 @@ class LeRobotSource:
 IMAGE_PREFIX = "observation.images."
 
 
+def _to_torch_keeping_uint8_images(batch: dict) -> dict:
+    """LeRobot's ``hf_transform_to_torch``, except images stay uint8 ``[h, w, 3]`` numpy arrays."""
+    import torch
+    from PIL import Image
+
+    for key, values in batch.items():
+        first = values[0]
+        if isinstance(first, Image.Image):
+            batch[key] = [np.array(image.convert("RGB")) for image in values]
+        elif first is not None:
+            batch[key] = [v if isinstance(v, str) else torch.tensor(v) for v in values]
+    return batch
+
+
 def to_uint8_image(image, size: int | None = None) -> np.ndarray:
-    """LeRobot's float ``[3, h, w]`` in [0, 1] (or a uint8 array) -> uint8 ``[size, size, 3]``.
+    """A uint8 ``[h, w, 3]`` array (or LeRobot's float ``[3, h, w]`` in [0, 1]) -> uint8 ``[size, size, 3]``.
 
     The float form is ``uint8 / 255``, so rounding back is exact.
     """
