@@ -127,3 +127,16 @@ def test_missing_dataset_and_missing_metadata(tmp_path):
     with pytest.raises(ConfigError, match="name the embodiment"):
         LeRobotSource(root)
     assert LeRobotSource(root, embodiment="ground_robot").embodiment.name == "ground_robot"
+
+
+def test_a_camera_of_the_embodiment_missing_from_the_dataset_is_refused(tmp_path):
+    from unified_vla.data.dataset import LeRobotSource
+
+    root = write_fake_dataset(tmp_path / "nav", "ground_robot", [3], image_size=8)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    del info["features"]["observation.images.ego"]
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(ConfigError, match="lacks") as err:
+        LeRobotSource(root, source="m.yaml", field_prefix="datasets[0]")
+    assert err.value.field == "datasets[0].path" and "observation.images.ego" in str(err.value)

@@ -36,7 +36,7 @@ import numpy as np
 
 from unified_vla.action_space import pack_actions, pack_state
 from unified_vla.data.stats import DatasetStats
-from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, image_key
+from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, IMAGE_KEY_PREFIX, STATE_KEY, image_key
 from unified_vla.embodiment import Embodiment, load_embodiment
 from unified_vla.errors import ConfigError
 
@@ -102,7 +102,9 @@ class LeRobotSource:
 
         self.path = Path(path)
         self.name = name or self.path.name
-        field = (lambda f: f"{field_prefix}.{f}" if field_prefix else f)
+        def field(name: str) -> str:  # e.g. "datasets[2].path" when named by a mixture file
+            return f"{field_prefix}.{name}" if field_prefix else name
+
         info = read_info(self.path, source, field("path"))
         self.embodiment = resolve_embodiment(info, embodiment, source, field("embodiment"))
         body = self.embodiment
@@ -152,7 +154,7 @@ class LeRobotSource:
             video_backend="pyav",  # images are stored as PNG frames; naming a backend skips LeRobot's probe
         )
         if not with_images:  # T2A: never decode an image
-            keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_PREFIX)]
+            keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_KEY_PREFIX)]
             self.lerobot.hf_dataset = self.lerobot.hf_dataset.select_columns(keep)
         # LeRobot turns each PNG into a float [3, h, w] tensor; we want the uint8 [h, w, 3] it came
         # from, so decode straight to uint8 (same values, no float round trip, ~2x faster at 224).
@@ -227,9 +229,6 @@ class LeRobotSource:
 
     def __getitem__(self, index: int) -> dict:
         return self.sample(index)
-
-
-IMAGE_PREFIX = "observation.images."
 
 
 def _to_torch_keeping_uint8_images(batch: dict) -> dict:
