@@ -3,4 +3,8 @@
 name: rl
 description: The single env RL fine-tunes on (single-arm tabletop pick-place).
 datasets:
-  - {path: runs/data/tabletop_pickplace, weight: 1.0, loss: action, stages: [rl]}
+  - path: runs/data/tabletop_pickplace
+    create: {env: uvla/TabletopPickPlace-v0}
+    weight: 1.0
+    loss: action
+    stages: [rl]

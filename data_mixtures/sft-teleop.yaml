@@ -3,4 +3,8 @@
 name: sft-teleop
 description: Single-embodiment SFT on the single-arm tabletop pick-place demonstrations.
 datasets:
-  - {path: runs/data/tabletop_pickplace, weight: 1.0, loss: action, stages: [sft]}
+  - path: runs/data/tabletop_pickplace
+    create: {env: uvla/TabletopPickPlace-v0}
+    weight: 1.0
+    loss: action
+    stages: [sft]

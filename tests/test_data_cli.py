@@ -77,3 +77,28 @@ def test_generators_write_datasets(tmp_path):
     assert "synthetic" in result.output and (tmp_path / "hands" / "meta" / "eigengrasp_pca.safetensors").is_file()
     again = run("vl", "--out", tmp_path / "vl")
     assert again.exit_code == 2 and "exists" in again.output
+
+
+def test_prepare_creates_what_is_missing_and_keeps_what_exists(tmp_path):
+    (tmp_path / "p.yaml").write_text(textwrap.dedent("""\
+        name: p
+        datasets:
+          - {path: data/nav, create: {env: uvla/MobileNav-v0}, weight: n^alpha, stages: [cpt]}
+          - {path: data/hands, create: {generator: human_hands}, weight: n^alpha, stages: [cpt]}
+          - {path: data/vl, create: {generator: vl}, loss: vl, weight: n^alpha, stages: [cpt]}
+        """))
+    args = ("prepare", tmp_path / "p.yaml", "--data-root", tmp_path, "--episodes", "1", "--hands-episodes", "1",
+            "--vl-samples", "6", "--resolution", "64")
+    first = run(*args)
+    assert first.exit_code == 0, first.output
+    assert first.output.count("created:") == 3
+    second = run(*args)
+    assert second.exit_code == 0 and second.output.count("exists (kept)") == 3
+    stats = run("stats", tmp_path / "p.yaml", "--data-root", tmp_path)
+    assert stats.exit_code == 0, stats.output
+    assert "sim_base" in stats.output and "human_hands" in stats.output
+
+
+def test_prepare_without_a_create_entry_is_a_clean_error(data_root, tmp_path):
+    result = run("prepare", data_root / "mini.yaml", "--data-root", tmp_path)
+    assert result.exit_code == 2 and "datasets[0].create" in result.output

@@ -32,6 +32,7 @@ def test_every_shipped_mixture_validates(path):
     assert spec.stages  # at least one stage uses it
     for entry in spec.datasets:
         assert entry.path.startswith("runs/data/")  # created by the recipe, never shipped
+        assert entry.create is not None  # `uvla data prepare` knows how
 
 
 def test_shipped_mixtures_match_the_recipe():
@@ -88,6 +89,9 @@ def test_pool_may_not_mix_explicit_weights_and_rules(tmp_path):
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], colour: red}\n", "datasets[0].colour"),
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt]}\n  - {path: x/a, weight: 1, stages: [cpt]}\n", "datasets"),
     ("name: g\ndatasets:\n  - {path: a, embodiment: frank, weight: 1, stages: [cpt]}\n", "datasets[0].embodiment"),
+    ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], create: {env: TabletopPickPlace}}\n", "datasets[0].create.env"),
+    ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], create: {}}\n", "datasets[0].create"),
+    ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], create: {generator: vl}}\n", "datasets[0].create"),
     ("name: other\ndatasets:\n  - {path: a, weight: 1, stages: [cpt]}\n", "name"),
 ])
 def test_schema_errors_name_the_field(tmp_path, body, field):

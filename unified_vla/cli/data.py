@@ -121,6 +121,62 @@ def show(
 
 @app.command()
 @user_errors
+def prepare(
+    mixture: str = MIXTURE_ARG, stage: str | None = STAGE_OPT, data_root: Path | None = ROOT_OPT,
+    episodes: int = typer.Option(20, "--episodes", help="Expert episodes per env dataset."),
+    hands_episodes: int = typer.Option(8, "--hands-episodes", help="Episodes of the synthetic human hands."),
+    vl_samples: int = typer.Option(512, "--vl-samples", help="Samples of the VL dataset."),
+    resolution: int = typer.Option(64, "--resolution", help="Image side in pixels for what is created."),
+    num_envs: int = typer.Option(1, "--num-envs", help="Parallel envs while collecting."),
+    seed: int = typer.Option(0, "--seed"),
+) -> None:
+    """Create every missing dataset of a mixture as its entries' `create` say; existing ones are kept."""
+    from unified_vla.data.mixture import load_mixture
+    from unified_vla.errors import ConfigError
+
+    spec, source = load_mixture(mixture)
+    root = data_root if data_root is not None else Path.cwd()
+    table = Table(title=f"prepare {spec.name}", title_justify="left")
+    for column in ("dataset", "path", "how", "status"):
+        table.add_column(column)
+    plan = []
+    for i, entry in enumerate(spec.datasets):
+        if stage is not None and stage not in entry.stages:
+            continue
+        path = Path(entry.path) if Path(entry.path).is_absolute() else root / entry.path
+        if path.exists():
+            table.add_row(entry.display_name, escape(str(path)), "-", "exists (kept)")
+        elif entry.create is None:
+            raise ConfigError(f"datasets[{i}].create", None,
+                              f"{path} is missing and the entry does not say how to create it", source=source)
+        else:
+            plan.append((entry, path))
+    for entry, path in plan:
+        how = entry.create.env or f"generator {entry.create.generator}"
+        console.print(f"creating {escape(entry.display_name)} at {escape(str(path))} ({how})")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if entry.create.env is not None:
+            from unified_vla.cli.collect import collect
+
+            summary = collect(entry.create.env, episodes=episodes, out=path, seed=seed, resolution=resolution,
+                              num_envs=num_envs, show_progress=True)
+            status = f"created: {summary.episodes_written} episodes, {summary.frames_written} frames"
+        elif entry.create.generator == "human_hands":
+            from unified_vla.data.human_hands import generate_human_hands_dataset
+
+            generate_human_hands_dataset(path, episodes=hands_episodes, image_size=resolution, seed=seed)
+            status = f"created: {hands_episodes} synthetic episodes"
+        else:
+            from unified_vla.data.vl_data import generate_vl_dataset
+
+            generate_vl_dataset(path, samples=vl_samples, image_size=resolution, seed=seed)
+            status = f"created: {vl_samples} VL samples"
+        table.add_row(entry.display_name, escape(str(path)), how, status)
+    console.print(table)
+
+
+@app.command()
+@user_errors
 def vl(
     out: Path = typer.Option(..., "--out", help="Folder to create, e.g. runs/data/vl_scenes."),
     samples: int = typer.Option(512, "--samples", help="Number of (image, question, answer) samples."),

@@ -8,7 +8,10 @@ A mixture file (``data_mixtures/NAME.yaml``) lists datasets, each with:
 * ``weight``: a positive number, or the rule ``n^alpha`` (``n`` = frames of the dataset,
   ``alpha`` from the file, 0.43 as in pi0) or ``n^0.5`` with an explicit exponent;
 * ``loss``: ``action`` or ``vl``; ``stages``: which of ``t2a, cpt, sft, rl`` use it;
-* ``instructions``: optional templates such as ``"please {task}"``.
+* ``instructions``: optional templates such as ``"please {task}"``;
+* ``create``: optional, how ``uvla data prepare`` makes the dataset if it is missing
+  (``{env: uvla/TabletopPickPlace-v0}`` runs that env's expert, ``{generator: vl}`` or
+  ``{generator: human_hands}`` runs a generator of this package).
 
 Optional ``groups`` (e.g. ``manipulation: 0.74``) fix the share of each group exactly; the
 weights then split a group's share among its datasets. Without groups the weights are
@@ -46,6 +49,21 @@ SHIPPED_MIXTURES_DIR = Path(__file__).resolve().parent.parent.parent / "data_mix
 BLOCK = 8192  # sampler block size: proportions are exact to 1 / BLOCK inside each block
 
 
+class CreateSpec(BaseModel):
+    """How ``uvla data prepare`` makes a missing dataset: a suite env's expert, or a generator."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    env: str | None = Field(default=None, pattern=r"^uvla/[A-Za-z0-9]+-v[0-9]+$")
+    generator: Literal["human_hands", "vl"] | None = None
+
+    @model_validator(mode="after")
+    def _one_way(self) -> CreateSpec:
+        if (self.env is None) == (self.generator is None):
+            raise ConfigError("create", self.model_dump(), "give exactly one of env (a suite env id) or generator")
+        return self
+
+
 class DatasetEntry(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -57,6 +75,7 @@ class DatasetEntry(BaseModel):
     group: str | None = None
     stages: tuple[Stage, ...] = Field(min_length=1)
     instructions: tuple[str, ...] = ()
+    create: CreateSpec | None = None
 
     @field_validator("weight", mode="before")
     @classmethod
@@ -100,6 +119,9 @@ class DatasetEntry(BaseModel):
             raise ConfigError("stages", list(self.stages), "T2A sees no images: a 'vl' dataset cannot feed stage t2a")
         if self.loss == "vl" and self.instructions:
             raise ConfigError("instructions", list(self.instructions), "instruction templates apply to action datasets only")
+        if self.create is not None and (self.create.generator == "vl") != (self.loss == "vl"):
+            raise ConfigError("create", self.create.model_dump(exclude_none=True),
+                              f"a 'loss: {self.loss}' dataset cannot be made that way (generator vl makes VL data only)")
         return self
 
     @property
