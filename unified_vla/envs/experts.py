@@ -242,3 +242,142 @@ class BimanualLiftBarExpert(_BimanualExpert):
 
 EXPERTS["BimanualHandoverEnv"] = BimanualHandoverExpert
 EXPERTS["BimanualLiftBarEnv"] = BimanualLiftBarExpert
+
+
+# ---- cars: Dubins paths ---------------------------------------------------------------------------
+
+
+def _mod2pi(angle: float) -> float:
+    return float(angle % (2 * np.pi))
+
+
+def _dubins_poses(start: np.ndarray, word: str, lengths, radius: float, spacing: float = 1.0) -> np.ndarray:
+    """Poses every ``spacing`` metres along a Dubins path, ``[n, 3]``."""
+    poses, pose = [np.asarray(start, dtype=np.float64)], np.asarray(start, dtype=np.float64)
+    for letter, length in zip(word, lengths):
+        curvature = {"L": 1.0 / radius, "R": -1.0 / radius, "S": 0.0}[letter]
+        remaining = length * radius
+        while remaining > 1e-9:
+            ds = min(spacing, remaining)
+            dx, dy, dth = arc_waypoint(curvature, ds)
+            c, si = np.cos(pose[2]), np.sin(pose[2])
+            pose = np.array([pose[0] + c * dx - si * dy, pose[1] + si * dx + c * dy, pose[2] + dth])
+            poses.append(pose)
+            remaining -= ds
+    return np.array(poses)
+
+
+def dubins_curvature_at(
+    start: np.ndarray, goal: np.ndarray, radius: float, distance: float, inside=None
+) -> tuple[float, float]:
+    """Shortest Dubins path from pose ``start`` (x, y, heading) to pose ``goal``.
+
+    Returns (curvature of the path ``distance`` metres ahead, total length); curvature > 0 is a
+    left turn. Sampling ahead (half a step) instead of at 0 keeps a car on a straight segment
+    from chattering between left and right slivers. ``inside(poses) -> bool`` (optional) rejects
+    paths that leave the drivable area, unless none stays inside.
+    The six words (LSL, RSR, LSR, RSL, RLR, LRL) follow Shkel & Lumelsky's closed forms.
+    """
+    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    d = np.hypot(dx, dy) / radius
+    theta = np.arctan2(dy, dx)
+    a, b = _mod2pi(start[2] - theta), _mod2pi(goal[2] - theta)
+    sa, sb, ca, cb, cab = np.sin(a), np.sin(b), np.cos(a), np.cos(b), np.cos(a - b)
+    candidates = []
+    p2 = 2 + d * d - 2 * cab + 2 * d * (sa - sb)
+    if p2 >= 0:  # LSL
+        tmp = np.arctan2(cb - ca, d + sa - sb)
+        candidates.append(("LSL", _mod2pi(-a + tmp), np.sqrt(p2), _mod2pi(b - tmp)))
+    p2 = 2 + d * d - 2 * cab + 2 * d * (sb - sa)
+    if p2 >= 0:  # RSR
+        tmp = np.arctan2(ca - cb, d - sa + sb)
+        candidates.append(("RSR", _mod2pi(a - tmp), np.sqrt(p2), _mod2pi(-b + tmp)))
+    p2 = -2 + d * d + 2 * cab + 2 * d * (sa + sb)
+    if p2 >= 0:  # LSR
+        p = np.sqrt(p2)
+        tmp = np.arctan2(-ca - cb, d + sa + sb) - np.arctan2(-2.0, p)
+        candidates.append(("LSR", _mod2pi(-a + tmp), p, _mod2pi(-b + tmp)))
+    p2 = -2 + d * d + 2 * cab - 2 * d * (sa + sb)
+    if p2 >= 0:  # RSL
+        p = np.sqrt(p2)
+        tmp = np.arctan2(ca + cb, d - sa - sb) - np.arctan2(2.0, p)
+        candidates.append(("RSL", _mod2pi(a - tmp), p, _mod2pi(b - tmp)))
+    tmp = (6 - d * d + 2 * cab + 2 * d * (sa - sb)) / 8
+    if abs(tmp) <= 1:  # RLR
+        p = _mod2pi(2 * np.pi - np.arccos(tmp))
+        t = _mod2pi(a - np.arctan2(ca - cb, d - sa + sb) + p / 2)
+        candidates.append(("RLR", t, p, _mod2pi(a - b - t + p)))
+    tmp = (6 - d * d + 2 * cab + 2 * d * (sb - sa)) / 8
+    if abs(tmp) <= 1:  # LRL
+        p = _mod2pi(2 * np.pi - np.arccos(tmp))
+        t = _mod2pi(-a - np.arctan2(ca - cb, d + sa - sb) + p / 2)
+        candidates.append(("LRL", t, p, _mod2pi(b - a - t + p)))
+    candidates.sort(key=lambda c: c[1] + c[2] + c[3])
+    word, *lengths = candidates[0]
+    if inside is not None:
+        for candidate in candidates:
+            if inside(_dubins_poses(start, candidate[0], candidate[1:], radius)):
+                word, *lengths = candidate
+                break
+    total = sum(lengths) * radius
+    travelled = 0.0
+    for letter, length in zip(word, lengths):
+        travelled += length * radius
+        if travelled >= distance:
+            return {"L": 1.0 / radius, "R": -1.0 / radius, "S": 0.0}[letter], total
+    return 0.0, total
+
+
+def arc_waypoint(curvature: float, length: float) -> np.ndarray:
+    """(dx, dy, dtheta) of driving ``length`` metres (negative: backwards) at ``curvature``."""
+    angle = curvature * length
+    if abs(curvature) < 1e-9:
+        return np.array([length, 0.0, 0.0])
+    return np.array([np.sin(angle) / curvature, (1 - np.cos(angle)) / curvature, angle])
+
+
+class HighwayParkingExpert(Expert):
+    """Dubins path (radius 6 m) to a pose 8 m in front of the spot, then straight in and brake."""
+
+    RADIUS = 6.0
+    APPROACH = 8.0
+    CRUISE = 5.0  # m/s
+
+    def rule(self, s: dict[str, Any]) -> np.ndarray:
+        x, y, heading = s["pose"]
+        gx, gy, gheading = s["goal"]
+        axis = np.array([np.cos(gheading), np.sin(gheading)])  # into the spot, from the aisle
+        dt = s["dt"]
+        to_goal = np.array([gx - x, gy - y])
+        along = float(axis @ to_goal)  # metres still to go along the spot axis
+        lateral = float(np.cross(axis, to_goal))
+        heading_error = float(np.angle(np.exp(1j * (gheading - heading))))
+        if abs(lateral) < 2.0 and abs(heading_error) < 1.0 and -0.5 < along < self.APPROACH + 6.0:
+            # brake so as to stop on the spot: v = sqrt(2 a d) with a = 2 m/s^2, well inside 5 m/s^2
+            step = float(min(self.CRUISE, np.sqrt(2.0 * 2.0 * max(along, 0.0))) * dt)
+            # pure pursuit on the spot axis, 4 m ahead: tolerant of the Dubins leg's tracking error
+            target = np.array([gx, gy]) - axis * (along - 4.0)  # may lie past the spot: aligns the car
+            c, si = np.cos(heading), np.sin(heading)
+            rel = np.array([c * (target[0] - x) + si * (target[1] - y), -si * (target[0] - x) + c * (target[1] - y)])
+            curvature = 2 * rel[1] / max(rel @ rel, 1e-6)
+            return arc_waypoint(curvature, step)
+        approach = np.array([gx, gy, gheading]) - np.array([*axis * self.APPROACH, 0.0])
+        step = self.CRUISE * dt
+        curvature, _ = dubins_curvature_at(np.array([x, y, heading]), approach, self.RADIUS, step / 2, self._inside)
+        return arc_waypoint(curvature, step)
+
+    @staticmethod
+    def _inside(poses: np.ndarray) -> bool:
+        """Rear axle and front bumper (5 m ahead) stay 2 m clear of the lot's walls (|x| 35, |y| 21)."""
+        front = poses[:, :2] + 5.0 * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        points = np.concatenate([poses[:, :2], front])
+        return bool(np.all(np.abs(points[:, 0]) < 33.0) and np.all(np.abs(points[:, 1]) < 19.0))
+
+    def predict(self, s: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
+        x, y, heading = s["pose"]
+        c, si = np.cos(heading), np.sin(heading)
+        pose = np.array([x + c * action[0] - si * action[1], y + si * action[0] + c * action[1], heading + action[2]])
+        return {**s, "pose": pose}
+
+
+EXPERTS["HighwayParkingEnv"] = HighwayParkingExpert

@@ -29,8 +29,8 @@ SUITE: dict[str, EnvSpec] = {
         EnvSpec("uvla/BimanualHandover-v0", "unified_vla.envs.bimanual:BimanualHandoverEnv", "sim_dual_arm", "manipulation", 80, "async"),
         EnvSpec("uvla/BimanualLiftBar-v0", "unified_vla.envs.bimanual:BimanualLiftBarEnv", "sim_dual_arm", "manipulation", 60, "async"),
         EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async"),
-        EnvSpec("uvla/HighwayParking-v0", "unified_vla.envs.highway:HighwayParkingEnv", "sim_car", "navigation", 50, "async"),
-        EnvSpec("uvla/SumoDrive-v0", "unified_vla.envs.sumo:SumoDriveEnv", "sim_car", "navigation", 120, "async"),
+        EnvSpec("uvla/HighwayParking-v0", "unified_vla.envs.highway:HighwayParkingEnv", "sim_car", "navigation", 150, "sync"),
+        EnvSpec("uvla/SumoDrive-v0", "unified_vla.envs.sumo:SumoDriveEnv", "sumo_car", "navigation", 120, "async"),
     )
 }
 
