@@ -96,7 +96,7 @@ def test_prepare_creates_what_is_missing_and_keeps_what_exists(tmp_path):
     assert second.exit_code == 0 and second.output.count("exists (kept)") == 3
     stats = run("stats", tmp_path / "p.yaml", "--data-root", tmp_path)
     assert stats.exit_code == 0, stats.output
-    assert "sim_base" in stats.output and "human_hands" in stats.output
+    assert "sim_base" in stats.output and "hands (synthetic)" in stats.output
 
 
 def test_prepare_without_a_create_entry_is_a_clean_error(data_root, tmp_path):

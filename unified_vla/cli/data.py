@@ -60,7 +60,7 @@ def stats(
     for row in rows:
         weight = row["weight"] if isinstance(row["weight"], str) else f"{row['weight']:g}"
         weight = weight.replace("alpha", f"{opened.spec.alpha:g}")  # n^alpha -> n^0.43
-        table.add_row(row["dataset"], row["embodiment"], row["loss"], row["group"], str(row["frames"]),
+        table.add_row(row["dataset"] + (" (synthetic)" if row["synthetic"] else ""), row["embodiment"], row["loss"], row["group"], str(row["frames"]),
                       str(row["episodes"]), weight, f"{100 * row['share']:.2f}%", ",".join(row["stages"]))
     console.print(table)
     if opened.spec.groups:
@@ -97,7 +97,8 @@ def show(
         sample = source.sample(frame, draw)
         mask = sample["action_mask"]  # [H, K]
         steps, channels = int(mask.any(axis=1).sum()), int(mask.any(axis=0).sum())
-        console.rule(f"draw {draw}: {escape(sample['dataset'])}[{frame}]  ({sample['loss']})")
+        label = f"{sample['loss']}, synthetic" if source.synthetic else sample["loss"]
+        console.rule(f"draw {draw}: {escape(sample['dataset'])}[{frame}]  ({label})")
         views = ", ".join(f"{v} {img.shape[1]}x{img.shape[0]}" for v, img in sample["images"]) or "(none)"
         console.print(f"images: {views}")
         if sample["loss"] == "vl":

@@ -110,6 +110,7 @@ class LeRobotSource:
         body = self.embodiment
         features = info.get("features", {})
         self.fps = float(info["fps"])
+        self.synthetic = bool(info.get("uvla_synthetic", False))  # generated, not recorded: say so
 
         width = _feature_width(features, ACTION_KEY)
         if width is None:

@@ -44,7 +44,8 @@ class OpenedMixture:
         return [
             {"dataset": s.name, "embodiment": s.embodiment.name if s.embodiment else "-", "loss": e.loss,
              "group": e.group or "-", "frames": len(s), "episodes": s.num_episodes,
-             "weight": e.weight if e.is_rule else float(e.weight), "share": float(p), "stages": list(e.stages)}
+             "weight": e.weight if e.is_rule else float(e.weight), "share": float(p), "stages": list(e.stages),
+             "synthetic": s.synthetic}
             for e, s, p in zip(self.entries, self.sources, self.shares, strict=True)
         ]
 

@@ -205,6 +205,7 @@ class VLSource:
         self.image_size = image_size
         self.embodiment = None
         self.stats = None
+        self.synthetic = bool(self.info.get("synthetic", False))
 
     def __len__(self) -> int:
         return len(self.table)
