@@ -381,3 +381,53 @@ class HighwayParkingExpert(Expert):
 
 
 EXPERTS["HighwayParkingEnv"] = HighwayParkingExpert
+
+
+class SumoDriveExpert(Expert):
+    """Pure pursuit along the route's lane centre lines; brake to stop in the goal street's end
+    zone and for any car in the corridor ahead."""
+
+    CRUISE = 8.0  # m/s
+    LOOKAHEAD = 7.0  # m
+    DECELERATION = 3.0  # m/s^2 for the stopping profile
+
+    def rule(self, s: dict[str, Any]) -> np.ndarray:
+        x, y, heading = s["pose"]
+        path, dt = s["path"], s["dt"]
+        position = np.array([x, y])
+        segments = np.diff(path, axis=0)
+        lengths = np.linalg.norm(segments, axis=1)
+        cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
+        # closest point on the path, then the point LOOKAHEAD metres further along it
+        t = np.clip(np.einsum("ij,ij->i", position - path[:-1], segments) / np.maximum(lengths**2, 1e-9), 0, 1)
+        distances = np.linalg.norm(path[:-1] + t[:, None] * segments - position, axis=1)
+        i = int(np.argmin(distances))
+        along = cumulative[i] + t[i] * lengths[i]
+        target_along = min(along + self.LOOKAHEAD, cumulative[-1])
+        j = int(np.clip(np.searchsorted(cumulative, target_along) - 1, 0, len(segments) - 1))
+        target = path[j] + segments[j] * ((target_along - cumulative[j]) / max(lengths[j], 1e-9))
+        c, si = np.cos(heading), np.sin(heading)
+        forward, left = np.array([c, si]), np.array([-si, c])
+        rel = np.array([(target - position) @ forward, (target - position) @ left])
+        curvature = 2 * rel[1] / max(rel @ rel, 1e-6)
+        # speed: cruise, brake for the stop point and for traffic ahead
+        to_stop = float((s["stop_point"] - position) @ forward) if np.linalg.norm(s["stop_point"] - position) < 30 else np.inf
+        speed = min(self.CRUISE, np.sqrt(2 * self.DECELERATION * max(to_stop, 0.0)))
+        for other in s["others"]:
+            offset = other[:2] - position
+            ahead, side = float(offset @ forward), float(offset @ left)
+            if -2.0 < ahead < 18.0 and abs(side) < 3.0 + 0.25 * max(ahead, 0.0):
+                gap = max(ahead - 8.0, 0.0)  # keep ~8 m (front bumper to front bumper)
+                speed = min(speed, np.sqrt(2 * self.DECELERATION * gap))
+        step = speed * dt
+        if step < 0.05:
+            return np.zeros(3)
+        return arc_waypoint(curvature, step)
+
+    def predict(self, s: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
+        x, y, heading = s["pose"]
+        c, si = np.cos(heading), np.sin(heading)
+        return {**s, "pose": np.array([x + c * action[0] - si * action[1], y + si * action[0] + c * action[1], heading + action[2]])}
+
+
+EXPERTS["SumoDriveEnv"] = SumoDriveExpert
