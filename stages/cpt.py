@@ -33,7 +33,8 @@ def main(config: StageConfig, out: str | Path, init: str | None = None, resume: 
     run_dir = prepare_run_dir(out, config, resume, ctx)
 
     # ---- 2. data: the whole CPT mixture, with images; VL samples feed L_vl -------------------
-    mixture = open_mixture_for_preset(config.mixture, preset, stage=STAGE, with_images=True, seed=config.seed)
+    mixture = open_mixture_for_preset(config.mixture, preset, stage=STAGE, with_images=True, seed=config.seed,
+                                      data_root=config.data_root)
     batches = MixtureLoader(mixture, batch_size=config.batch_size, num_workers=config.num_workers,
                             seed=config.seed, rank=ctx.rank, world_size=ctx.world_size)
 

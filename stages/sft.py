@@ -33,7 +33,8 @@ def main(config: StageConfig, out: str | Path, init: str | None = None, resume: 
     run_dir = prepare_run_dir(out, config, resume, ctx)
 
     # ---- 2. data: the branch's mixture (balanced multitask, or one embodiment), with images ----
-    mixture = open_mixture_for_preset(config.mixture, preset, stage=STAGE, with_images=True, seed=config.seed)
+    mixture = open_mixture_for_preset(config.mixture, preset, stage=STAGE, with_images=True, seed=config.seed,
+                                      data_root=config.data_root)
     if config.branch == "teleop" and len({s.embodiment.name for s in mixture.sources if s.embodiment}) != 1:
         from unified_vla.errors import ConfigError
 

@@ -126,17 +126,6 @@ def test_validate_reports_each_bad_file(tmp_path):
     assert str(bad) in result.stderr and "chunk_size" in result.stderr and "'many'" in result.stderr
 
 
-def test_demo_round_trips_every_embodiment():
-    result = runner.invoke(app, ["demo"], env={"COLUMNS": "200"})
-    assert result.exit_code == 0, result.output
-    for body in list_embodiments():
-        assert body.render_prompt("pick up the red block") in result.stdout
-    errors = [float(tok) for line in result.stdout.splitlines() if "/512" in line
-              for tok in line.replace("│", " ").split() if "e-" in tok or tok == "0.00e+00"]
-    assert len(errors) == len(list_embodiments())
-    assert max(errors) < 1e-4, "unclipped values must round-trip to float32 precision"
-
-
 def test_console_script_runs():
     result = subprocess.run([sys.executable, "-m", "unified_vla.cli.main", "--version"], capture_output=True, text=True)
     assert result.returncode == 0 and result.stdout.strip()

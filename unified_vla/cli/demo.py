@@ -1,57 +1,185 @@
-"""``uvla demo``: the README's main job on the embedded default.
+"""``uvla demo``: the whole tiny recipe end to end — collect -> T2A -> CPT -> SFT -> eval — in one command.
 
-Today it exercises the shared contracts end to end on every shipped embodiment: render the
-prompt, normalise a synthetic trajectory with per-dataset quantile stats, pack it into the
-unified ``[H, K]`` tensor, unpack and un-normalise, and report the mask and the round-trip
-error. Later stages (collect -> T2A -> CPT -> SFT -> eval) are appended as they land.
+Everything lands under ``--out`` (default ``runs/demo``): the datasets (``OUT/data``), one run
+folder per stage, the evaluation JSONs, ``summary.json`` and ``losses.png``. Re-running the
+same command continues where it stopped: complete stages are kept, interrupted ones resume
+from their newest checkpoint. ``--fresh`` starts over.
+
+Budgets: ``--quick`` (CI, a few minutes: proves every step runs), the default demo (about half
+an hour on 2 cores) and ``--results`` (the longer run behind the README's results table).
 """
 
 from __future__ import annotations
 
-import numpy as np
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
 import typer
 from rich.table import Table
 
-from unified_vla.action_space import ChannelStats, make_normalizer, pack_actions, unpack_actions
 from unified_vla.cli._common import console, user_errors
-from unified_vla.cli.presets import presets_table
-from unified_vla.cli.prompt import embodiments_table
-from unified_vla.embodiment import list_embodiments
-from unified_vla.presets import DEFAULT_PRESET, get_preset
+from unified_vla.errors import ConfigError
+from unified_vla.presets import DEFAULT_PRESET
+
+STAGE_MIXTURES = {"t2a": "data_mixtures/t2a.yaml", "cpt": "data_mixtures/cpt.yaml", "sft": "data_mixtures/sft-multitask.yaml"}
+EVAL_ENVS = ("uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0")  # the families the results table reports
+
+
+@dataclass(frozen=True)
+class Budget:
+    name: str
+    eval_env_episodes: int  # demonstrations for the envs that are evaluated
+    other_episodes: int  # demonstrations for every other env of the mixtures
+    hands_episodes: int
+    vl_samples: int
+    steps: dict
+    batch_size: int
+    eval_episodes: int
+    save_every: int
+
+
+BUDGETS = {
+    "quick": Budget("quick", eval_env_episodes=4, other_episodes=2, hands_episodes=2, vl_samples=32,
+                    steps={"t2a": 6, "cpt": 6, "sft": 6}, batch_size=4, eval_episodes=2, save_every=3),
+    "demo": Budget("demo", eval_env_episodes=60, other_episodes=10, hands_episodes=8, vl_samples=256,
+                   steps={"t2a": 200, "cpt": 200, "sft": 300}, batch_size=16, eval_episodes=20, save_every=100),
+    "results": Budget("results", eval_env_episodes=300, other_episodes=40, hands_episodes=16, vl_samples=1024,
+                      steps={"t2a": 1000, "cpt": 1500, "sft": 3000}, batch_size=32, eval_episodes=100, save_every=500),
+}
 
 
 @user_errors
 def demo(
-    preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Preset whose action tensor shape is used."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the synthetic trajectories."),
+    out: Path = typer.Option(Path("runs/demo"), "--out", help="Folder for data, runs, evaluations and the summary."),
+    preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets)."),
+    quick: bool = typer.Option(False, "--quick", help="CI budget: a few minutes, proves every step runs."),
+    results: bool = typer.Option(False, "--results", help="The longer run behind the README's results table."),
+    fresh: bool = typer.Option(False, "--fresh", help="Delete --out first and start over."),
+    num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
 ) -> None:
-    """Run the tiny end-to-end job on the embedded default (currently: the shared contracts)."""
-    chosen = get_preset(preset)
-    horizon, action_dim = chosen.action.horizon, chosen.action.action_dim
-    console.print(embodiments_table())
-    console.print(presets_table())
-    rng = np.random.default_rng(seed)
-    prompts: list[tuple[str, str]] = []
+    """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
+    if quick and results:
+        raise ConfigError("--quick/--results", "both", "choose one budget")
+    budget = BUDGETS["quick" if quick else "results" if results else "demo"]
+    if fresh and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = run_recipe(budget, preset, out, num_envs)
+    console.print(summary_table(summary))
+    console.print(f"summary: {out / 'summary.json'}, loss curves: {out / 'losses.png'}")
 
-    table = Table(title=f"Pack / unpack round trip ({preset}: H={horizon}, K={action_dim}, {chosen.action.normalization})",
+
+def run_recipe(budget: Budget, preset: str, out: Path, num_envs: int = 2) -> dict:
+    prepare_data(budget, out / "data", num_envs)
+    stages: list[dict] = []
+    parent: str | None = None
+    for stage in ("t2a", "cpt", "sft"):
+        result = run_stage(stage, budget, preset, out, parent)
+        stages.append({"stage": stage, "final_loss": result.final_loss, "steps": result.step,
+                       "checkpoint": str(result.checkpoint)})
+        parent = str(out / stage)
+    evaluations = evaluate_final(out / "sft", budget, num_envs)
+    summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_losses(out, out / "losses.png")
+    return summary
+
+
+def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
+    """Collect the evaluated envs' demos (more episodes), then every other dataset the mixtures name."""
+    from unified_vla.cli.collect import collect
+    from unified_vla.cli.data import prepare
+    from unified_vla.data.mixture import load_mixture
+
+    for mixture in STAGE_MIXTURES.values():
+        spec, _ = load_mixture(mixture)
+        for entry in spec.datasets:
+            path = data_root / entry.path
+            if entry.create is not None and entry.create.env in EVAL_ENVS and not path.exists():
+                console.print(f"collecting {budget.eval_env_episodes} expert episodes of {entry.create.env}")
+                path.parent.mkdir(parents=True, exist_ok=True)
+                collect(entry.create.env, episodes=budget.eval_env_episodes, out=path, num_envs=num_envs, show_progress=True)
+    for mixture in STAGE_MIXTURES.values():
+        prepare(mixture, stage=None, data_root=data_root, episodes=budget.other_episodes,
+                hands_episodes=budget.hands_episodes, vl_samples=budget.vl_samples, resolution=64,
+                num_envs=num_envs, seed=0)
+
+
+def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | None):
+    """Run (or keep, or resume) one stage of the recipe in this process."""
+    from unified_vla.cli.stage import load_stage_module
+    from unified_vla.training.checkpoint import list_checkpoints, load_checkpoint
+    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.training.run import TrainResult
+
+    steps = budget.steps[stage]
+    overrides = {"mixture": STAGE_MIXTURES[stage], "data_root": str(out / "data"), "steps": steps,
+                 "batch_size": budget.batch_size, "save_every": budget.save_every,
+                 "warmup_steps": min(20, steps // 4), "log_every": max(1, min(10, steps // 5))}
+    path = default_config_path(stage, preset)
+    if not path.exists():
+        raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path})")
+    config = load_stage_config(path, overrides)
+    run_dir = out / stage
+    done = list_checkpoints(run_dir)
+    if done and int(done[-1].name.removeprefix("step_")) == steps:
+        meta, _ = load_checkpoint(done[-1])
+        console.print(f"{stage}: complete in {run_dir}, kept")
+        return TrainResult(run_dir=run_dir, step=steps, final_loss=float(meta.trainer_state.get("loss", float("nan"))),
+                           checkpoint=done[-1])
+    return load_stage_module(stage).main(config, run_dir, init=None if stage == "t2a" else init, resume=bool(done))
+
+
+def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict]:
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy, save_results
+
+    policy, meta, stats = load_policy(checkpoint)
+    rows = []
+    for env_id in EVAL_ENVS:
+        dataset = dataset_for_embodiment(stats, suite_spec(env_id).embodiment, None)
+        for split in ("train", "heldout"):
+            summary = evaluate(policy, env_id, budget.eval_episodes, dataset=dataset, split=split, num_envs=num_envs)
+            save_results(summary, checkpoint / "eval" / f"{env_id.replace('/', '_')}-{split}.json")
+            rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95")})
+    return rows
+
+
+def summary_table(summary: dict) -> Table:
+    table = Table(title=f"unified_vla recipe — {summary['preset']}, budget '{summary['budget']['name']}'",
                   title_justify="left")
-    for column in ("embodiment", "c", "H_task", "active cells", "max |round-trip error|"):
+    for column in ("stage", "steps", "loss at end", "env", "split", "success", "95% CI"):
         table.add_column(column)
-    for body in list_embodiments():
-        c = body.num_action_channels
-        steps = min(body.chunk_size, horizon)
-        # A synthetic "dataset": a smooth random walk per channel with its own scale.
-        scale = rng.uniform(0.01, 2.0, size=c)
-        trajectory = np.cumsum(rng.normal(size=(500, c)) * scale, axis=0)  # [N, c]
-        normalizer = make_normalizer(chosen.action.normalization, ChannelStats.from_array(trajectory))
-        chunk = trajectory[100 : 100 + steps]  # [H_task, c]
-        packed, mask = pack_actions(normalizer.normalize(chunk), horizon, action_dim)  # [H, K] x2
-        restored = normalizer.unnormalize(unpack_actions(packed, c, steps))
-        clipped = np.abs(normalizer.normalize(chunk)) >= 1.0
-        error = np.abs(restored - chunk)[~clipped].max(initial=0.0)
-        table.add_row(body.name, str(c), str(steps), f"{int(mask.sum())}/{mask.size}", f"{error:.2e}")
-        prompts.append((body.name, body.render_prompt("pick up the red block")))
-    console.print(table)
-    for name, sentence in prompts:
-        console.print(f"[bold]{name}[/]: {sentence}", highlight=False, soft_wrap=True)
-    console.print("[dim]Unclipped values round-trip up to float32 packing precision; clipped ones saturate at ±1.[/]")
+    for row in summary["stages"]:
+        table.add_row(row["stage"], str(row["steps"]), f"{row['final_loss']:.4f}", "", "", "", "")
+    for row in summary["evaluations"]:
+        low, high = row["ci95"]
+        table.add_row("eval (sft)", "", "", row["env"], row["split"],
+                      f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%})", f"[{low:.0%}, {high:.0%}]")
+    return table
+
+
+def plot_losses(out: Path, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from unified_vla.training.metrics import read_metrics
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    offset = 0
+    for stage in ("t2a", "cpt", "sft"):
+        rows = read_metrics(out / stage)
+        if rows:
+            ax.plot([offset + r["step"] for r in rows], [r["loss"] for r in rows], label=stage)
+            offset += rows[-1]["step"]
+    ax.set_xlabel("optimiser step (stages concatenated)")
+    ax.set_ylabel("training loss")
+    ax.set_yscale("log")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -24,9 +24,7 @@ def eval_command(
     seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 1000000, disjoint from collection seeds)."),
 ) -> None:
     """Evaluate a checkpoint closed-loop: success rate, 95% Wilson interval, per-instruction breakdown."""
-    import gymnasium as gym
-
-    from unified_vla.envs.registration import register_all
+    from unified_vla.envs.registration import suite_spec
     from unified_vla.evaluation.runner import (
         EVAL_SEED_BASE,
         RerunRecorder,
@@ -37,11 +35,7 @@ def eval_command(
     )
 
     policy, meta, stats = load_policy(checkpoint)
-    register_all()
-    probe = gym.make(env)
-    embodiment = probe.unwrapped.embodiment.name
-    probe.close()
-    chosen = dataset_for_embodiment(stats, embodiment, dataset)
+    chosen = dataset_for_embodiment(stats, suite_spec(env).embodiment, dataset)
     recorder = RerunRecorder(rerun) if rerun is not None else None
     summary = evaluate(policy, env, episodes, dataset=chosen, split=split, num_envs=num_envs,
                        seed=EVAL_SEED_BASE if seed is None else seed, execute_steps=execute_steps, recorder=recorder)

@@ -73,24 +73,24 @@ def evaluate(
     progress: bool = True,
 ) -> dict:
     """Run ``episodes`` closed-loop episodes; returns the summary with one record per episode."""
-    import gymnasium as gym
-
-    from unified_vla.envs.registration import register_all
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env, reset_envs
 
     if episodes < 1:
         raise ConfigError("--episodes", episodes, "at least 1")
-    register_all()
-    probe = gym.make(env_id, split=split, **(env_kwargs or {}))
-    body = probe.unwrapped.embodiment
-    low, high = probe.action_space.low, probe.action_space.high
-    probe.close()
+    spec = suite_spec(env_id)
+    body = load_embodiment(spec.embodiment)
     chunk_steps = policy.processor.chunk_steps(body)
     steps = chunk_steps if execute_steps is None else execute_steps
     if not 1 <= steps <= chunk_steps:
         raise ConfigError("--execute-steps", execute_steps, f"must be within 1..{chunk_steps} (the predicted chunk)")
     num_envs = min(num_envs, episodes)
-    envs = make_vector_env(env_id, num_envs, chunk_size=steps, split=split, **(env_kwargs or {}))
+    # Simulators that want a process each (MuJoCo GL, libsumo) never run in this process, even
+    # for one env: the trainer's process may already hold GL state from other simulators.
+    mode = "async" if spec.vector_mode == "async" else "sync"
+    envs = make_vector_env(env_id, num_envs, mode=mode, chunk_size=steps, split=split, **(env_kwargs or {}))
+    low, high = envs.single_action_space.low[0], envs.single_action_space.high[0]  # one step of the [steps, c] box
     records: list[dict] = []
     running: list[int | None] = [None] * num_envs
     decisions = [0] * num_envs

@@ -30,6 +30,7 @@ class StageConfig(BaseModel):
     stage: Stage
     preset: str = Field(strict=True)
     mixture: str = Field(strict=True)  # path of a data_mixtures/*.yaml file
+    data_root: str | None = None  # relative dataset paths of the mixture resolve here (default: the working dir)
     branch: Literal["multitask", "teleop"] | None = None  # SFT only
     steps: int = Field(ge=1, strict=True)
     batch_size: int = Field(ge=1, strict=True)
