@@ -17,6 +17,17 @@ from unified_vla.models.fake import fake_samples
 from unified_vla.models.modeling import build_model
 from unified_vla.presets import get_preset
 
+
+@pytest.fixture(autouse=True, scope="module")
+def one_intra_op_thread():
+    """Tiny models gain nothing from a second intra-op thread, and on a shared CPU its spin-waits
+    cost several times over (measured: a qwen-vla-tiny step 0.18 s CPU on 1 thread, 1-6 s on 2)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 GOLDEN = {
     'pi0-tiny': {'loss': 1.651556, 'sample': [-1.031693, 0.189089, -0.572942, -0.581945, 0.008789, 1.041967, -2.366193, -0.763148, 0.776945, -1.143122, 1.775184]},
     'qwen-vla-tiny': {'loss': 1.243058, 'sample': [0.733885, 0.06997, -0.164558, -0.420178, 1.849726, -1.005673, -0.943808, 1.33043, -1.264859, 1.253945, -1.967577]},

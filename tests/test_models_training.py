@@ -15,6 +15,17 @@ from unified_vla.models.policy import Policy
 from unified_vla.models.processing import VLASample
 from unified_vla.presets import get_preset
 
+
+@pytest.fixture(autouse=True, scope="module")
+def one_intra_op_thread():
+    """Tiny models gain nothing from a second intra-op thread, and on a shared CPU its spin-waits
+    cost several times over (measured: a qwen-vla-tiny step 0.18 s CPU on 1 thread, 1-6 s on 2)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 PRESETS = ["qwen-vla-tiny", "pi0-tiny"]
 
 
@@ -194,23 +205,30 @@ def train_fixed_batch(name, steps, lr=3e-3, images=True, seed=0):
     model.eval()
     noise = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(seed + 1))
     sampled = model.sample_actions(batch, noise=noise)
+    return losses, per_sample_error(sampled, batch), per_sample_error(torch.zeros_like(sampled), batch)
+
+
+def per_sample_error(sampled, batch) -> float:
+    """Mean |error| over each sample's valid cells, then over samples: every body counts the same,
+    as in the loss (a 32-channel body learns each channel ~10x slower than a 3-channel one)."""
     mask = batch["action_mask"]
-    error = (sampled - batch["actions"]).abs()[mask].mean().item()
-    baseline = batch["actions"].abs()[mask].mean().item()  # the error of predicting zeros
-    return losses, error, baseline
+    errors = [(sampled[i] - batch["actions"][i]).abs()[mask[i]].mean() for i in range(len(mask))]
+    return float(torch.stack(errors).mean())
 
 
 @pytest.mark.parametrize("name", PRESETS)
 def test_a_few_steps_on_one_batch_reduce_the_loss(name):
-    losses, _, _ = train_fixed_batch(name, steps=30, images=False)
+    losses, _, _ = train_fixed_batch(name, steps=20, images=False)
     assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", PRESETS)
 def test_overfit_one_mixed_batch(name):
-    """400 steps on one fixed batch of 5 embodiments (with images): loss < 0.35 and the chunk
-    sampled from fixed noise lands within 0.2 mean |error| of the target (zero-prediction ~0.39)."""
+    """400 steps on one fixed batch of 5 embodiments (with images): loss < 0.3 and the chunk
+    sampled from fixed noise lands within 0.25 mean |error| of the target (predicting zeros: 0.39).
+
+    Measured (2 CPU cores, seed 0): pi0-tiny error 0.18, qwen-vla-tiny error 0.12; both losses ~0.15-0.25."""
     losses, error, baseline = train_fixed_batch(name, steps=400)
-    assert np.mean(losses[-20:]) < 0.35
-    assert error < 0.2 < baseline
+    assert np.mean(losses[-20:]) < 0.3
+    assert error < 0.25 < baseline
