@@ -41,7 +41,9 @@ def env(request):
 
 
 def test_check_env_passes(env):
-    check_env(env.unwrapped, skip_render_check=False)
+    checked = gym.make(env.spec.id)
+    check_env(checked.unwrapped, skip_render_check=False)
+    checked.close()
 
 
 def test_observation_layout_matches_the_embodiment(env):

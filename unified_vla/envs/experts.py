@@ -350,7 +350,7 @@ class HighwayParkingExpert(Expert):
         dt = s["dt"]
         to_goal = np.array([gx - x, gy - y])
         along = float(axis @ to_goal)  # metres still to go along the spot axis
-        lateral = float(np.cross(axis, to_goal))
+        lateral = float(axis[0] * to_goal[1] - axis[1] * to_goal[0])
         heading_error = float(np.angle(np.exp(1j * (gheading - heading))))
         if abs(lateral) < 2.0 and abs(heading_error) < 1.0 and -0.5 < along < self.APPROACH + 6.0:
             # brake so as to stop on the spot: v = sqrt(2 a d) with a = 2 m/s^2, well inside 5 m/s^2
