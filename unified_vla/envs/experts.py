@@ -416,9 +416,12 @@ class SumoDriveExpert(Expert):
         for other in s["others"]:
             offset = other[:2] - position
             ahead, side = float(offset @ forward), float(offset @ left)
-            if -2.0 < ahead < 18.0 and abs(side) < 3.0 + 0.25 * max(ahead, 0.0):
-                gap = max(ahead - 8.0, 0.0)  # keep ~8 m (front bumper to front bumper)
+            same_direction = np.cos(other[2] - heading) > 0.5
+            if same_direction and -1.0 < ahead < 20.0 and abs(side) < 2.0:
+                gap = max(ahead - 8.0, 0.0)  # follow ~8 m behind (front bumper to front bumper)
                 speed = min(speed, np.sqrt(2 * self.DECELERATION * gap))
+            elif 0.0 < ahead < 9.0 and abs(side) < 2.5:  # anything about to cross our path
+                speed = 0.0
         step = speed * dt
         if step < 0.05:
             return np.zeros(3)
