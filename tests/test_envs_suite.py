@@ -1,0 +1,110 @@
+"""The suite as a whole: registration, shipped YAML and MJCF assets, GL backend choice,
+vector helper and chunk wrapper, lazy CLI imports."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import unified_vla.envs  # noqa: F401
+from unified_vla.embodiment import load_embodiment_file
+from unified_vla.envs import SUITE, available_envs, suite_spec
+from unified_vla.envs.base import ASSETS_DIR
+from unified_vla.envs.vector import ChunkedActions, make_vector_env, reset_envs
+from unified_vla.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV_PROMPTS = ["sim_arm", "sim_base", "sim_dual_arm", "sim_car", "sumo_car"]
+
+
+@pytest.mark.parametrize("name", ENV_PROMPTS)
+def test_env_prompt_yamls_validate(name):
+    body = load_embodiment_file(ROOT / "prompts" / f"{name}.yaml")
+    assert body.name == name and set(body.cameras) <= {"third_person", "cam_wrist", "ego", "cam_left_wrist", "cam_right_wrist", "bev"}
+
+
+def test_every_suite_id_is_registered_and_implemented():
+    assert set(available_envs()) == set(SUITE)
+    for env_id, spec in SUITE.items():
+        assert gym.spec(env_id).max_episode_steps == spec.max_episode_steps
+        assert (ROOT / "prompts" / f"{spec.embodiment}.yaml").is_file()
+    with pytest.raises(ConfigError) as err:
+        suite_spec("uvla/TabletopPickPlace-v9")
+    assert "uvla/TabletopPickPlace-v0" in err.value.suggestions
+
+
+@pytest.mark.parametrize("env_id", [i for i in SUITE if "Sumo" not in i])
+def test_spaces_match_the_embodiment(env_id):
+    env = gym.make(env_id)
+    body = load_embodiment_file(ROOT / "prompts" / f"{SUITE[env_id].embodiment}.yaml")
+    assert env.action_space.shape == (body.num_action_channels,)
+    assert env.observation_space["state"].shape == (body.num_state_channels,)
+    assert set(env.observation_space["images"].spaces) == set(body.cameras)  # gymnasium sorts Dict keys
+    assert env.metadata["render_fps"] == body.control_frequency_hz
+    env.close()
+
+
+def test_shipped_assets_load():
+    import mujoco
+
+    scenes = sorted((ASSETS_DIR / "mujoco").glob("*.xml"))
+    assert {p.stem for p in scenes} == {"tabletop", "bimanual", "mobile_nav"}
+    for scene in scenes:
+        model = mujoco.MjModel.from_xml_path(str(scene))
+        assert model.vis.quality.shadowsize == 0 and model.vis.global_.offwidth >= 224
+    settings = yaml.safe_load((ASSETS_DIR / "highway" / "parking.yaml").read_text())
+    assert settings["config"]["offscreen_rendering"] is False and settings["view_metres"] > 0
+    import sumolib
+
+    net = sumolib.net.readNet(str(ASSETS_DIR / "sumo" / "grid.net.xml"))
+    assert len([e for e in net.getEdges() if not e.getID().startswith(":")]) == 48
+
+
+@pytest.mark.parametrize("user_choice, expected", [(None, "egl"), ("osmesa", "osmesa")])
+def test_gl_backend_defaults_to_egl_and_respects_the_user(user_choice, expected):
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    if user_choice:
+        env["MUJOCO_GL"] = user_choice
+    code = "import os, unified_vla.envs.rendering; print(os.environ['MUJOCO_GL'])"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == expected, out.stderr
+
+
+def test_cli_import_stays_light():
+    code = "import sys, unified_vla.cli.main; print(sorted(m for m in ('mujoco', 'torch', 'lerobot', 'highway_env', 'libsumo', 'rerun') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_chunked_actions_run_a_chunk_per_step():
+    env = ChunkedActions(gym.make("uvla/MobileNav-v0"), chunk_size=4)
+    assert env.action_space.shape == (4, 3)
+    env.reset(seed=0)
+    chunk = np.tile(np.array([[0.1, 0.0, 0.0]], np.float32), (4, 1))
+    _, reward, terminated, truncated, info = env.step(chunk)
+    assert info["chunk_steps"] == 4 and env.unwrapped.odometry()[0] == pytest.approx(0.4, abs=0.02)
+    with pytest.raises(ConfigError):
+        ChunkedActions(gym.make("uvla/MobileNav-v0"), chunk_size=0)
+    env.close()
+
+
+def test_vector_env_resets_by_seed_and_carries_expert_actions():
+    envs = make_vector_env("uvla/MobileNav-v0", 2, mode="sync", expert=True)
+    obs, info = envs.reset(seed=[3, 4])
+    single = gym.make("uvla/MobileNav-v0")
+    assert obs["instruction"][1] == single.reset(seed=4)[0]["instruction"]
+    assert info["expert_action"].shape == (2, 3)
+    obs, info = reset_envs(envs, np.array([False, True]), [9])
+    assert obs["instruction"][1] == single.reset(seed=9)[0]["instruction"]
+    envs.close(), single.close()
+    with pytest.raises(ConfigError):
+        make_vector_env("uvla/MobileNav-v0", 0)
+    with pytest.raises(ConfigError):
+        make_vector_env("uvla/MobileNav-v0", 2, mode="threads")
