@@ -172,6 +172,15 @@ def test_view_writes_a_valid_rrd_with_every_entity(datasets, tmp_path):
         view_dataset(datasets["uvla/TabletopPickPlace-v0"], [7], tmp_path / "bad.rrd")
 
 
+def test_view_draws_a_png_figure_without_a_viewer(datasets, tmp_path):
+    from PIL import Image
+
+    figure = tmp_path / "episode.png"
+    view_dataset(datasets["uvla/MobileNav-v0"], [0], None, figure=figure)
+    with Image.open(figure) as image:
+        assert image.format == "PNG" and image.width > 400 and image.height > 300
+
+
 def test_collect_records_to_rerun(tmp_path):
     rrd = tmp_path / "collect.rrd"
     collect("uvla/MobileNav-v0", episodes=1, out=tmp_path / "ds", rerun=rrd)

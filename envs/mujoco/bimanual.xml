@@ -21,7 +21,7 @@
   <worldbody>
     <geom name="table" type="plane" size="0.45 0.3 0.01" rgba="0.62 0.55 0.45 1"/>
     <geom name="table_rim" class="visual" type="box" pos="0 0 -0.02" size="0.47 0.32 0.018" rgba="0.35 0.3 0.25 1"/>
-    <camera name="ego" pos="0 -0.45 0.5" xyaxes="1 0 0 0 0.74 0.67" fovy="40"/>
+    <camera name="ego" pos="0 -0.45 0.5" xyaxes="1 0 0 0 0.74 0.67" fovy="58"/>
 
     <body name="block_a" pos="-0.15 0 0.025">
       <freejoint name="block_a"/>

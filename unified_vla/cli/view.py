@@ -79,8 +79,53 @@ class RerunEpisodeLogger:
         self.stream.disconnect()
 
 
-def view_dataset(root: Path, episodes: list[int] | None, save: Path | None, spawn: bool = False) -> list[int]:
-    """Log episodes of a LeRobot dataset written by ``uvla collect`` (default: episode 0)."""
+def save_episode_figure(path: Path, body, images: dict[str, list[Any]], states, actions, task: str, success: bool, columns: int = 6) -> Path:
+    """A PNG contact sheet of one episode: frames of every view over time, action and state curves.
+
+    For machines with no display, where the Rerun viewer cannot open.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    states, actions = np.asarray(states, dtype=np.float64), np.asarray(actions, dtype=np.float64)
+    steps = actions.shape[0]
+    picks = np.linspace(0, steps - 1, num=min(columns, steps)).round().astype(int)
+    views = list(images)
+    figure = plt.figure(figsize=(2.0 * len(picks), 2.0 * len(views) + 4.5))
+    grid = figure.add_gridspec(len(views) + 2, len(picks), height_ratios=[1] * len(views) + [1.1, 1.1])
+    for row, view in enumerate(views):
+        for col, t in enumerate(picks):
+            axis = figure.add_subplot(grid[row, col])
+            axis.imshow(np.asarray(images[view][t], dtype=np.uint8))
+            axis.set_xticks([]), axis.set_yticks([])
+            if row == 0:
+                axis.set_title(f"step {t}", fontsize=8)
+            if col == 0:
+                axis.set_ylabel(view, fontsize=8)
+    for row, (values, channels, label) in enumerate(
+        [(actions, body.action_channels, "action"), (states, body.state_channels, "state")]
+    ):
+        axis = figure.add_subplot(grid[len(views) + row, :])
+        if values.ndim == 2 and values.shape[1] == len(channels):
+            for k, channel in enumerate(channels):
+                axis.plot(values[:, k], label=f"{channel.name} [{channel.unit}]")
+            axis.legend(fontsize=6, ncol=min(len(channels), 8), loc="upper left")
+        axis.set_ylabel(label, fontsize=8)
+        axis.set_xlim(0, max(steps - 1, 1))
+    figure.suptitle(f"{body.name}: {task}  ({'success' if success else 'failure'}, {steps} steps)", fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=90, bbox_inches="tight")
+    plt.close(figure)
+    return path
+
+
+def view_dataset(root: Path, episodes: list[int] | None, save: Path | None, spawn: bool = False, figure: Path | None = None) -> list[int]:
+    """Log episodes of a LeRobot dataset written by ``uvla collect`` (default: episode 0);
+    optionally also draw the first of them as a PNG ``figure``."""
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -98,7 +143,7 @@ def view_dataset(root: Path, episodes: list[int] | None, save: Path | None, spaw
     for index in episodes:
         if not 0 <= index < total:
             raise ConfigError("--episode", index, f"the dataset has episodes 0..{total - 1}")
-    logger = RerunEpisodeLogger(save, body, spawn=spawn)
+    logger = RerunEpisodeLogger(save, body, spawn=spawn) if (save is not None or spawn) else None
     try:
         ends = np.cumsum([dataset.meta.episodes[i]["length"] for i in range(total)])
         for index in episodes:
@@ -110,13 +155,18 @@ def view_dataset(root: Path, episodes: list[int] | None, save: Path | None, spaw
                 for view in views
             }
             success = bool(frames[-1]["next.success"].item()) if "next.success" in frames[-1] else False
-            logger.log_episode(
-                index, images=images,
+            episode = dict(
+                images=images,
                 states=[f[STATE_KEY].numpy() for f in frames] if STATE_KEY in frames[0] else [[]] * len(frames),
                 actions=[f[ACTION_KEY].numpy() for f in frames], task=frames[0]["task"], success=success,
             )
+            if logger is not None:
+                logger.log_episode(index, **episode)
+            if figure is not None and index == episodes[0]:
+                save_episode_figure(figure, body, **episode)
     finally:
-        logger.close()
+        if logger is not None:
+            logger.close()
     return episodes
 
 
@@ -125,8 +175,16 @@ def view_command(
     dataset: Path = typer.Argument(..., help="Dataset folder written by uvla collect."),
     episode: list[int] = typer.Option(None, "--episode", "-e", help="Episode index (repeatable; default 0)."),
     save: Path | None = typer.Option(None, "--save", help="Write a .rrd file instead of spawning the viewer."),
+    figure: Path | None = typer.Option(None, "--figure", help="Also (or, with no --save, only) draw the first episode as a PNG."),
 ) -> None:
     """Log an episode to Rerun: camera images, state/action curves, trajectory, success."""
-    logged = view_dataset(dataset, episode or None, save, spawn=save is None)
-    where = f"saved {save} ({save.stat().st_size} bytes); open it with `rerun {save}`" if save else "sent to the viewer"
-    console.print(f"episodes {', '.join(map(str, logged))} of {dataset}: {where}")
+    spawn = save is None and figure is None
+    logged = view_dataset(dataset, episode or None, save, spawn=spawn, figure=figure)
+    lines = []
+    if save:
+        lines.append(f"saved {save} ({save.stat().st_size} bytes); open it with `rerun {save}`")
+    if figure:
+        lines.append(f"figure {figure}")
+    if spawn:
+        lines.append("sent to the viewer")
+    console.print(f"episodes {', '.join(map(str, logged))} of {dataset}: " + "; ".join(lines))
