@@ -69,7 +69,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--text-only", action="store_true", help="T2A-style batches without images")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="intra-op threads (default: torch's); on a shared CPU 1 is often faster for tiny sizes")
     args = parser.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     results = {}
     for name in args.presets:
         results[name] = {
