@@ -232,3 +232,41 @@ def test_overfit_one_mixed_batch(name):
     losses, error, baseline = train_fixed_batch(name, steps=400)
     assert np.mean(losses[-20:]) < 0.3
     assert error < 0.25 < baseline
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_a_pretrained_tokenizer_without_camera_tags_gets_them(name, tmp_path):
+    """Released tokenizers lack our view tags: loading adds them and grows the embeddings."""
+    from unified_vla.embodiment import TAG_END, TAG_START
+    from unified_vla.models.backbone import backbone_class
+    from unified_vla.models.configuration import backbone_config
+    from unified_vla.models.tokenizer import SPECIAL_TOKENS, build_tokenizer, special_token_ids
+
+    preset = get_preset(name)
+    plain = tuple(t for t in SPECIAL_TOKENS if t not in (TAG_START, TAG_END))
+    tokenizer = build_tokenizer(plain)
+    assert TAG_START not in tokenizer.get_vocab()
+    vlm = backbone_class(preset)(backbone_config(preset, len(tokenizer), special_token_ids(tokenizer, plain)))
+    vlm.save_pretrained(str(tmp_path))
+    tokenizer.save_pretrained(str(tmp_path))
+    model = build_model(preset, backbone_path=str(tmp_path))
+    assert model.vlm.get_input_embeddings().num_embeddings == len(tokenizer) + 2 == len(model.tokenizer)
+    batch = model.processor()(fake_samples(preset, 3))
+    tag_id = model.tokenizer.convert_tokens_to_ids(TAG_START)
+    assert (batch["input_ids"] == tag_id).sum() == batch["num_views"].sum() == 6  # one single-token tag per view
+    loss, _ = model.compute_loss(batch)
+    assert torch.isfinite(loss)
+
+
+def test_context_cached_qwen_vla_sampling_equals_uncached_recomputation():
+    model, batch = model_and_batch("qwen-vla-tiny", overrides={"expert.context_cached": True})
+    randomize_expert_(model)
+    model.eval()
+    cached = model.sample_actions(batch, noise=batch["noise"], use_cache=True)
+    uncached = model.sample_actions(batch, noise=batch["noise"], use_cache=False)
+    assert torch.allclose(cached, uncached, atol=1e-5)
+    assert cached.abs().max() > 0.1
+    # and the cached variant trains through the same code path
+    loss, _ = model.compute_loss(batch)
+    loss.backward()
+    assert model.expert.blocks[0].qkv.weight.grad.abs().sum() > 0

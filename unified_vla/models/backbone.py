@@ -18,7 +18,7 @@ import torch.nn as nn
 
 from unified_vla.errors import ConfigError
 from unified_vla.models.configuration import QWEN_FULL_VOCAB, backbone_config
-from unified_vla.models.tokenizer import SPECIAL_TOKENS, load_tokenizer, special_token_ids
+from unified_vla.models.tokenizer import SPECIAL_TOKENS, add_missing_special_tokens, load_tokenizer, special_token_ids
 from unified_vla.presets import Preset
 
 
@@ -52,6 +52,11 @@ def build_backbone(preset: Preset, pretrained_path: str | None = None, tokenizer
             raise ConfigError("backbone.pretrained_path", str(path), "must be a local folder saved with save_pretrained")
         tokenizer = tokenizer if tokenizer is not None else load_tokenizer(str(folder))
         vlm = cls.from_pretrained(str(folder), local_files_only=True)
+        image_token = tokenizer.convert_ids_to_tokens(vlm.config.image_token_id)
+        if add_missing_special_tokens(tokenizer, image_token):  # the camera-view tags are new rows
+            rows = vlm.get_input_embeddings().num_embeddings
+            if len(tokenizer) > rows:  # never shrink: released vocabularies are padded
+                vlm.resize_token_embeddings(len(tokenizer))
         return vlm, tokenizer
     if preset.size == "full" and tokenizer is None:
         vocab = full_vocab_size(preset)

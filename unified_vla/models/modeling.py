@@ -151,7 +151,7 @@ class FlowVLA(nn.Module):
     def processor(self) -> VLAProcessor:
         if self.tokenizer is None:
             raise ConfigError("tokenizer", None, "this model was built without a tokenizer (meta-device report)")
-        return VLAProcessor(self.preset, self.tokenizer)
+        return VLAProcessor(self.preset, self.tokenizer, image_token_id=self.vlm.config.image_token_id)
 
     # ---- persistence -------------------------------------------------------------------------------
     def save_pretrained(self, folder: str | Path) -> Path:

@@ -49,7 +49,6 @@ from unified_vla.models.configuration import (
     visual_tokens_per_image,
 )
 from unified_vla.models.tokenizer import (
-    EOS_TOKEN,
     IMAGE_PAD_TOKEN,
     VISION_END_TOKEN,
     VISION_START_TOKEN,
@@ -85,11 +84,15 @@ class VLASample:
 class VLAProcessor:
     """Turns ``VLASample``s into the batch dict the models take (see the module docstring)."""
 
-    def __init__(self, preset: Preset, tokenizer) -> None:
+    def __init__(self, preset: Preset, tokenizer, image_token_id: int | None = None) -> None:
+        """``image_token_id``: the placeholder the backbone's config names (default: ours)."""
         self.preset = preset
         self.tokenizer = tokenizer
-        self.special = special_token_ids(tokenizer)
-        self.image_token_id = self.special[IMAGE_PAD_TOKEN]
+        special_token_ids(tokenizer, (TAG_START, TAG_END, VISION_START_TOKEN, VISION_END_TOKEN))  # clear error if absent
+        if image_token_id is None:
+            image_token_id = special_token_ids(tokenizer, (IMAGE_PAD_TOKEN,))[IMAGE_PAD_TOKEN]
+        self.image_token_id = int(image_token_id)
+        self.image_token = tokenizer.convert_ids_to_tokens(self.image_token_id)
         self.pad_token_id = tokenizer.pad_token_id
         self.tokens_per_image = visual_tokens_per_image(preset)
         self.image_size = preset.backbone.image_size
@@ -100,7 +103,7 @@ class VLAProcessor:
 
     # ---- text -------------------------------------------------------------------------------
     def view_marker(self, view: str) -> str:
-        image = f"{VISION_START_TOKEN}{IMAGE_PAD_TOKEN * self.tokens_per_image}{VISION_END_TOKEN}"
+        image = f"{VISION_START_TOKEN}{self.image_token * self.tokens_per_image}{VISION_END_TOKEN}"
         return f"{TAG_START}{view}{TAG_END}{image}"
 
     def prompt_text(self, sample: VLASample, body: Embodiment | None) -> str:
@@ -149,7 +152,7 @@ class VLAProcessor:
             ids = self.tokenizer(self.prompt_text(sample, body), add_special_tokens=False)["input_ids"]
             labels = [IGNORE_INDEX] * len(ids)
             if sample.answer is not None:
-                answer = self.tokenizer(" " + sample.answer + EOS_TOKEN, add_special_tokens=False)["input_ids"]
+                answer = self.tokenizer(" " + sample.answer + self.tokenizer.eos_token, add_special_tokens=False)["input_ids"]
                 ids, labels = ids + answer, labels + answer
             rows.append(ids)
             label_rows.append(labels)

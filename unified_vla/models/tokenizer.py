@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-from functools import lru_cache
 from pathlib import Path
 
 from unified_vla.embodiment import CAMERA_VIEWS, TAG_END, TAG_START, Embodiment
@@ -96,8 +95,12 @@ def training_corpus() -> list[str]:
     return lines
 
 
-def build_tokenizer():
-    """Train the byte-level BPE and wrap it as a ``PreTrainedTokenizerFast``."""
+def build_tokenizer(special_tokens: tuple[str, ...] = SPECIAL_TOKENS):
+    """Train the byte-level BPE and wrap it as a ``PreTrainedTokenizerFast``.
+
+    ``special_tokens`` is for tests that need a tokenizer lacking some of ours (as a hub
+    tokenizer lacks the camera-view tags); the shipped one has them all.
+    """
     from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
     from transformers import PreTrainedTokenizerFast
 
@@ -106,7 +109,7 @@ def build_tokenizer():
     tokenizer.decoder = decoders.ByteLevel()
     trainer = trainers.BpeTrainer(
         vocab_size=VOCAB_SIZE,
-        special_tokens=list(SPECIAL_TOKENS),
+        special_tokens=list(special_tokens),
         initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
         show_progress=False,
     )
@@ -116,16 +119,16 @@ def build_tokenizer():
         pad_token=PAD_TOKEN,
         bos_token=BOS_TOKEN,
         eos_token=EOS_TOKEN,
-        additional_special_tokens=[IMAGE_PAD_TOKEN, VISION_START_TOKEN, VISION_END_TOKEN, VIDEO_PAD_TOKEN,
-                                   TAG_START, TAG_END],
+        additional_special_tokens=[t for t in special_tokens if t not in (PAD_TOKEN, BOS_TOKEN, EOS_TOKEN)],
         model_max_length=4096,
         padding_side="right",
     )
 
 
-@lru_cache(maxsize=4)
 def load_tokenizer(path: str | None = None):
-    """The shipped project tokenizer, or the one saved in ``path`` (e.g. next to a checkpoint)."""
+    """The shipped project tokenizer, or the one saved in ``path`` (e.g. next to a checkpoint).
+
+    A fresh object each call (no cache): callers may add tokens to it."""
     from transformers import AutoTokenizer
 
     folder = Path(path) if path is not None else ASSET_DIR
@@ -134,12 +137,33 @@ def load_tokenizer(path: str | None = None):
     return tokenizer
 
 
-def special_token_ids(tokenizer) -> dict[str, int]:
+def add_missing_special_tokens(tokenizer, image_token: str | None = None) -> list[str]:
+    """Give a pretrained (hub) tokenizer the tokens our prompt layout uses; returns those added.
+
+    The camera-view tags are new to any released VLM: they get fresh embedding rows (the caller
+    resizes the model's embeddings). ``image_token`` is the placeholder the checkpoint's config
+    names (``<|image_pad|>`` for Qwen, ``<image>`` for PaliGemma); it is reused, not added.
+    A tokenizer without a pad token pads with its end-of-text token.
+    """
+    vocab = tokenizer.get_vocab()
+    wanted = [t for t in SPECIAL_TOKENS if t not in (PAD_TOKEN, BOS_TOKEN, EOS_TOKEN)]
+    if image_token is not None:
+        wanted = [t for t in wanted if t not in (IMAGE_PAD_TOKEN, VIDEO_PAD_TOKEN)]
+    missing = [t for t in wanted if t not in vocab]
+    if missing:
+        tokenizer.add_special_tokens({"additional_special_tokens": missing}, replace_extra_special_tokens=False)
+    if tokenizer.pad_token is None:
+        tokenizer.pad_token = tokenizer.eos_token
+    tokenizer.padding_side = "right"
+    return missing
+
+
+def special_token_ids(tokenizer, tokens: tuple[str, ...] = SPECIAL_TOKENS) -> dict[str, int]:
     """Ids of the tokens the processor and the VLM configs rely on; a clear error if one is missing."""
     from unified_vla.errors import ConfigError
 
     ids = {}
-    for token in SPECIAL_TOKENS:
+    for token in tokens:
         token_id = tokenizer.convert_tokens_to_ids(token)
         if token_id is None or token_id == tokenizer.unk_token_id:
             raise ConfigError("tokenizer", token, "this special token is missing from the tokenizer")
