@@ -30,8 +30,14 @@ $(STAMP): pyproject.toml requirements.lock
 
 setup: $(STAMP)  ## create .venv and install the pinned dependencies
 
-demo: $(STAMP)  ## run the tiny end-to-end job on the embedded default preset
-	$(BIN)/uvla demo
+demo: $(STAMP)  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (about 30 min on 2 cores)
+	$(BIN)/uvla demo --out runs/demo
+
+demo-quick: $(STAMP)  ## the same recipe on the CI budget (a few minutes)
+	$(BIN)/uvla demo --quick --fresh --out runs/demo-quick
+
+results: $(STAMP)  ## the longer run behind the README's results table
+	$(BIN)/uvla demo --results --out runs/results
 
 test: $(STAMP)  ## run the fast test suite (pytest exit 5, "no tests collected", is not a failure)
 	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
@@ -47,4 +53,4 @@ bench: $(STAMP)  ## run the benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup demo test test-slow bench clean-venv
+.PHONY: help setup demo demo-quick results test test-slow bench clean-venv

@@ -1,6 +1,6 @@
 """``uvla demo``: the whole tiny recipe end to end — collect -> T2A -> CPT -> SFT -> eval — in one command.
 
-Everything lands under ``--out`` (default ``runs/demo``): the datasets (``OUT/data``), one run
+Everything lands under ``--out`` (default ``runs/demo``): the datasets (``OUT/runs/data``, the mixtures' relative paths under OUT), one run
 folder per stage, the evaluation JSONs, ``summary.json`` and ``losses.png``. Re-running the
 same command continues where it stopped: complete stages are kept, interrupted ones resume
 from their newest checkpoint. ``--fresh`` starts over.
@@ -72,7 +72,7 @@ def demo(
 
 
 def run_recipe(budget: Budget, preset: str, out: Path, num_envs: int = 2) -> dict:
-    prepare_data(budget, out / "data", num_envs)
+    prepare_data(budget, out, num_envs)  # the mixtures name runs/data/<dataset>, so data lands in OUT/runs/data
     stages: list[dict] = []
     parent: str | None = None
     for stage in ("t2a", "cpt", "sft"):
@@ -115,7 +115,7 @@ def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | No
     from unified_vla.training.run import TrainResult
 
     steps = budget.steps[stage]
-    overrides = {"mixture": STAGE_MIXTURES[stage], "data_root": str(out / "data"), "steps": steps,
+    overrides = {"mixture": STAGE_MIXTURES[stage], "data_root": str(out), "steps": steps,
                  "batch_size": budget.batch_size, "save_every": budget.save_every,
                  "warmup_steps": min(20, steps // 4), "log_every": max(1, min(10, steps // 5))}
     path = default_config_path(stage, preset)
