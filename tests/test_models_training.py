@@ -270,3 +270,17 @@ def test_context_cached_qwen_vla_sampling_equals_uncached_recomputation():
     loss, _ = model.compute_loss(batch)
     loss.backward()
     assert model.expert.blocks[0].qkv.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_pooled_context_is_the_mean_of_valid_vlm_states(name):
+    model, batch = model_and_batch(name)
+    model.eval()
+    with torch.no_grad():
+        context = model.prepare_context(batch, use_cache=True)
+        hidden, valid = model.context_states(context)
+        pooled = model.pooled_context(context)
+    assert pooled.shape == (5, model.preset.backbone.text_hidden_size)
+    for i in range(5):
+        assert torch.allclose(pooled[i], hidden[i][valid[i]].mean(0), atol=1e-5)
+    assert not torch.allclose(pooled[0], pooled[1])

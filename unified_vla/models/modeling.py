@@ -9,6 +9,7 @@ API (what the data, training, RL and eval code call)::
     model.configure_stage(freeze_backbone=True, text_only=True)      # T2A: VLM frozen, no vision
     context = model.prepare_context(batch)             # once per chunk (RL: reuse across steps)
     v = model.velocity(context, x_tau, tau)            # the flow field, [B, H, K]
+    model.pooled_context(context)                      # [B, d_vlm] mean VLM state (RL value head)
     model.save_pretrained(dir); FlowVLA.from_pretrained(dir)         # safetensors + preset + tokenizer
 
 Padding is invisible to the model: the noisy chunk is multiplied by ``action_mask`` before it
@@ -60,6 +61,19 @@ class FlowVLA(nn.Module):
 
     def vl_loss(self, context: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
         return None
+
+    def context_states(self, context: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """VLM hidden states ``[B, T, d_vlm]`` and their validity ``[B, T]`` for one context."""
+        raise NotImplementedError
+
+    def pooled_context(self, context: Any) -> torch.Tensor:
+        """Mean of the valid VLM states, ``[B, d_vlm]``: the RL value head's input.
+
+        Not detached here: the value head applies the stop-gradient (DESIGN.md section 7).
+        """
+        hidden, valid = self.context_states(context)
+        weights = valid.to(hidden.dtype).unsqueeze(-1)  # [B, T, 1]
+        return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1)
 
     # ---- stage switches (subclasses hold the backbone as ``self.vlm``) -----------------------------
     def configure_stage(self, freeze_backbone: bool, text_only: bool) -> None:
@@ -210,6 +224,9 @@ class QwenVLAModel(FlowVLA):
 
     def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         return self.expert(context, noisy_actions, tau)
+
+    def context_states(self, context: DiTContext) -> tuple[torch.Tensor, torch.Tensor]:
+        return context.backbone_hidden, context.mask
 
     def vl_loss(self, context: DiTContext, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
         labels = batch["labels"]

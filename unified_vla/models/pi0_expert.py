@@ -212,6 +212,11 @@ class Pi0Model(FlowVLA):
             _, out, _ = self.run_layers(context.prefix_embs, suffix, mask, positions)
         return self.action_out_proj(out[:, -h:]).float()  # [B, H, K]
 
+    def context_states(self, context: Pi0Context) -> tuple[torch.Tensor, torch.Tensor]:
+        if context.prefix_hidden is None:
+            raise ConfigError("use_cache", False, "prefix states exist on the cached path: prepare_context(use_cache=True)")
+        return context.prefix_hidden, context.prefix_valid
+
     def prefix_hidden_states(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Final-norm prefix states ``[B, P, d_vlm]`` (mask tests, RL value head)."""
         return self.prepare_context(batch, use_cache=True).prefix_hidden
