@@ -30,7 +30,7 @@ def test_the_required_embodiments_ship():
 def test_every_shipped_yaml_validates(path):
     body = load_embodiment_file(path)
     assert body.name == path.stem
-    assert 1 <= body.num_action_channels <= DEFAULT_ACTION_DIM
+    assert 0 < body.num_action_channels <= DEFAULT_ACTION_DIM
     assert set(body.cameras) <= set(CAMERA_VIEWS)
     sentence = body.render_prompt("do the task")
     assert sentence.startswith(f"The robot is {body.robot_tag} ")

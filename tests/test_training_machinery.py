@@ -195,7 +195,7 @@ def test_lineage_rules(tmp_path):
     assert record["stage"] == "cpt" and record["step"] == 5 and len(record["sha256"]) == 64
 
 
-# ---- DDP: 2 gloo processes at B/2 each == 1 process at B --------------------------------------
+# ---- DDP / FSDP2: 2 gloo processes at B/2 each == 1 process at B --------------------------------------
 
 
 def _free_port() -> int:
@@ -204,7 +204,7 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def _ddp_worker(rank: int, world_size: int, port: int, queue) -> None:
+def _ddp_worker(rank: int, world_size: int, port: int, strategy: str, queue) -> None:
     import os
 
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank),
@@ -214,7 +214,7 @@ def _ddp_worker(rank: int, world_size: int, port: int, queue) -> None:
     ctx = init_distributed()
     torch.manual_seed(0)
     model = nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 3))
-    ddp = wrap_model(model, ctx)
+    ddp = wrap_model(model, ctx, strategy)
     optimizer = torch.optim.SGD(ddp.parameters(), lr=0.1)
     x = torch.randn(8, 6, generator=torch.Generator().manual_seed(1))  # one fixed batch of B = 8
     losses = []
@@ -245,12 +245,14 @@ def _single_process_losses() -> list[float]:
     return losses
 
 
-def test_ddp_two_gloo_processes_match_one_process():
+@pytest.mark.parametrize("strategy", ["ddp", "fsdp2"])
+def test_two_gloo_processes_match_one_process(strategy):
+    """DDP (tiny/small sizes) and FSDP2 (full sizes) both reproduce one process at batch B."""
     import torch.multiprocessing as mp
 
     ctx = mp.get_context("spawn")
     queue = ctx.SimpleQueue()
-    mp.start_processes(_ddp_worker, args=(2, _free_port(), queue), nprocs=2, start_method="spawn", join=True)
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), strategy, queue), nprocs=2, start_method="spawn", join=True)
     distributed = queue.get()
     single = _single_process_losses()
     assert len(distributed) == 3
