@@ -52,11 +52,13 @@ def _config(stage: str, workspace: Path, **changes):
     return load_stage_config(default_config_path(stage, "qwen-vla-tiny"), overrides)
 
 
-def _run_with_spy(stage: str, config, out: Path, init=None, monkeypatch=None):
+def _run_with_spy(stage: str, config, out: Path, monkeypatch, init=None):
     """Run a stage in-process, keeping a handle on the model it builds and counting vision calls."""
+    import unified_vla.models.modeling as modeling
+
     module = load_stage_module(stage)
     seen = {}
-    real_build = module.build_model
+    real_build = modeling.build_model
 
     def spy(preset):
         model = real_build(preset)
@@ -70,7 +72,7 @@ def _run_with_spy(stage: str, config, out: Path, init=None, monkeypatch=None):
         model.vlm.model.visual.register_forward_hook(count)
         return model
 
-    module.build_model = spy
+    monkeypatch.setattr(modeling, "build_model", spy)
     result = module.main(config, out, init=init)
     return result, seen
 
@@ -85,8 +87,8 @@ def _groups(model) -> dict[str, list[str]]:
     return groups
 
 
-def test_t2a_freezes_the_vlm_and_never_sees_an_image(workspace, tmp_path):
-    result, seen = _run_with_spy("t2a", _config("t2a", workspace, steps=3), tmp_path / "t2a")
+def test_t2a_freezes_the_vlm_and_never_sees_an_image(workspace, tmp_path, monkeypatch):
+    result, seen = _run_with_spy("t2a", _config("t2a", workspace, steps=3), tmp_path / "t2a", monkeypatch)
     model, initial = seen["model"], seen["initial"]
     assert seen["vision_calls"] == 0
     final = load_file(str(result.checkpoint / "model.safetensors"))
@@ -102,11 +104,11 @@ def test_t2a_freezes_the_vlm_and_never_sees_an_image(workspace, tmp_path):
     assert set(lineage["normalization_stats"]) == {"tabletop", "nav"}
 
 
-def test_cpt_trains_every_group_and_names_its_parent(workspace, tmp_path):
+def test_cpt_trains_every_group_and_names_its_parent(workspace, tmp_path, monkeypatch):
     t2a = tmp_path / "t2a"
     runner.invoke(app, ["stage", "t2a", "--out", str(t2a), "--mixture", str(workspace / "mix.yaml"),
                         *[f"--set={k}={v}" for k, v in {**QUICK, "steps": 1}.items()]], catch_exceptions=False)
-    result, seen = _run_with_spy("cpt", _config("cpt", workspace, steps=3), tmp_path / "cpt", init=str(t2a))
+    result, seen = _run_with_spy("cpt", _config("cpt", workspace, steps=3), tmp_path / "cpt", monkeypatch, init=str(t2a))
     assert seen["vision_calls"] > 0
     final = load_file(str(result.checkpoint / "model.safetensors"))
     initial = load_file(str(list_checkpoints(t2a)[-1] / "model.safetensors"))  # CPT starts from the T2A weights
@@ -197,7 +199,7 @@ def test_ddp_two_processes_match_one_process(workspace, tmp_path):
 
 
 def test_eval_reports_success_with_an_interval(workspace, tmp_path):
-    result, _ = _run_with_spy("t2a", _config("t2a", workspace, steps=1), tmp_path / "t2a")
+    load_stage_module("t2a").main(_config("t2a", workspace, steps=1), tmp_path / "t2a")
     out = tmp_path / "eval.json"
     cli = runner.invoke(app, ["eval", str(tmp_path / "t2a"), "--env", "uvla/MobileNav-v0", "--episodes", "2",
                               "--out", str(out), "--rerun", str(tmp_path / "eval.rrd")], env={"COLUMNS": "200"})

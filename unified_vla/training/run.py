@@ -69,6 +69,73 @@ def init_from(model: nn.Module, init: str | None, stage: str, preset: str) -> di
 
 
 @dataclass
+class StageRun:
+    """What every supervised stage does the same way: processes, seeds, run folder, data, model, loop.
+
+    A stage script states only its own rules through the arguments of ``data`` and ``model``::
+
+        run = StageRun.start("t2a", config, out, resume)
+        mixture, batches = run.data(with_images=False)
+        model = run.model(init, freeze_backbone=True, text_only=True)
+        return run.train(model, mixture, batches)
+    """
+
+    stage: str
+    config: StageConfig
+    run_dir: Path
+    ctx: DistContext
+    resume: bool
+    preset: Any = None
+    parent: dict[str, Any] | None = None
+
+    @classmethod
+    def start(cls, stage: str, config: StageConfig, out: str | Path, resume: bool) -> StageRun:
+        from unified_vla.presets import get_preset
+        from unified_vla.training.distributed import init_distributed
+        from unified_vla.training.seeding import seed_everything
+
+        ctx = init_distributed()
+        seed_everything(config.seed + ctx.rank)
+        run_dir = prepare_run_dir(out, config, resume, ctx)
+        return cls(stage=stage, config=config, run_dir=run_dir, ctx=ctx, resume=resume,
+                   preset=get_preset(config.preset))
+
+    def data(self, with_images: bool):
+        """The config's mixture (its datasets that feed this stage) and a resumable loader over it."""
+        from unified_vla.data.loader import MixtureLoader, open_mixture_for_preset
+
+        config = self.config
+        mixture = open_mixture_for_preset(config.mixture, self.preset, stage=self.stage, with_images=with_images,
+                                          seed=config.seed, data_root=config.data_root)
+        batches = MixtureLoader(mixture, batch_size=config.batch_size, num_workers=config.num_workers,
+                                seed=config.seed, rank=self.ctx.rank, world_size=self.ctx.world_size)
+        return mixture, batches
+
+    def model(self, init: str | None, freeze_backbone: bool, text_only: bool):
+        """A fresh model of the preset, initialised from ``init`` (lineage-checked), with the freeze rules."""
+        from unified_vla.models.modeling import build_model
+
+        model = build_model(self.preset)
+        self.parent = init_from(model, init, self.stage, self.config.preset)
+        model.configure_stage(freeze_backbone=freeze_backbone, text_only=text_only)
+        return model
+
+    def train(self, model: nn.Module, mixture: Any, batches: Any) -> TrainResult:
+        from unified_vla.training.batches import batch_converter
+        from unified_vla.training.distributed import shutdown, wrap_model
+
+        lineage = Lineage.for_run(self.stage, self.preset, self.parent, self.config, mixture)
+        result = train_supervised(
+            stage=self.stage, config=self.config, run_dir=self.run_dir, model=model,
+            wrapped=wrap_model(model, self.ctx, self.config.distributed), batches=batches,
+            to_model_batch=batch_converter(model.processor(), self.config.seed), lineage=lineage,
+            ctx=self.ctx, resume=self.resume,
+        )
+        shutdown(self.ctx)
+        return result
+
+
+@dataclass
 class TrainResult:
     run_dir: Path
     step: int
