@@ -184,6 +184,7 @@ def train_supervised(
     bar = _progress(stage, start, config.steps) if (progress and ctx.is_main) else None
     wrapped.train()
     tick, samples = time.perf_counter(), 0
+    started, samples_total = tick, 0
     for step in range(start, config.steps):
         optimizer.zero_grad(set_to_none=True)
         metrics_sum: dict[str, float] = {}
@@ -195,6 +196,7 @@ def train_supervised(
             for key, value in metrics.items():
                 metrics_sum[key] = metrics_sum.get(key, 0.0) + value / config.grad_accum
             samples += batch["action_mask"].shape[0] * ctx.world_size
+            samples_total += batch["action_mask"].shape[0] * ctx.world_size
         grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], config.grad_clip)
         lr = optimizer.param_groups[0]["lr"]
         optimizer.step()
@@ -211,7 +213,8 @@ def train_supervised(
             history.append({"step": done, **row})
             tick, samples = time.perf_counter(), 0
         if bar is not None:
-            bar[0].update(bar[1], advance=1, loss=loss_value, lr=lr)
+            rate = samples_total / max(time.perf_counter() - started, 1e-9)
+            bar[0].update(bar[1], advance=1, loss=loss_value, lr=lr, rate=rate)
         if done % config.save_every == 0 or done == config.steps:
             if ctx.is_main:
                 checkpoints.save(done, model, optimizer, scheduler, lineage,
@@ -240,8 +243,8 @@ def _progress(stage: str, start: int, total: int):
     bar = Progress(
         TextColumn(f"[bold]{stage}[/]"), BarColumn(), MofNCompleteColumn(),
         TextColumn("loss {task.fields[loss]:.4f}"), TextColumn("lr {task.fields[lr]:.2e}"),
-        TimeRemainingColumn(), transient=False,
+        TextColumn("{task.fields[rate]:.1f} samples/s"), TimeRemainingColumn(), transient=False,
     )
-    task = bar.add_task(stage, total=total, completed=start, loss=float("nan"), lr=0.0)
+    task = bar.add_task(stage, total=total, completed=start, loss=float("nan"), lr=0.0, rate=0.0)
     bar.start()
     return bar, task
