@@ -60,7 +60,7 @@ def test_shipped_assets_load():
         model = mujoco.MjModel.from_xml_path(str(scene))
         assert model.vis.quality.shadowsize == 0 and model.vis.global_.offwidth >= 224
     settings = yaml.safe_load((ASSETS_DIR / "highway" / "parking.yaml").read_text())
-    assert settings["config"]["offscreen_rendering"] is False and settings["view_metres"] > 0
+    assert settings["config"]["offscreen_rendering"] is True and settings["view_metres"] > 0
     import sumolib
 
     net = sumolib.net.readNet(str(ASSETS_DIR / "sumo" / "grid.net.xml"))
@@ -108,3 +108,18 @@ def test_vector_env_resets_by_seed_and_carries_expert_actions():
         make_vector_env("uvla/MobileNav-v0", 0)
     with pytest.raises(ConfigError):
         make_vector_env("uvla/MobileNav-v0", 2, mode="threads")
+
+
+def test_mixing_simulators_and_torch_in_one_process():
+    """Regression: pygame's quit terminated MuJoCo's EGL display, and importing triton after an
+    EGL context existed segfaulted; a process may hold MuJoCo, highway-env and torch together."""
+    code = (
+        "import gymnasium as gym, unified_vla.envs\n"
+        "a = gym.make('uvla/MobileNav-v0'); a.reset(seed=0)\n"
+        "h = gym.make('uvla/HighwayParking-v0'); h.reset(seed=0); h.close()\n"
+        "b = gym.make('uvla/TabletopPickPlace-v0'); b.reset(seed=0)\n"
+        "import torch._dynamo\n"
+        "print(a.step(a.action_space.sample())[0]['images']['ego'].std() > 5, b.reset(seed=1)[0]['images']['cam_wrist'].std() > 5)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "True True", out.stderr[-2000:]

@@ -11,4 +11,4 @@ config:
   add_walls: true
   steering_range: 0.7853981633974483
   show_trajectories: false
-  offscreen_rendering: false # true would set SDL_VIDEODRIVER=dummy: black frames
+  offscreen_rendering: true  # draw on pygame surfaces, no window (SDL_VIDEODRIVER=dummy, not this, blacks frames)

@@ -6,12 +6,13 @@ step takes a waypoint (dx, dy, dtheta) in the vehicle frame and converts it to h
 (acceleration, steering): pure pursuit gives the arc's curvature from (dx, dy), the kinematic
 bicycle model turns curvature into a steering angle, and the arc length over the step gives
 the target speed (negative dx reverses). The image is highway-env's own top-down render,
-ego-centred. pygame's default video driver renders headless; ``SDL_VIDEODRIVER=dummy`` (what
-``offscreen_rendering`` sets) would make every frame black, so the settings keep it off.
+ego-centred, drawn on pygame surfaces with no window (``offscreen_rendering: true``);
+``SDL_VIDEODRIVER=dummy`` makes highway-env skip drawing (black frames), so it is refused.
 """
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -89,8 +90,11 @@ class HighwayParkingEnv(TaskEnv):
         settings_path = asset_path("highway", "parking.yaml")
         settings = yaml.safe_load(settings_path.read_text())
         config = dict(settings["config"])
-        if config.get("offscreen_rendering"):
-            raise ConfigError("config.offscreen_rendering", True, "sets SDL_VIDEODRIVER=dummy, which makes frames black", source=str(settings_path))
+        if os.environ.get("SDL_VIDEODRIVER") == "dummy":
+            raise ConfigError("SDL_VIDEODRIVER", "dummy", "unset it: highway-env draws nothing (black frames) under the dummy driver")
+        if not config.get("offscreen_rendering"):
+            raise ConfigError("config.offscreen_rendering", config.get("offscreen_rendering"),
+                              "must be true: a pygame window needs a display (and its EGL use breaks MuJoCo's)", source=str(settings_path))
         height, width = self.resolution
         config.update(screen_width=width, screen_height=height, scaling=min(height, width) / float(settings["view_metres"]))
         self.inner = gym.make("parking-v0", render_mode="rgb_array", config=config)

@@ -15,6 +15,25 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+
+def _preload_triton() -> None:
+    """Load triton's LLVM before Mesa's llvmpipe loads its own.
+
+    Measured here: once an EGL context exists (Mesa llvmpipe), a later ``import triton``
+    (torch imports it lazily, e.g. ``torch._dynamo`` under lerobot) segfaults the process;
+    in the other order both work. Loading it first costs ~0.6 s and only where it is installed.
+    """
+    import importlib.util
+
+    if importlib.util.find_spec("triton") is not None:
+        try:
+            import triton  # noqa: F401
+        except Exception:  # noqa: BLE001  (a broken triton must not break rendering)
+            pass
+
+
+_preload_triton()
+
 import mujoco  # noqa: E402  (must come after MUJOCO_GL is set)
 import numpy as np  # noqa: E402
 
@@ -40,6 +59,21 @@ def check_resolution(resolution: int | tuple[int, int], source: str | None = Non
     return size
 
 
+def _ensure_egl_display() -> None:
+    """Re-initialise MuJoCo's EGL display if another library terminated it.
+
+    MuJoCo initialises ``EGL_DEFAULT_DISPLAY`` once, at import; SDL (pygame, under highway-env)
+    shares that display and terminates it on ``pygame.quit()``. ``eglInitialize`` on a live
+    display is a no-op, so calling it before each new renderer is safe.
+    """
+    if os.environ.get("MUJOCO_GL") != "egl":
+        return
+    from mujoco import egl
+
+    if egl.EGL_DISPLAY is not None:  # None until MuJoCo's first context
+        egl.EGL.eglInitialize(egl.EGL_DISPLAY, None, None)
+
+
 class CameraRig:
     """Renders a fixed list of named MJCF cameras into uint8 images, one renderer for all views.
 
@@ -60,6 +94,7 @@ class CameraRig:
             if camera_id < 0:
                 raise ConfigError("camera", camera_name, f"no such camera in the scene (view {view})")
             self._camera_ids[view] = camera_id
+        _ensure_egl_display()
         self._renderer = mujoco.Renderer(model, height=height, width=width)
 
     def render(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
