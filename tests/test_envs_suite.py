@@ -123,3 +123,16 @@ def test_mixing_simulators_and_torch_in_one_process():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "True True", out.stderr[-2000:]
+
+
+def test_bench_prints_clean_json():
+    """stdout is JSON only (libsumo's import notice used to land there)."""
+    import json
+
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "envs.py"), "--envs", "uvla/SumoDrive-v0", "--steps", "6", "--resolutions", "64"],
+        capture_output=True, text=True, timeout=180,
+    )
+    report = json.loads(out.stdout)
+    modes = {(r["mode"], r["num_envs"]) for r in report["results"]}
+    assert modes == {("single", 1), ("vector", 2)} and all(r["steps_per_s"] > 0 for r in report["results"])

@@ -52,9 +52,23 @@ INSTRUCTIONS = InstructionSet(
 _OWNER: list[Any] = []  # the env holding this process's libsumo simulation, if any
 
 
+def _libsumo():
+    """``import libsumo``, with its import-time pyarrow-version notice sent to stderr.
+
+    libsumo prints that (harmless here) notice on stdout, which would corrupt the JSON that
+    benchmarks and tools print there.
+    """
+    import contextlib
+    import sys
+
+    with contextlib.redirect_stdout(sys.stderr):
+        import libsumo
+    return libsumo
+
+
 def _close_simulation() -> None:
     """Close libsumo's simulation of this process (safe to call twice)."""
-    import libsumo
+    libsumo = _libsumo()
 
     try:
         libsumo.close()
@@ -139,7 +153,7 @@ class SumoDriveEnv(TaskEnv):
 
     # ---- simulation lifetime -----------------------------------------------------------------
     def _start(self, seed: int) -> None:
-        import libsumo
+        libsumo = _libsumo()
 
         if _OWNER and _OWNER[0] is not self:
             raise ConfigError(
@@ -171,7 +185,7 @@ class SumoDriveEnv(TaskEnv):
             raise
 
     def _reset(self):
-        import libsumo
+        libsumo = _libsumo()
 
         rng = self.np_random
         self._start(int(rng.integers(2**31 - 1)))
@@ -217,7 +231,7 @@ class SumoDriveEnv(TaskEnv):
             raise
 
     def _step(self, action):
-        import libsumo
+        libsumo = _libsumo()
 
         waypoint = np.clip(np.asarray(action, dtype=np.float64), self.action_space.low, self.action_space.high)
         x, y, heading = self.pose
@@ -244,7 +258,7 @@ class SumoDriveEnv(TaskEnv):
 
     # ---- task ---------------------------------------------------------------------------------
     def _place_ego(self) -> None:
-        import libsumo
+        libsumo = _libsumo()
 
         x, y, heading = self.pose
         angle = (90.0 - np.degrees(heading)) % 360.0  # SUMO: degrees, 0 = north, clockwise
@@ -259,7 +273,7 @@ class SumoDriveEnv(TaskEnv):
         return float((self.pose[:2] - shape[0]) @ _direction(self.net.getEdge(self.road)))
 
     def _events(self) -> dict[str, bool]:
-        import libsumo
+        libsumo = _libsumo()
 
         road = libsumo.vehicle.getRoadID("ego")
         if road and not road.startswith(":"):
@@ -288,19 +302,19 @@ class SumoDriveEnv(TaskEnv):
 
     @staticmethod
     def _vehicle_pose(vehicle: str) -> np.ndarray:
-        import libsumo
+        libsumo = _libsumo()
 
         x, y = libsumo.vehicle.getPosition(vehicle)
         return np.array([x, y, np.radians(90.0 - libsumo.vehicle.getAngle(vehicle))])
 
     def _clear_of_traffic(self, point: np.ndarray, radius: float) -> bool:
-        import libsumo
+        libsumo = _libsumo()
 
         return all(np.linalg.norm(np.asarray(libsumo.vehicle.getPosition(v)) - point) > radius
                    for v in libsumo.vehicle.getIDList())
 
     def _add_background_vehicle(self) -> None:
-        import libsumo
+        libsumo = _libsumo()
 
         rng = self.np_random
         for _ in range(10):
@@ -317,7 +331,7 @@ class SumoDriveEnv(TaskEnv):
         libsumo.vehicle.setColor(name, (240, 200, 40, 255))
 
     def privileged(self) -> dict[str, Any]:
-        import libsumo
+        libsumo = _libsumo()
 
         polyline = []
         for edge, following in zip(self.route, [*self.route[1:], None]):
@@ -340,7 +354,7 @@ class SumoDriveEnv(TaskEnv):
     # ---- observation --------------------------------------------------------------------------
     def _raster(self) -> np.ndarray:
         """Ego-centred bird's-eye view, heading up: roads grey, cars yellow, the ego cyan."""
-        import libsumo
+        libsumo = _libsumo()
         from PIL import Image, ImageDraw
 
         height, width = self.resolution
