@@ -136,6 +136,9 @@ def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict
     from unified_vla.envs.registration import suite_spec
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy, save_results
 
+    import torch
+
+    torch.set_num_threads(1)  # the envs run in their own processes beside the policy
     policy, meta, stats = load_policy(checkpoint)
     rows = []
     for env_id in EVAL_ENVS:

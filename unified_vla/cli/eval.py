@@ -22,8 +22,12 @@ def eval_command(
     out: Path | None = typer.Option(None, "--out", help="Results JSON (default: CHECKPOINT/eval/<env>-<split>.json)."),
     rerun: Path | None = typer.Option(None, "--rerun", help="Record the first env's episodes to this .rrd file."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 1000000, disjoint from collection seeds)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="torch threads for the policy (the envs run in their own processes)."),
 ) -> None:
     """Evaluate a checkpoint closed-loop: success rate, 95% Wilson interval, per-instruction breakdown."""
+    import torch
+
+    torch.set_num_threads(threads)
     from unified_vla.envs.registration import suite_spec
     from unified_vla.evaluation.runner import (
         EVAL_SEED_BASE,

@@ -47,6 +47,9 @@ class StageConfig(BaseModel):
     save_every: int = Field(default=100, ge=1, strict=True)
     keep_last: int = Field(default=2, ge=1, strict=True)
     num_workers: int = Field(default=0, ge=0, strict=True)
+    # torch intra-op threads per process (None: torch's default). Tiny models on a shared 2-core
+    # CPU ran up to 10x faster with 1 thread than with 2 (thread hand-off costs more than it saves).
+    threads: int | None = Field(default=None, ge=1, strict=True)
     distributed: Literal["ddp", "fsdp2"] = "ddp"
 
     @field_validator("preset")

@@ -95,6 +95,8 @@ class StageRun:
         from unified_vla.training.seeding import seed_everything
 
         ctx = init_distributed()
+        if config.threads is not None:
+            torch.set_num_threads(config.threads)
         seed_everything(config.seed + ctx.rank)
         run_dir = prepare_run_dir(out, config, resume, ctx)
         return cls(stage=stage, config=config, run_dir=run_dir, ctx=ctx, resume=resume,

@@ -17,4 +17,5 @@ seed: 0
 log_every: 10
 keep_last: 2
 num_workers: 0
+threads: 1
 distributed: ddp
