@@ -6,8 +6,8 @@ task, ``next.reward`` / ``next.done`` / ``next.success``; ``meta/info.json`` rec
 ``uvla_embodiment``, the env id, split, resolution, expert noise and each episode's seed.
 
 Diversity without label noise (DART-style): with ``--noise s`` the *executed* action is the
-expert's plus Gaussian noise of ``s`` times each channel's half-range, while the *recorded*
-action is the expert's clean action for the state actually visited. Only successful episodes
+expert's plus Gaussian noise of ``s`` times each channel's half-range (gripper channels
+excepted), while the *recorded* action is the expert's clean action for the state visited. Only successful episodes
 are kept unless ``--keep-failures``. Episodes are written in seed order, so the dataset is the
 same for any ``--num-envs``.
 """
@@ -126,7 +126,8 @@ def collect(
 
     envs = make_vector_env(env_id, num_envs, expert=True, split=split, resolution=(height, width))
     low, high = envs.single_action_space.low, envs.single_action_space.high
-    half_range = (high - low) / 2
+    # gripper commands stay clean: a jittered "open" never reads as released (aperture > 0.9)
+    half_range = (high - low) / 2 * np.array([c.family != "gripper" for c in body.action_channels], dtype=np.float32)
     recorder = _RerunEpisodes(rerun, body) if rerun else None
     summary = CollectSummary(root, env_id, body.name, 0, 0, 0, 0)
     max_attempts = 2 * episodes + 10
@@ -349,7 +350,7 @@ def collect_command(
     episodes: int = typer.Option(..., "--episodes", "-n", help="Number of episodes to write (successful ones unless --keep-failures)."),
     out: Path = typer.Option(..., "--out", help="Dataset folder to create."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 0, or after the last one with --append)."),
-    noise: float = typer.Option(0.0, "--noise", help="Executed-action noise, a fraction of each channel's half-range; labels stay clean."),
+    noise: float = typer.Option(0.0, "--noise", help="Executed-action noise, a fraction of each channel's half-range (not grippers); labels stay clean."),
     split: str = typer.Option("train", "--split", help="Instruction/layout split: train or heldout."),
     resolution: int = typer.Option(64, "--resolution", help="Camera image side in pixels (64..224)."),
     num_envs: int = typer.Option(1, "--num-envs", help="Parallel envs (subprocesses for MuJoCo and SUMO)."),
