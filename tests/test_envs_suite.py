@@ -101,8 +101,10 @@ def test_vector_env_resets_by_seed_and_carries_expert_actions():
     single = gym.make("uvla/MobileNav-v0")
     assert obs["instruction"][1] == single.reset(seed=4)[0]["instruction"]
     assert info["expert_action"].shape == (2, 3)
+    stepped, *_ = envs.step(np.full((2, 3), 0.1, np.float32))
     obs, info = reset_envs(envs, np.array([False, True]), [9])
     assert obs["instruction"][1] == single.reset(seed=9)[0]["instruction"]
+    np.testing.assert_array_equal(obs["images"]["ego"][0], stepped["images"]["ego"][0])  # env 0 keeps its episode
     envs.close(), single.close()
     with pytest.raises(ConfigError):
         make_vector_env("uvla/MobileNav-v0", 0)
