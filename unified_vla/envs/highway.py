@@ -129,6 +129,7 @@ class HighwayParkingEnv(TaskEnv):
             max_steering=float(action_type.steering_range[1]), max_acceleration=float(action_type.acceleration_range[1]),
         )
         heading = vehicle.heading
+        self.inner.unwrapped.enable_auto_render = False  # else it redraws every sub-step; we render once per step
         self.inner.step(controls)
         self._yaw_rate = float(np.angle(np.exp(1j * (vehicle.heading - heading)))) / self.dt
         success = self.is_success()
