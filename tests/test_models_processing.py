@@ -26,14 +26,6 @@ from unified_vla.models.tokenizer import (
 from unified_vla.presets import get_preset
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_intra_op_thread():
-    """Tiny models gain nothing from a second intra-op thread, and on a shared CPU its spin-waits
-    cost several times over (measured: a qwen-vla-tiny step 0.18 s CPU on 1 thread, 1-6 s on 2)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_shipped_tokenizer_equals_a_fresh_build():
