@@ -40,6 +40,8 @@ def prepare_run_dir(out: str | Path, config: StageConfig, resume: bool, ctx: Dis
     """Create ``out`` (or check it for ``--resume``); never overwrite a previous run's checkpoints."""
     out = Path(out)
     saved = out / CONFIG_FILE
+    if not ctx.is_main:  # rank 0 alone checks and writes; the others would race its first metrics line
+        return out
     if resume:
         if not list_checkpoints(out):
             raise ConfigError("--resume", str(out), "no complete checkpoint to resume from there")
