@@ -23,11 +23,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from unified_vla.action_space import DEFAULT_ACTION_DIM
-from unified_vla.errors import ConfigError, from_pydantic, unknown_name_error
+from unified_vla.errors import ConfigError, unknown_name_error
 
 # ---- token-stream contract (DESIGN.md section 4) -------------------------------------------
 TAG_START = "<|tag_start|>"
@@ -267,25 +266,9 @@ def prompt_dirs() -> list[Path]:
 
 def load_embodiment_file(path: str | os.PathLike) -> Embodiment:
     """Parse and validate one YAML file; every problem is a ``ConfigError`` naming the file."""
-    path = Path(path)
-    source = str(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError("path", source, f"cannot read the file ({err.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError("(yaml)", source, f"not valid YAML: {err}") from None
-    if not isinstance(data, dict):
-        raise ConfigError("(root)", data, "an embodiment file must be a YAML mapping", source=source)
-    try:
-        embodiment = Embodiment.model_validate(data)
-    except ValidationError as err:
-        raise from_pydantic(err, source=source) from None
-    if embodiment.name != path.stem:
-        raise ConfigError("name", embodiment.name, f"must equal the file name '{path.stem}'", source=source)
-    return embodiment
+    from unified_vla.yaml_files import load_yaml_model
+
+    return load_yaml_model(path, Embodiment, "an embodiment file")
 
 
 def embodiment_files() -> dict[str, Path]:

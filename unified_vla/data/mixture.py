@@ -36,10 +36,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from unified_vla.errors import ConfigError, from_pydantic
+from unified_vla.errors import ConfigError
 
 STAGES = ("t2a", "cpt", "sft", "rl")
 Stage = Literal["t2a", "cpt", "sft", "rl"]
@@ -228,21 +227,10 @@ def resolve_mixture_path(name_or_path: str | os.PathLike) -> Path:
 
 def load_mixture(name_or_path: str | os.PathLike) -> tuple[MixtureSpec, str]:
     """Parse and validate a mixture YAML; returns the spec and its source (the file path)."""
+    from unified_vla.yaml_files import load_yaml_model
+
     path = resolve_mixture_path(name_or_path)
-    source = str(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError("(yaml)", source, f"not valid YAML: {err}") from None
-    if not isinstance(data, dict):
-        raise ConfigError("(root)", data, "a mixture file must be a YAML mapping", source=source)
-    try:
-        spec = MixtureSpec.model_validate(data)
-    except ValidationError as err:
-        raise from_pydantic(err, source=source) from None
-    if spec.name != path.stem:
-        raise ConfigError("name", spec.name, f"must equal the file name '{path.stem}'", source=source)
-    return spec, source
+    return load_yaml_model(path, MixtureSpec, "a mixture file"), str(path)
 
 
 # --------------------------------------------------------------------------------------------

@@ -93,14 +93,10 @@ def validate_stage_config(data: Any, source: str) -> StageConfig:
 
 
 def load_stage_config(path: str | Path, overrides: dict[str, Any] | None = None) -> StageConfig:
+    from unified_vla.yaml_files import read_yaml_mapping
+
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise ConfigError("config", str(path), f"cannot read the file ({err.strerror})") from None
-    except yaml.YAMLError as err:
-        raise ConfigError("(yaml)", str(path), f"not valid YAML: {err}") from None
-    config = validate_stage_config(data, source=str(path))
+    config = validate_stage_config(read_yaml_mapping(path, "a stage config"), source=str(path))
     return config.with_overrides(overrides, source=str(path)) if overrides else config
 
 
