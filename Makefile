@@ -30,7 +30,7 @@ $(STAMP): pyproject.toml requirements.lock
 
 setup: $(STAMP)  ## create .venv and install the pinned dependencies
 
-demo: $(STAMP)  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (about 30 min on 2 cores)
+demo: $(STAMP)  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (~10 min on 2 cores)
 	$(BIN)/uvla demo --out runs/demo
 
 demo-quick: $(STAMP)  ## the same recipe on the CI budget (a few minutes)

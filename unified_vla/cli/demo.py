@@ -5,8 +5,8 @@ folder per stage, the evaluation JSONs, ``summary.json`` and ``losses.png``. Re-
 same command continues where it stopped: complete stages are kept, interrupted ones resume
 from their newest checkpoint. ``--fresh`` starts over.
 
-Budgets: ``--quick`` (CI, a few minutes: proves every step runs), the default demo (about half
-an hour on 2 cores) and ``--results`` (the longer run behind the README's results table).
+Budgets: ``--quick`` (CI, a few minutes: proves every step runs), the default demo (measured
+9 min 20 s on 2 idle cores) and ``--results`` (the longer run behind the README's results table).
 """
 
 from __future__ import annotations
@@ -159,7 +159,8 @@ def summary_table(summary: dict) -> Table:
         table.add_row(row["stage"], str(row["steps"]), f"{row['final_loss']:.4f}", "", "", "", "")
     for row in summary["evaluations"]:
         low, high = row["ci95"]
-        table.add_row("eval (sft)", "", "", row["env"], row["split"],
+        short = row["env"].removeprefix("uvla/").removesuffix("-v0")
+        table.add_row("eval (sft)", "", "", short, row["split"],
                       f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%})", f"[{low:.0%}, {high:.0%}]")
     return table
 
