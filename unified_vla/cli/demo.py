@@ -133,6 +133,7 @@ def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | No
 
 
 def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict]:
+    from unified_vla.embodiment import load_embodiment
     from unified_vla.envs.registration import suite_spec
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy, save_results
 
@@ -143,10 +144,16 @@ def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict
     rows = []
     for env_id in EVAL_ENVS:
         dataset = dataset_for_embodiment(stats, suite_spec(env_id).embodiment, None)
+        # Receding horizon: execute the first half of each predicted chunk, then re-plan from the new
+        # observation (in the BC pilots this doubled navigation success over open-loop chunks).
+        chunk = policy.processor.chunk_steps(load_embodiment(suite_spec(env_id).embodiment))
+        execute = max(1, chunk // 2)
         for split in ("train", "heldout"):
-            summary = evaluate(policy, env_id, budget.eval_episodes, dataset=dataset, split=split, num_envs=num_envs)
+            summary = evaluate(policy, env_id, budget.eval_episodes, dataset=dataset, split=split,
+                               num_envs=num_envs, execute_steps=execute)
             save_results(summary, checkpoint / "eval" / f"{env_id.replace('/', '_')}-{split}.json")
-            rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95")})
+            rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95",
+                                                 "execute_steps")})
     return rows
 
 
