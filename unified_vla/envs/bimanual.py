@@ -12,7 +12,7 @@ from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from unified_vla.envs.base import InstructionSet, TaskEnv, action_space, asset_path, observation_space
-from unified_vla.envs.rendering import DEFAULT_RESOLUTION, CameraRig, check_resolution
+from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 from unified_vla.envs.tabletop import CONTROL_DT, MAX_DELTA, CartesianArm
 
 import mujoco
@@ -54,7 +54,7 @@ LIFT_INSTRUCTIONS = InstructionSet(
 )
 
 
-class BimanualEnv(TaskEnv):
+class BimanualEnv(RendersCameras, TaskEnv):
     """Shared scene, arms, cameras and spaces of the two bimanual tasks."""
 
     embodiment_name = "sim_dual_arm"
@@ -95,14 +95,6 @@ class BimanualEnv(TaskEnv):
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         success = self.is_success()
         return self._observation(), float(success), success, False, self._info(success)
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self.cameras.render(self.data)["ego"]
-        return None
-
-    def close(self) -> None:
-        self.cameras.close()
 
     # ---- task helpers ---------------------------------------------------------------------
     def _setup_task(self) -> None:

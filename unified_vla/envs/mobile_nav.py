@@ -12,7 +12,7 @@ from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from unified_vla.envs.base import InstructionSet, TaskEnv, action_space, asset_path, observation_space
-from unified_vla.envs.rendering import DEFAULT_RESOLUTION, CameraRig, check_resolution
+from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 
 import mujoco
 import numpy as np
@@ -50,7 +50,7 @@ def wrap_angle(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
-class MobileNavEnv(TaskEnv):
+class MobileNavEnv(RendersCameras, TaskEnv):
     """``uvla/MobileNav-v0``: language-specified landmark navigation from an ego camera."""
 
     embodiment_name = "sim_base"
@@ -119,14 +119,6 @@ class MobileNavEnv(TaskEnv):
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         success = self.distance_to_goal() < SUCCESS_RADIUS
         return self._observation(), float(success), bool(success), False, self._info(success)
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self.cameras.render(self.data)["ego"]
-        return None
-
-    def close(self) -> None:
-        self.cameras.close()
 
     # ---- task ---------------------------------------------------------------------------------
     def pose(self) -> np.ndarray:

@@ -108,3 +108,18 @@ class CameraRig:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class RendersCameras:
+    """Mixin for the MuJoCo envs: ``render()`` is the embodiment's first camera, ``close()`` frees GL.
+
+    The env sets ``self.cameras`` (a ``CameraRig``), ``self.data`` and ``self.embodiment``.
+    """
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.cameras.render(self.data)[self.embodiment.cameras[0]]
+        return None
+
+    def close(self) -> None:
+        self.cameras.close()

@@ -12,7 +12,7 @@ from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from unified_vla.envs.base import InstructionSet, TaskEnv, action_space, asset_path, observation_space
-from unified_vla.envs.rendering import DEFAULT_RESOLUTION, CameraRig, check_resolution
+from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 
 import mujoco
 import numpy as np
@@ -91,7 +91,7 @@ class CartesianArm:
         self.data.ctrl[self._finger_act] = (1.0 - float(gripper)) * FINGER_TRAVEL
 
 
-class TabletopPickPlaceEnv(TaskEnv):
+class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
     """``uvla/TabletopPickPlace-v0``: instruction-conditioned pick and place with distractors."""
 
     embodiment_name = "sim_arm"
@@ -145,14 +145,6 @@ class TabletopPickPlaceEnv(TaskEnv):
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         success = self.is_success()
         return self._observation(), float(success), success, False, self._info(success)
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self.cameras.render(self.data)[self.embodiment.cameras[0]]
-        return None
-
-    def close(self) -> None:
-        self.cameras.close()
 
     # ---- task ---------------------------------------------------------------------------------
     def hand_position(self) -> np.ndarray:
