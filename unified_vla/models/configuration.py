@@ -42,12 +42,9 @@ def backbone_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]
     return _paligemma_config(preset, vocab_size, special_ids)
 
 
-def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]):
-    from transformers import Qwen3_5Config
-
-    b = preset.backbone
-    full = preset.size == "full"
-    text: dict[str, Any] = {
+def _text_dims(b, vocab_size: int) -> dict[str, Any]:
+    """The language-model sizes both backbones take from the preset, under transformers' names."""
+    return {
         "vocab_size": vocab_size,
         "hidden_size": b.text_hidden_size,
         "intermediate_size": b.text_intermediate_size,
@@ -55,6 +52,16 @@ def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]
         "num_attention_heads": b.text_heads,
         "num_key_value_heads": b.text_kv_heads,
         "head_dim": b.text_head_dim,
+    }
+
+
+def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]):
+    from transformers import Qwen3_5Config
+
+    b = preset.backbone
+    full = preset.size == "full"
+    text: dict[str, Any] = {
+        **_text_dims(b, vocab_size),
         "linear_num_key_heads": b.text_heads,
         "linear_num_value_heads": 2 * b.text_heads,
         "linear_key_head_dim": max(4, b.text_head_dim // 2),
@@ -93,13 +100,7 @@ def _paligemma_config(preset: Preset, vocab_size: int, special_ids: dict[str, in
     b = preset.backbone
     text = {
         "model_type": "gemma",
-        "vocab_size": vocab_size,
-        "hidden_size": b.text_hidden_size,
-        "intermediate_size": b.text_intermediate_size,
-        "num_hidden_layers": b.text_layers,
-        "num_attention_heads": b.text_heads,
-        "num_key_value_heads": b.text_kv_heads,
-        "head_dim": b.text_head_dim,
+        **_text_dims(b, vocab_size),
         "hidden_activation": "gelu_pytorch_tanh",
         "pad_token_id": special_ids.get("<|pad|>"),
     }
