@@ -56,3 +56,18 @@ def test_tiny_models_stay_tiny(name):
     model = build_model(get_preset(name))
     assert count([model]) < 2_000_000
     assert all(p.device.type == "cpu" and p.dtype == torch.float32 for p in model.parameters())
+
+
+def test_full_attention_interval_sets_the_qwen_layer_pattern():
+    from unified_vla.models.configuration import backbone_config
+    from unified_vla.models.backbone import placeholder_special_ids
+
+    def layer_types(name: str) -> list[str]:
+        preset = get_preset(name)
+        config = backbone_config(preset, 1024, placeholder_special_ids(1024))
+        return list(config.text_config.layer_types)
+
+    published = layer_types("qwen-vla-full")  # the released hybrid: 3 Gated-DeltaNet, then full attention
+    assert published[:4] == ["linear_attention"] * 3 + ["full_attention"] and len(published) == 32
+    assert published.count("full_attention") == 8
+    assert layer_types("qwen-vla-tiny") == ["full_attention"] * 4  # the CPU-sized choice

@@ -59,12 +59,14 @@ def test_qwen_patch_layout_matches_transformers_image_processor():
     preset = get_preset("qwen-vla-tiny")
     processor = VLAProcessor(preset, load_tokenizer())
     image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
-    # Qwen3-VL / Qwen3.5 preprocessor settings: patch 16, merge 2, mean = std = 0.5
-    theirs = Qwen2VLImageProcessor(patch_size=16, merge_size=2, temporal_patch_size=2, image_mean=[0.5] * 3,
+    # Qwen3-VL / Qwen3.5 preprocessor settings (patch 16 released, the preset's patch here), merge 2,
+    # mean = std = 0.5
+    patch = preset.backbone.patch_size
+    theirs = Qwen2VLImageProcessor(patch_size=patch, merge_size=2, temporal_patch_size=2, image_mean=[0.5] * 3,
                                    image_std=[0.5] * 3, min_pixels=64 * 64, max_pixels=64 * 64)(
         images=[image], return_tensors="pt")
     ours = processor.qwen_patches(processor.image_tensor(image))
-    assert theirs["image_grid_thw"].tolist() == [[1, 4, 4]]
+    assert theirs["image_grid_thw"].tolist() == [[1, 64 // patch, 64 // patch]]
     assert ours.shape == theirs["pixel_values"].shape
     assert torch.allclose(ours, theirs["pixel_values"].float(), atol=1e-5)
 
@@ -85,7 +87,8 @@ def test_mixed_batch_shapes_tags_and_masks(name):
     if preset.backbone.architecture == "qwen3_5":
         grid = preset.backbone.image_size // preset.backbone.patch_size
         assert batch["image_grid_thw"].tolist() == [[1, grid, grid]] * n_images
-        assert batch["pixel_values"].shape == (n_images * grid * grid, 3 * 2 * 16 * 16)
+        patch = preset.backbone.patch_size
+        assert batch["pixel_values"].shape == (n_images * grid * grid, 3 * 2 * patch * patch)
     else:
         assert batch["pixel_values"].shape == (n_images, 3, 64, 64)
     # right padding, attention mask = real tokens

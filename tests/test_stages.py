@@ -210,6 +210,9 @@ def test_eval_reports_success_with_an_interval(workspace, tmp_path):
     low, high = summary["ci95"]
     assert 0.0 <= low <= summary["success_rate"] <= high <= 1.0
     assert [r["seed"] for r in summary["records"]] == [1_000_000, 1_000_001]
+    for record in summary["records"]:  # the env's end-of-episode diagnostics say how an episode ended
+        assert record["distance"] >= 0.0 and record["goal"].split()[1] in ("door", "pillar", "crate")
+        assert record["success"] == (record["distance"] < 0.6)
     assert (tmp_path / "eval.rrd").stat().st_size > 0
     assert "all" in cli.stdout
 

@@ -47,6 +47,9 @@ class BackboneConfig(_Frozen):
     vision_heads: int = Field(ge=1)
     vision_intermediate_size: int = Field(ge=8)
     patch_size: int = Field(ge=1)
+    # Qwen3.5 text stack: every n-th layer is full attention, the others Gated-DeltaNet (4 is the
+    # published pattern; 1 = full attention everywhere). Ignored by PaliGemma.
+    full_attention_interval: int = Field(default=4, ge=1)
     image_size: int = Field(ge=16, le=1024)  # images are resized to image_size x image_size
     vocab_size: int | None = Field(default=None, ge=32)  # None: the project's own tokenizer decides
     pretrained_path: str | None = None  # local folder for from_pretrained (full sizes only)
@@ -213,7 +216,12 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
         "backbone": {"architecture": "qwen3_5", "text_hidden_size": 64, "text_layers": 4, "text_heads": 4,
                      "text_kv_heads": 2, "text_head_dim": 16, "text_intermediate_size": 128,
                      "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
-                     "vision_intermediate_size": 128, "patch_size": 16, "image_size": 64},
+                     "vision_intermediate_size": 128, "patch_size": 8, "image_size": 64,
+                     # CPU-sized choices, measured: patch 8 gives 16 visual tokens per 64-px view after the
+                     # 2x2 merge (as many as pi0-tiny; patch 16 gave 4, too coarse to tell which landmark
+                     # is where), and full attention in every layer trains 2x faster than the hybrid
+                     # stack, whose Gated-DeltaNet has only the reference PyTorch kernel on CPU.
+                     "full_attention_interval": 1},
         "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256},
         "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
     },

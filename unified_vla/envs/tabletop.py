@@ -201,4 +201,8 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
         return {"images": self.cameras.render(self.data), "state": state, "instruction": self.instruction}
 
     def _info(self, success: bool) -> dict[str, Any]:
-        return {"success": bool(success), "task": self.instruction}
+        cube = self.cube_position("cube_a")
+        return {"success": bool(success), "task": self.instruction,
+                "cube_to_pad": float(np.linalg.norm(cube[:2] - self.pad_position("pad_a")[:2])),
+                "hand_to_cube": float(np.linalg.norm(self.hand_position() - cube)),
+                "cube_height": float(cube[2] - CUBE_HALF)}

@@ -126,7 +126,8 @@ def evaluate(
                 if done[i] and running[i] is not None:
                     records.append({"episode": running[i], "seed": seed + running[i],
                                     "instruction": observations[i]["instruction"],
-                                    "success": bool(info["success"][i]), "decisions": decisions[i]})
+                                    "success": bool(info["success"][i]), "decisions": decisions[i],
+                                    **_final_info(info, i)})
                     if recorder is not None and i == 0:
                         recorder.log_outcome(running[i], bool(info["success"][i]))
                     if bar is not None:
@@ -148,6 +149,23 @@ def save_results(summary: dict, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(summary, indent=2))
     return path
+
+
+def _final_info(info: dict, i: int) -> dict[str, Any]:
+    """The env's own end-of-episode diagnostics (e.g. ``distance`` to the goal, the ``goal`` named),
+    so a failed episode says how it failed; ``success`` and ``task`` are recorded already."""
+    out: dict[str, Any] = {}
+    for key, values in info.items():
+        if key.startswith("_") or key in ("success", "task") or not info.get(f"_{key}", np.ones(i + 1, bool))[i]:
+            continue
+        value = values[i]
+        if isinstance(value, (np.floating, float)):
+            out[key] = round(float(value), 4)
+        elif isinstance(value, (np.integer, int, np.bool_, bool)):
+            out[key] = value.item() if hasattr(value, "item") else value
+        elif isinstance(value, str):
+            out[key] = value
+    return out
 
 
 def _observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:

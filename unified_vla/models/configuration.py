@@ -67,7 +67,8 @@ def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]
         "linear_key_head_dim": max(4, b.text_head_dim // 2),
         "linear_value_head_dim": max(4, b.text_head_dim // 2),
         "layer_types": [
-            "full_attention" if (i + 1) % 4 == 0 else "linear_attention" for i in range(b.text_layers)
+            "full_attention" if (i + 1) % b.full_attention_interval == 0 else "linear_attention"
+            for i in range(b.text_layers)
         ],
         "pad_token_id": special_ids.get("<|pad|>"),
         "tie_word_embeddings": full,  # the released small Qwen3.5 checkpoints tie embeddings and LM head
