@@ -150,3 +150,26 @@ def test_expert_success_rate_over_100_seeds(env_id, split):
     successes = [rollout(env, seed=seed)[2] for seed in range(100)]
     env.close()
     assert np.mean(successes) >= 0.95, f"{env_id} {split}: {np.mean(successes):.2f}"
+
+
+def test_mobile_nav_target_option_keeps_the_layout_and_changes_the_goal():
+    """``reset(options={"target": k})``: the same room and start, driven to another landmark
+    (paired demonstrations: one first image, several instructions, several first actions)."""
+    from unified_vla.envs.mobile_nav import MobileNavEnv
+
+    env = MobileNavEnv()
+    paired = 0
+    for seed in range(6):
+        layouts, goals = [], set()
+        for k in range(3):
+            obs, _ = env.reset(seed=seed, options={"target": k})
+            layouts.append(([tuple(l["xy"]) for l in env.landmarks], tuple(env.pose()), obs["images"]["ego"].copy()))
+            goal = env.landmarks[env.target]
+            assert env.instructions.allows("train", (goal["colour"], goal["kind"]))
+            assert goal["colour"] in obs["instruction"] and goal["kind"] in obs["instruction"]
+            goals.add(env.target)
+        assert all(l[0] == layouts[0][0] and l[1] == layouts[0][1] for l in layouts)
+        assert all(np.array_equal(l[2], layouts[0][2]) for l in layouts)  # the same first image
+        paired += len(goals) >= 2
+    assert paired >= 3  # most rooms hold two or more landmarks the train split may name
+    env.close()
