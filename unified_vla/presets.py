@@ -217,10 +217,10 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "text_kv_heads": 2, "text_head_dim": 16, "text_intermediate_size": 128,
                      "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
                      "vision_intermediate_size": 128, "patch_size": 8, "image_size": 64,
-                     # CPU-sized choices, measured: patch 8 gives 16 visual tokens per 64-px view after the
-                     # 2x2 merge (as many as pi0-tiny; patch 16 gave 4, too coarse to tell which landmark
-                     # is where), and full attention in every layer trains 2x faster than the hybrid
-                     # stack, whose Gated-DeltaNet has only the reference PyTorch kernel on CPU.
+                     # CPU-sized choices: patch 8 gives 16 visual tokens per 64-px view after the 2x2
+                     # merge (as many as pi0-tiny, so the presets compare at equal visual detail; patch 16
+                     # gave 4), and full attention in every layer trains 2x faster than the hybrid stack,
+                     # whose Gated-DeltaNet has only the reference PyTorch kernel on CPU (measured).
                      "full_attention_interval": 1},
         "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256},
         "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
