@@ -143,10 +143,11 @@ def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict
     policy, meta, stats = load_policy(checkpoint)
     rows = []
     for env_id in EVAL_ENVS:
-        dataset = dataset_for_embodiment(stats, suite_spec(env_id).embodiment, None)
+        embodiment = suite_spec(env_id).embodiment
+        dataset = dataset_for_embodiment(stats, embodiment, None)
         # Receding horizon: execute the first half of each predicted chunk, then re-plan from the new
         # observation (in the BC pilots this doubled navigation success over open-loop chunks).
-        chunk = policy.processor.chunk_steps(load_embodiment(suite_spec(env_id).embodiment))
+        chunk = policy.processor.chunk_steps(load_embodiment(embodiment))
         execute = max(1, chunk // 2)
         for split in ("train", "heldout"):
             summary = evaluate(policy, env_id, budget.eval_episodes, dataset=dataset, split=split,

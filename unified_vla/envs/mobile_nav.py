@@ -90,7 +90,9 @@ class MobileNavEnv(RendersCameras, TaskEnv):
             kinds[0] = str(KINDS[int(rng.integers(len(KINDS)))])
             allowed = [i for i in range(NUM_LANDMARKS) if INSTRUCTIONS.allows(self.split, (colours[i], kinds[i]))]
         self.target = int(allowed[int(rng.integers(len(allowed)))])
-        if options and options.get("target") is not None:  # same layout, another landmark (paired demos)
+        # Paired demos: the same room, another landmark. The draw above still happens, so the rest
+        # of the room (positions, start pose) comes out of the generator unchanged.
+        if options and options.get("target") is not None:
             self.target = int(allowed[int(options["target"]) % len(allowed)])
         ys = self._sample_landmark_ys()
         self.landmarks = []

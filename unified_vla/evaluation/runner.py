@@ -156,15 +156,12 @@ def _final_info(info: dict, i: int) -> dict[str, Any]:
     so a failed episode says how it failed; ``success`` and ``task`` are recorded already."""
     out: dict[str, Any] = {}
     for key, values in info.items():
-        if key.startswith("_") or key in ("success", "task") or not info.get(f"_{key}", np.ones(i + 1, bool))[i]:
+        present = info.get(f"_{key}")  # gymnasium's per-env mask of the key
+        if key.startswith("_") or key in ("success", "task") or (present is not None and not present[i]):
             continue
-        value = values[i]
-        if isinstance(value, (np.floating, float)):
-            out[key] = round(float(value), 4)
-        elif isinstance(value, (np.integer, int, np.bool_, bool)):
-            out[key] = value.item() if hasattr(value, "item") else value
-        elif isinstance(value, str):
-            out[key] = value
+        value = values[i].item() if isinstance(values[i], np.generic) else values[i]
+        if isinstance(value, (bool, int, float, str)):
+            out[key] = round(value, 4) if isinstance(value, float) else value
     return out
 
 
