@@ -183,12 +183,14 @@ def vl(
     samples: int = typer.Option(512, "--samples", help="Number of (image, question, answer) samples."),
     image_size: int = typer.Option(64, "--image-size", help="Rendered image side in pixels."),
     seed: int = typer.Option(0, "--seed"),
+    scenes: str = typer.Option("shapes", "--scenes",
+                               help="shapes (drawn top-down tables), mobile_nav or tabletop (the suite envs' own views)."),
 ) -> None:
-    """Generate the vision-language dataset (rendered tabletop scenes with questions and answers)."""
+    """Generate a vision-language dataset: rendered scenes with questions and answers."""
     from unified_vla.data.vl_data import generate_vl_dataset
 
-    path = generate_vl_dataset(out, samples=samples, image_size=image_size, seed=seed)
-    console.print(f"wrote {samples} VL samples to {escape(str(path))}")
+    path = generate_vl_dataset(out, samples=samples, image_size=image_size, seed=seed, scenes=scenes)
+    console.print(f"wrote {samples} VL samples ({scenes}) to {escape(str(path))}")
 
 
 @app.command()

@@ -138,21 +138,49 @@ def make_sample(kind: str, rng: np.random.Generator, image_size: int) -> dict:
             "question": question, "answer": answer}
 
 
-def generate_vl_dataset(out: str | os.PathLike, samples: int = 512, image_size: int = 64, seed: int = 0) -> Path:
-    """Write ``samples`` rendered scenes with one question each (kinds in turn)."""
+VL_SCENES = ("shapes", "mobile_nav", "tabletop")
+
+
+def shape_samples(samples: int, image_size: int = 64, seed: int = 0):
+    """The rendered-shapes scenes above, one question each (kinds in turn)."""
+    rng = np.random.default_rng(seed)
+    for i in range(samples):
+        yield make_sample(VL_KINDS[i % len(VL_KINDS)], rng, image_size)
+
+
+def generate_vl_dataset(out: str | os.PathLike, samples: int = 512, image_size: int = 64, seed: int = 0,
+                        scenes: str = "shapes") -> Path:
+    """Write ``samples`` (images, question, answer) rows of one scene family.
+
+    ``shapes``: the top-down scenes drawn here. ``mobile_nav`` / ``tabletop``: views rendered by
+    the simulation suite's ``uvla/MobileNav-v0`` / ``uvla/TabletopPickPlace-v0`` with questions
+    about their landmarks / cubes and squares (needs MuJoCo; see ``unified_vla.envs.vl_scenes``).
+    """
     import datasets
 
     out = Path(out)
+    if scenes not in VL_SCENES:
+        raise ConfigError("scenes", scenes, f"allowed: {', '.join(VL_SCENES)}")
     if out.exists():
         raise ConfigError("--out", str(out), "the folder exists already; choose a new path")
     if samples < 1:
         raise ConfigError("--samples", samples, "must be >= 1")
-    rng = np.random.default_rng(seed)
     from PIL import Image
 
+    if scenes == "shapes":
+        rows_of, generator, views, kinds = shape_samples, "unified_vla.data.vl_data (rendered shapes)", [VL_VIEW], VL_KINDS
+    elif scenes == "mobile_nav":
+        from unified_vla.envs.vl_scenes import NAV_VIEW, NAV_VL_KINDS, mobile_nav_samples
+
+        rows_of, generator, views, kinds = (mobile_nav_samples, "unified_vla.envs.vl_scenes (uvla/MobileNav-v0 ego views)",
+                                            [NAV_VIEW], NAV_VL_KINDS)
+    else:
+        from unified_vla.envs.vl_scenes import TABLETOP_VIEWS, TABLETOP_VL_KINDS, tabletop_samples
+
+        rows_of, generator, views, kinds = (tabletop_samples, "unified_vla.envs.vl_scenes (uvla/TabletopPickPlace-v0 views)",
+                                            list(TABLETOP_VIEWS), TABLETOP_VL_KINDS)
     rows: dict[str, list] = {"images": [], "views": [], "kind": [], "question": [], "answer": []}
-    for i in range(samples):
-        sample = make_sample(VL_KINDS[i % len(VL_KINDS)], rng, image_size)
+    for sample in rows_of(samples, image_size=image_size, seed=seed):
         sample["images"] = [Image.fromarray(image) for image in sample["images"]]
         for key, value in sample.items():
             rows[key].append(value)
@@ -162,8 +190,8 @@ def generate_vl_dataset(out: str | os.PathLike, samples: int = 512, image_size: 
         "question": datasets.Value("string"), "answer": datasets.Value("string"),
     })
     datasets.Dataset.from_dict(rows, features=features).save_to_disk(str(out / "data"))
-    info = {"format": VL_FORMAT, "synthetic": True, "generator": "unified_vla.data.vl_data (rendered shapes)",
-            "samples": samples, "image_size": image_size, "seed": seed, "views": [VL_VIEW], "kinds": list(VL_KINDS)}
+    info = {"format": VL_FORMAT, "synthetic": True, "generator": generator, "scenes": scenes,
+            "samples": samples, "image_size": image_size, "seed": seed, "views": views, "kinds": list(kinds)}
     (out / VL_INFO_FILE).write_text(json.dumps(info, indent=2))
     return out
 
