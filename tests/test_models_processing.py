@@ -155,3 +155,33 @@ def test_a_sample_encodes_the_same_alone_or_padded_in_a_mixed_batch(name):
     full_noise[i] = noise[0]
     assert torch.allclose(model.sample_actions(batch, noise=full_noise)[i],
                           model.sample_actions(alone, noise=noise)[0], atol=1e-4)
+
+
+@pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny", False)])
+def test_stream_order_puts_the_prompt_where_the_backbone_sees_it(name, prompt_first):
+    preset = get_preset(name)
+    processor = VLAProcessor(preset, load_tokenizer())
+    body = load_embodiment("sim_base")
+    image = np.zeros((preset.backbone.image_size,) * 2 + (3,), np.uint8)
+    text = processor.prompt_text(VLASample(body, "go to the red door", [("ego", image)]), body)
+    prompt = body.render_prompt("go to the red door", chunk_size=processor.chunk_steps(body))
+    marker = processor.view_marker("ego")
+    assert text == (prompt + marker if prompt_first else marker + prompt)
+
+
+def test_qwen_visual_tokens_are_conditioned_on_the_instruction():
+    """Prompt-first on a causal backbone: the same image gives other visual states under another instruction."""
+    preset = get_preset("qwen-vla-tiny")
+    torch.manual_seed(0)
+    model = build_model(preset).eval()
+    processor = model.processor()
+    body = load_embodiment("sim_base")
+    image = np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    batch = processor([VLASample(body, "go to the red door", [("ego", image)]),
+                       VLASample(body, "go to the blue crate", [("ego", image)])])
+    with torch.no_grad():
+        hidden = model.encode(batch)  # [2, T, d]
+    visual = batch["input_ids"] == processor.image_token_id  # [2, T]
+    first, second = hidden[0][visual[0]], hidden[1][visual[1]]  # [N, d] each
+    assert first.shape == second.shape and first.shape[0] == processor.tokens_per_image
+    assert (first - second).abs().max() > 1e-3

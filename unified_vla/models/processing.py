@@ -1,13 +1,21 @@
 """Processor: (embodiment, instruction, camera views, packed actions) -> the model's batch dict.
 
-The token stream of one sample (DESIGN.md section 4; both presets use the same layout)::
+The token stream of one sample (DESIGN.md sections 4-5: the context is [prompt + tagged images])::
 
-    [<|tag_start|>view<|tag_end|><|vision_start|><|image_pad|> x N<|vision_end|>] per view
-    prompt sentence (the embodiment's template + instruction)
-    [answer <|endoftext|>]   vision-language samples only: the L_vl targets
+    Qwen3.5:    prompt sentence, then the views, then [answer <|endoftext|>]
+    PaliGemma:  the views, then the prompt sentence, then [answer <|endoftext|>]
 
-Views come first so the (causal) Qwen3.5 prompt tokens see every image, and PaliGemma gets its
-usual images-then-text prefix. ``N`` is the backbone's visual tokens per view
+    view   = <|tag_start|>view<|tag_end|><|vision_start|><|image_pad|> x N<|vision_end|>
+    prompt = the embodiment's template + instruction (a VL sample: its question)
+    answer = vision-language samples only: the L_vl targets
+
+Why the prompt comes first for Qwen3.5: its attention is causal over the whole stream, so only
+tokens *after* the instruction can condition on it. Prompt-first, every visual token is computed
+knowing which object the instruction names ("is this patch the blue door?"), the fusion the seed
+describes; views-first, the few instruction tokens at the end must find the object among all the
+visual tokens themselves. Measured on MobileNav with the tiny preset, views-first policies ignored
+the instruction entirely (README, Results). PaliGemma's prefix is bidirectional, so its order does
+not change what a token can see; it keeps its usual images-then-text. ``N`` is the backbone's visual tokens per view
 (``configuration.visual_tokens_per_image``). Images are resized to ``image_size`` squared
 (bilinear, antialiased), scaled to [0, 1] and normalised with mean = std = 0.5 (Qwen3.5 and
 SigLIP); for Qwen3.5 they are then cut into its flat patch layout (temporal patch 2, 2 x 2
@@ -109,13 +117,14 @@ class VLAProcessor:
     def prompt_text(self, sample: VLASample, body: Embodiment | None) -> str:
         views = "".join(self.view_marker(view) for view, _ in sample.images)
         if body is None:
-            return views + sample.instruction
-        for view, _ in sample.images:
-            if view not in body.cameras:
-                raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
-        if sample.prompt is not None:
-            return views + sample.prompt
-        return views + body.render_prompt(sample.instruction, chunk_size=self.chunk_steps(body))
+            prompt = sample.instruction
+        else:
+            for view, _ in sample.images:
+                if view not in body.cameras:
+                    raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+            prompt = sample.prompt if sample.prompt is not None else body.render_prompt(
+                sample.instruction, chunk_size=self.chunk_steps(body))
+        return prompt + views if self.is_qwen else views + prompt
 
     def chunk_steps(self, body: Embodiment) -> int:
         return min(body.chunk_size, self.preset.action.horizon)
