@@ -71,3 +71,18 @@ def test_full_attention_interval_sets_the_qwen_layer_pattern():
     assert published[:4] == ["linear_attention"] * 3 + ["full_attention"] and len(published) == 32
     assert published.count("full_attention") == 8
     assert layer_types("qwen-vla-tiny") == ["full_attention"] * 4  # the CPU-sized choice
+
+
+def test_qwen_rotary_keeps_the_release_and_gives_tiny_heads_width_positions():
+    from unified_vla.models.configuration import qwen_rope_parameters
+
+    released = qwen_rope_parameters(256)  # Qwen3.5 as published: 64 of 256 dims, 11 / 11 / 10 frequencies
+    assert released["partial_rotary_factor"] == 0.25 and released["mrope_section"] == [11, 11, 10]
+    tiny = qwen_rope_parameters(get_preset("qwen-vla-tiny").backbone.text_head_dim)
+    assert tiny["mrope_section"] == [3, 3, 2] and tiny["partial_rotary_factor"] == 1.0
+    model = build_model(get_preset("qwen-vla-tiny"))
+    rotary = model.vlm.model.language_model.rotary_emb
+    assert len(rotary.inv_freq) == sum(rotary.mrope_section) == 8  # every grid axis has frequencies of its own
+    cos, _ = rotary(torch.zeros(1), torch.tensor([[[0, 0]], [[0, 0]], [[0, 1]]]))  # two tokens, columns 0 and 1
+    width_dims = [2, 5]  # interleaved t / h / w: the width frequencies sit at 2, 5 (mod 3 == 2)
+    assert not torch.allclose(cos[0, 0, width_dims], cos[0, 1, width_dims])

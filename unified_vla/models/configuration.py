@@ -9,6 +9,11 @@ and small sizes are the *same classes* as the published models, only smaller:
   the published ratios: ``text_heads`` key heads, ``2 x text_heads`` value heads, head dim
   ``text_head_dim / 2`` (full size: 16 / 32 / 128, as released). Vision: patch 16, spatial merge
   2, temporal patch 2, output projected to the text width.
+  Rotary positions (``qwen_rope_parameters``): the released model rotates 1/4 of each 256-dim head,
+  32 frequencies interleaved over the (time, height, width) of the token grid as 11 / 11 / 10.
+  That fraction of a tiny 16-dim head would be 2 frequencies, time and height only: visual
+  tokens would carry no width position at all inside the language model. Smaller heads
+  therefore rotate at least 16 dims (8 frequencies, 3 / 3 / 2), by the same interleaving rule.
 * PaliGemma (pi0): SigLIP vision tower + Gemma decoder, ``image_size / patch_size`` squared
   visual tokens per image (256 at 224 / 14).
 """
@@ -55,6 +60,19 @@ def _text_dims(b, vocab_size: int) -> dict[str, Any]:
     }
 
 
+QWEN_PARTIAL_ROTARY = 0.25  # released Qwen3.5: 64 of 256 head dims rotate
+QWEN_MIN_ROTARY_DIMS = 16
+
+
+def qwen_rope_parameters(head_dim: int, theta: float = 10000.0) -> dict[str, Any]:
+    """M-RoPE settings: rotated dims (>= 16, 1/4 of the head at full size) and their t / h / w split."""
+    dims = min(head_dim, max(int(head_dim * QWEN_PARTIAL_ROTARY), QWEN_MIN_ROTARY_DIMS))
+    frequencies = dims // 2
+    t = h = -(-frequencies // 3)  # ceil: 32 -> 11 / 11 / 10 as released, 8 -> 3 / 3 / 2
+    return {"rope_type": "default", "rope_theta": theta, "partial_rotary_factor": dims / head_dim,
+            "mrope_section": [t, h, frequencies - t - h], "mrope_interleaved": True}
+
+
 def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]):
     from transformers import Qwen3_5Config
 
@@ -71,6 +89,7 @@ def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]
             for i in range(b.text_layers)
         ],
         "pad_token_id": special_ids.get("<|pad|>"),
+        "rope_parameters": qwen_rope_parameters(b.text_head_dim),
         "tie_word_embeddings": full,  # the released small Qwen3.5 checkpoints tie embeddings and LM head
     }
     vision = {
