@@ -221,3 +221,24 @@ def test_teleop_branch_needs_one_embodiment(workspace, tmp_path):
     config = _config("sft", workspace, steps=1).with_overrides({"branch": "teleop"}, source="test")
     with pytest.raises(ConfigError, match="exactly one embodiment"):
         load_stage_module("sft").main(config, tmp_path / "sft")
+
+
+def test_a_checkpoint_of_another_model_layout_is_refused(workspace, tmp_path):
+    """Old token-stream / positional layouts would load and silently compute something else."""
+    load_stage_module("t2a").main(_config("t2a", workspace, steps=1), tmp_path / "t2a")
+    from unified_vla.models.processing import MODEL_LAYOUT
+    from unified_vla.training.lineage import Lineage
+
+    lineage_path = list_checkpoints(tmp_path / "t2a")[-1] / "lineage.json"
+    lineage = json.loads(lineage_path.read_text())
+    assert lineage["model_layout"] == MODEL_LAYOUT
+    del lineage["model_layout"]  # as written before the field existed
+    lineage_path.write_text(json.dumps(lineage))
+    assert Lineage.from_file(lineage_path).model_layout == 1
+    result = runner.invoke(app, ["eval", str(tmp_path / "t2a"), "--env", "uvla/MobileNav-v0", "--episodes", "1"])
+    assert result.exit_code == 2 and "model layout 1" in result.stderr and f"layout {MODEL_LAYOUT}" in result.stderr
+    args = [f"--set={k}={v}" for k, v in {**QUICK, "steps": 1}.items()]
+    result = runner.invoke(app, ["stage", "cpt", "--out", str(tmp_path / "cpt"), "--init", str(tmp_path / "t2a"),
+                                 "--mixture", str(workspace / "mix.yaml"), *args])
+    assert result.exit_code == 2 and "model layout 1" in result.stderr
+    assert not (tmp_path / "cpt" / "checkpoints").exists()

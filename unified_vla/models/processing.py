@@ -65,6 +65,14 @@ from unified_vla.models.tokenizer import (
 from unified_vla.presets import Preset
 
 
+# What a checkpoint's weights mean besides their shapes: the token stream's order and the backbone's
+# positional encoding. Bump it when either changes; a checkpoint of another layout is refused
+# (its weights would load and silently compute something else).
+#   1: views before the prompt, Qwen3.5 rotary over 1/4 of each head (before 2026-12-16)
+#   2: prompt before the views (Qwen3.5), >= 16 rotary dims interleaved t/h/w
+MODEL_LAYOUT = 2
+
+
 @dataclass
 class VLASample:
     """One example before batching.

@@ -39,6 +39,7 @@ class Lineage:
     mixture: dict[str, Any] | None
     normalization_stats: dict[str, Any]  # dataset name -> {"mode", "action": ChannelStats dict, ...}
     package_version: str = __version__
+    model_layout: int = field(default_factory=lambda: _current_layout())  # token stream + positions, see MODEL_LAYOUT
     git_commit: str | None = field(default_factory=lambda: git_commit())
     created_utc: str = field(default_factory=lambda: datetime.now(UTC).isoformat(timespec="seconds"))
 
@@ -61,14 +62,34 @@ class Lineage:
         except (OSError, json.JSONDecodeError) as err:
             raise ConfigError("lineage", str(path), f"cannot read a lineage JSON ({err})") from None
         known = set(cls.__dataclass_fields__)
-        missing = known - set(data) - {"package_version", "git_commit", "created_utc"}
+        missing = known - set(data) - {"package_version", "git_commit", "created_utc", "model_layout"}
         if missing:
             raise ConfigError("lineage", str(path), f"missing fields: {', '.join(sorted(missing))}")
+        data = {"model_layout": 1, **data}  # written before the field existed: the first layout
         return cls(**{k: v for k, v in data.items() if k in known})
 
 
+def _current_layout() -> int:
+    from unified_vla.models.processing import MODEL_LAYOUT
+
+    return MODEL_LAYOUT
+
+
+def check_layout(lineage: Lineage, path: str) -> None:
+    """Refuse a checkpoint whose weights were trained for another token stream / positional encoding."""
+    current = _current_layout()
+    if lineage.model_layout != current:
+        commit = f" (it was written by commit {lineage.git_commit})" if lineage.git_commit else ""
+        raise ConfigError(
+            "checkpoint", path,
+            f"was trained with model layout {lineage.model_layout}{commit}; this version uses layout {current} "
+            "(see MODEL_LAYOUT in unified_vla/models/processing.py): retrain, or use that commit",
+        )
+
+
 def check_init(parent: Lineage, parent_path: str, stage: str, preset: str) -> None:
-    """Refuse an ``--init`` from a stage that does not precede ``stage`` or from another preset."""
+    """Refuse an ``--init`` from a stage that does not precede ``stage``, another preset or layout."""
+    check_layout(parent, parent_path)
     if stage not in ALLOWED_PARENTS:
         raise ConfigError("stage", stage, f"known stages: {', '.join(STAGE_ORDER)}")
     allowed = ALLOWED_PARENTS[stage]
