@@ -29,7 +29,6 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
     from unified_vla.models.policy import Policy
     from unified_vla.presets import get_preset
     from unified_vla.training.checkpoint import load_checkpoint, resolve_checkpoint
-
     from unified_vla.training.lineage import check_layout
 
     folder = resolve_checkpoint(checkpoint)

@@ -27,6 +27,12 @@ ALLOWED_PARENTS: dict[str, tuple[str, ...]] = {
 }
 
 
+def _current_layout() -> int:
+    from unified_vla.models.processing import MODEL_LAYOUT
+
+    return MODEL_LAYOUT
+
+
 @dataclass
 class Lineage:
     stage: str
@@ -39,7 +45,7 @@ class Lineage:
     mixture: dict[str, Any] | None
     normalization_stats: dict[str, Any]  # dataset name -> {"mode", "action": ChannelStats dict, ...}
     package_version: str = __version__
-    model_layout: int = field(default_factory=lambda: _current_layout())  # token stream + positions, see MODEL_LAYOUT
+    model_layout: int = field(default_factory=_current_layout)  # token stream + positions, see MODEL_LAYOUT
     git_commit: str | None = field(default_factory=lambda: git_commit())
     created_utc: str = field(default_factory=lambda: datetime.now(UTC).isoformat(timespec="seconds"))
 
@@ -67,12 +73,6 @@ class Lineage:
             raise ConfigError("lineage", str(path), f"missing fields: {', '.join(sorted(missing))}")
         data = {"model_layout": 1, **data}  # written before the field existed: the first layout
         return cls(**{k: v for k, v in data.items() if k in known})
-
-
-def _current_layout() -> int:
-    from unified_vla.models.processing import MODEL_LAYOUT
-
-    return MODEL_LAYOUT
 
 
 def check_layout(lineage: Lineage, path: str) -> None:
