@@ -29,11 +29,9 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
     from unified_vla.models.policy import Policy
     from unified_vla.presets import get_preset
     from unified_vla.training.checkpoint import load_checkpoint, resolve_checkpoint
-    from unified_vla.training.lineage import check_layout
 
     folder = resolve_checkpoint(checkpoint)
     meta, _ = load_checkpoint(folder)
-    check_layout(meta.lineage, str(folder))
     model = build_model(get_preset(meta.lineage.preset))
     load_checkpoint(folder, model=model)
     if use_ema and (folder / "ema.safetensors").exists():

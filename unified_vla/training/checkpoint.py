@@ -28,7 +28,7 @@ from safetensors.torch import load_model, save_model
 from torch import nn
 
 from unified_vla.errors import ConfigError
-from unified_vla.training.lineage import Lineage, sha256_file
+from unified_vla.training.lineage import Lineage, check_layout, sha256_file
 
 CHECKPOINTS = "checkpoints"
 _PREFIX = "step_"
@@ -130,9 +130,15 @@ def load_checkpoint(
     ema: Any | None = None,
     strict: bool = True,
 ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
-    """Load whatever parts are given; returns the metadata and the RNG state dict."""
+    """Load whatever parts are given; returns the metadata and the RNG state dict.
+
+    Weights are refused when the checkpoint's model layout is not this version's (``check_layout``):
+    they would load without a shape error and compute something else.
+    """
     folder = resolve_checkpoint(path)
+    lineage = Lineage.from_file(folder / "lineage.json")
     if model is not None:
+        check_layout(lineage, str(folder))
         missing, unexpected = load_model(unwrap(model), str(folder / "model.safetensors"), strict=strict)
         if strict and (missing or unexpected):
             raise ConfigError("checkpoint", str(folder), f"weights do not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
@@ -148,7 +154,7 @@ def load_checkpoint(
     trainer_state = json.loads((folder / "trainer_state.json").read_text())
     meta = LoadedCheckpoint(
         path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state,
-        lineage=Lineage.from_file(folder / "lineage.json"),
+        lineage=lineage,
     )
     return meta, state.get("rng", {})
 

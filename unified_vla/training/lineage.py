@@ -88,8 +88,7 @@ def check_layout(lineage: Lineage, path: str) -> None:
 
 
 def check_init(parent: Lineage, parent_path: str, stage: str, preset: str) -> None:
-    """Refuse an ``--init`` from a stage that does not precede ``stage``, another preset or layout."""
-    check_layout(parent, parent_path)
+    """Refuse an ``--init`` from a stage that does not precede ``stage`` or from another preset."""
     if stage not in ALLOWED_PARENTS:
         raise ConfigError("stage", stage, f"known stages: {', '.join(STAGE_ORDER)}")
     allowed = ALLOWED_PARENTS[stage]

@@ -25,7 +25,7 @@ from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints,
 from unified_vla.training.config import StageConfig, validate_stage_config
 from unified_vla.training.distributed import DistContext, all_reduce_mean
 from unified_vla.training.ema import EMA
-from unified_vla.training.lineage import Lineage, check_init, check_layout
+from unified_vla.training.lineage import Lineage, check_init
 from unified_vla.training.metrics import MetricsLogger
 from unified_vla.training.optim import build_optimizer, build_scheduler
 from unified_vla.training.seeding import rng_state, set_rng_state
@@ -175,7 +175,6 @@ def train_supervised(
     start = 0
     if resume:
         meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, ema=ema)
-        check_layout(meta.lineage, str(run_dir))
         batches.load_state_dict(meta.trainer_state["data"])
         set_rng_state(rng)
         start = meta.step
