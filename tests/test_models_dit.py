@@ -1,22 +1,23 @@
-"""The single-stream DiT expert: adaLN-Zero init, context padding, the context-cached variant."""
+"""The single-stream DiT expert: adaLN-Zero init, context padding, the context-cached variant,
+the spatial readout."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
+from unified_vla.errors import ConfigError
 from unified_vla.models.dit_expert import DiTActionExpert, DiTBlock
+from unified_vla.models.modeling import visual_token_index
 from unified_vla.presets import get_preset
-
-
-
 
 B, T, D_VLM = 3, 7, 24
 
 
-def make_expert(context_cached: bool, randomize: bool = True, seed: int = 0) -> DiTActionExpert:
+def make_expert(context_cached: bool, randomize: bool = True, seed: int = 0, readout_views: int = 3) -> DiTActionExpert:
     torch.manual_seed(seed)
-    preset = get_preset("qwen-vla-tiny", {"expert.context_cached": context_cached})
+    preset = get_preset("qwen-vla-tiny", {"expert.context_cached": context_cached,
+                                          "expert.spatial_readout_views": readout_views})
     expert = DiTActionExpert(preset, context_width=D_VLM).eval()
     if randomize:  # leave adaLN-Zero: otherwise every gate is 0 and the tests below are vacuous
         with torch.no_grad():
@@ -110,3 +111,85 @@ def test_full_size_block_is_thirty_d_squared():
     assert n == 4 * d * d + 3 * d * 10240 + 6 * d * d + (3 * d + d + 6 * d)  # weights + biases
     assert n == pytest.approx(70.8e6, rel=2e-3)
     assert n / d**2 == pytest.approx(30.0, rel=1e-3)
+
+
+# ---- spatial readout: one 16-cell view at context rows 2..17 of 20, then padding in sample 1 ------
+CELLS, T_VIEW = 16, 20
+
+
+def view_inputs(seed: int = 4):
+    g = torch.Generator().manual_seed(seed)
+    hidden = torch.randn(B, T_VIEW, D_VLM, generator=g)
+    mask = torch.ones(B, T_VIEW, dtype=torch.bool)
+    mask[1, 18:] = False
+    index = torch.full((B, T_VIEW), -1, dtype=torch.long)
+    index[:, 2:18] = torch.arange(CELLS)
+    return hidden, mask, index
+
+
+def swap_two_cells(hidden):
+    swapped = hidden.clone()
+    swapped[:, [3, 12]] = hidden[:, [12, 3]]  # the same tokens, at other grid cells
+    return swapped
+
+
+@pytest.mark.parametrize("context_cached", [False, True])
+def test_the_spatial_readout_tells_where_a_visual_token_is(context_cached):
+    expert = make_expert(context_cached)
+    hidden, mask, index = view_inputs()
+    tau = torch.full((B,), 0.5)
+    out = expert(expert.encode_context(hidden, mask, visual_index=index), chunk(), tau)
+    moved = expert(expert.encode_context(swap_two_cells(hidden), mask, visual_index=index), chunk(), tau)
+    assert (out - moved).abs().max() > 1e-3
+
+
+def test_without_the_readout_the_expert_cannot_tell_where_a_visual_token_is():
+    """Why the readout exists: joint attention over context without positions is order-blind."""
+    expert = make_expert(context_cached=False, readout_views=0)
+    hidden, mask, index = view_inputs()
+    tau = torch.full((B,), 0.5)
+    out = expert(expert.encode_context(hidden, mask, visual_index=index), chunk(), tau)
+    moved = expert(expert.encode_context(swap_two_cells(hidden), mask, visual_index=index), chunk(), tau)
+    assert torch.allclose(out, moved, atol=1e-5)
+
+
+def test_the_readout_is_zero_without_images_and_reads_only_visual_tokens():
+    expert = make_expert(context_cached=False)
+    hidden, mask, index = view_inputs()
+    assert torch.count_nonzero(expert.encode_context(hidden, mask).observation) == 0  # T2A: no images
+    seen = expert.encode_context(hidden, mask, visual_index=index).observation  # [B, d]
+    assert seen.shape == (B, expert.width) and torch.count_nonzero(seen) > 0
+    text_changed = hidden.clone()
+    text_changed[:, :2] += 5.0
+    text_changed[1, 18:] = 1e3  # padding
+    assert torch.allclose(expert.encode_context(text_changed, mask, visual_index=index).observation, seen, atol=1e-6)
+
+
+def test_the_cached_variant_equals_joint_recomputation_with_the_readout():
+    expert = make_expert(context_cached=True)
+    hidden, mask, index = view_inputs()
+    cached = expert.encode_context(hidden, mask, build_cache=True, visual_index=index)
+    joint = expert.encode_context(hidden, mask, build_cache=False, visual_index=index)
+    for tau in (1.0, 0.3):
+        taus = torch.full((B,), tau)
+        assert torch.allclose(expert(cached, chunk(), taus), expert(joint, chunk(), taus), atol=1e-5)
+
+
+def test_more_camera_views_than_readout_slots_is_refused():
+    expert = make_expert(context_cached=False, readout_views=1)
+    hidden, mask, index = view_inputs()
+    index[:, 17] = CELLS  # a second view's first cell
+    with pytest.raises(ConfigError, match="spatial_readout_views.*2 camera views"):
+        expert.encode_context(hidden, mask, visual_index=index)
+
+
+def test_visual_token_index_ranks_each_samples_visual_tokens():
+    image = 9
+    input_ids = torch.tensor([[1, 2, image, image, image, 3, 0],
+                              [1, image, image, 4, image, 0, 0]])
+    attention = torch.tensor([[1, 1, 1, 1, 1, 1, 0], [1, 1, 1, 1, 1, 0, 0]])
+    batch = {"input_ids": input_ids, "attention_mask": attention, "mm_token_type_ids": (input_ids == image).int(),
+             "pixel_values": torch.zeros(1)}
+    assert visual_token_index(batch).tolist() == [[-1, -1, 0, 1, 2, -1, -1], [-1, 0, 1, -1, 2, -1, -1]]
+    del batch["pixel_values"]
+    assert visual_token_index(batch) is None

@@ -22,7 +22,7 @@ from unified_vla.presets import get_preset
 
 GOLDEN = {
     'pi0-tiny': {'loss': 1.651556, 'sample': [-1.031693, 0.189089, -0.572942, -0.581945, 0.008789, 1.041967, -2.366193, -0.763148, 0.776945, -1.143122, 1.775184]},
-    'qwen-vla-tiny': {'loss': 1.274972, 'sample': [0.766264, 0.413536, -0.377535, -0.148, 1.925967, -0.670611, -1.265309, 0.983383, -0.86667, 1.209356, -2.704217]},
+    'qwen-vla-tiny': {'loss': 1.288397, 'sample': [0.244338, 0.987042, -0.568097, -1.317968, -0.074689, -1.092067, -0.442685, -2.218679, 2.4168, -1.021541, -0.907949]},
 }
 
 
@@ -35,11 +35,12 @@ def golden_values(name: str) -> dict:
             if not param_name.startswith("vlm."):
                 param.add_(torch.randn(param.shape, generator=g) * 0.05)
     batch = model.processor()(fake_samples(model.preset, 4, seed=0))
-    batch["noise"] = torch.randn(batch["actions"].shape, generator=g)
-    batch["tau"] = torch.rand(4, generator=g)
+    draws = model.preset.flow.noise_samples
+    batch["noise"] = torch.randn((draws * 4, *batch["actions"].shape[1:]), generator=g)
+    batch["tau"] = torch.rand(draws * 4, generator=g)
     with torch.no_grad():
         loss, _ = model.compute_loss(batch)
-        sample = model.sample_actions(batch, noise=batch["noise"])
+        sample = model.sample_actions(batch, noise=batch["noise"][:4])
     first = torch.cat([sample[0, 0, :4], sample[1, 0, :3], sample[3, 1, 28:32]])
     return {"loss": round(float(loss), 6), "sample": [round(float(x), 6) for x in first]}
 

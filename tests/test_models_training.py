@@ -26,9 +26,15 @@ def model_and_batch(name, batch_size=5, images=True, seed=0, overrides=None):
     model = build_model(get_preset(name, overrides))
     batch = model.processor()(fake_samples(model.preset, batch_size, seed=seed, images=images))
     g = torch.Generator().manual_seed(seed + 1)
-    batch["noise"] = torch.randn(batch["actions"].shape, generator=g)
-    batch["tau"] = torch.rand(batch_size, generator=g)
+    draws = model.preset.flow.noise_samples  # training noise: D (noise, tau) rows per sample, draw-major
+    batch["noise"] = torch.randn((draws * batch_size, *batch["actions"].shape[1:]), generator=g)
+    batch["tau"] = torch.rand(draws * batch_size, generator=g)
     return model, batch
+
+
+def first_draw(batch):
+    """Sampling noise ``[B, H, K]``: the first of the training draws."""
+    return batch["noise"][: batch["actions"].shape[0]]
 
 
 def randomize_expert_(model):
@@ -54,7 +60,8 @@ def test_padding_changes_neither_loss_nor_any_gradient(name):
     mask = batch["action_mask"]
     garbage = dict(batch)
     garbage["actions"] = torch.where(mask, batch["actions"], torch.randn(mask.shape) * 50)
-    garbage["noise"] = torch.where(mask, batch["noise"], torch.randn(mask.shape) * 50)
+    draws_mask = mask.repeat(model.preset.flow.noise_samples, 1, 1)  # the noise has D rows per sample
+    garbage["noise"] = torch.where(draws_mask, batch["noise"], torch.randn(draws_mask.shape) * 50)
     if "state" in batch:
         garbage["state"] = torch.where(batch["state_mask"], batch["state"], torch.randn(batch["state"].shape) * 50)
     loss2, grads2 = loss_and_grads(model, garbage)
@@ -81,8 +88,13 @@ def test_t2a_switch_freezes_the_vlm_and_never_calls_the_vision_tower(name):
     loss.backward()
     assert calls == []
     assert all(p.grad is None for p in model.vlm.parameters())
-    expert_grads = [p.grad for n, p in model.named_parameters() if not n.startswith("vlm.")]
+    # the spatial readout reads visual tokens only: without images it is exactly 0 and learns nothing
+    readout = {n for n, _ in model.named_parameters() if ".readout_" in n}
+    assert readout == ({"expert.readout_gate", "expert.readout_proj.weight", "expert.readout_proj.bias"}
+                       if model.preset.expert.spatial_readout_views else set())
+    expert_grads = [p.grad for n, p in model.named_parameters() if not n.startswith("vlm.") and n not in readout]
     assert expert_grads and all(g is not None for g in expert_grads)
+    assert all(p.grad is None or torch.count_nonzero(p.grad) == 0 for n, p in model.named_parameters() if n in readout)
     with_images = model.processor()(fake_samples(model.preset, 2, images=True))
     with pytest.raises(ConfigError, match="text-only"):
         model.compute_loss(with_images)
@@ -126,8 +138,8 @@ def test_save_and_from_pretrained_give_identical_outputs(name, tmp_path):
     assert type(again) is type(model) and again.preset == model.preset
     with torch.no_grad():
         assert torch.equal(model.compute_loss(batch)[0], again.compute_loss(batch)[0])
-        assert torch.equal(model.sample_actions(batch, noise=batch["noise"]),
-                           again.sample_actions(batch, noise=batch["noise"]))
+        assert torch.equal(model.sample_actions(batch, noise=first_draw(batch)),
+                           again.sample_actions(batch, noise=first_draw(batch)))
     assert again.processor()(fake_samples(again.preset, 2))["input_ids"].equal(
         model.processor()(fake_samples(model.preset, 2))["input_ids"])
 
@@ -254,8 +266,8 @@ def test_context_cached_qwen_vla_sampling_equals_uncached_recomputation():
     model, batch = model_and_batch("qwen-vla-tiny", overrides={"expert.context_cached": True})
     randomize_expert_(model)
     model.eval()
-    cached = model.sample_actions(batch, noise=batch["noise"], use_cache=True)
-    uncached = model.sample_actions(batch, noise=batch["noise"], use_cache=False)
+    cached = model.sample_actions(batch, noise=first_draw(batch), use_cache=True)
+    uncached = model.sample_actions(batch, noise=first_draw(batch), use_cache=False)
     assert torch.allclose(cached, uncached, atol=1e-5)
     assert cached.abs().max() > 0.1
     # and the cached variant trains through the same code path
@@ -276,3 +288,22 @@ def test_pooled_context_is_the_mean_of_valid_vlm_states(name):
     for i in range(5):
         assert torch.allclose(pooled[i], hidden[i][valid[i]].mean(0), atol=1e-5)
     assert not torch.allclose(pooled[0], pooled[1])
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_several_noise_draws_per_observation_average_the_single_draw_losses(name):
+    """flow.noise_samples = 3: one context encoding, the loss is the mean of the 3 one-draw losses."""
+    model, batch = model_and_batch(name, batch_size=4, overrides={"flow.noise_samples": 3})
+    randomize_expert_(model)
+    g = torch.Generator().manual_seed(7)
+    noise = torch.randn((3 * 4, *batch["actions"].shape[1:]), generator=g)  # draw-major
+    tau = torch.rand(12, generator=g)
+    loss, _ = model.compute_loss(dict(batch, noise=noise, tau=tau))
+    single = FlowVLA.__new__(type(model))  # the same weights, one draw per observation
+    single.__dict__ = dict(model.__dict__, preset=get_preset(name, {"flow.noise_samples": 1}))
+    singles = [single.compute_loss(dict(batch, noise=noise[4 * d : 4 * d + 4], tau=tau[4 * d : 4 * d + 4]))[0]
+               for d in range(3)]
+    assert torch.allclose(loss, torch.stack(singles).mean(), atol=1e-5)
+    assert not torch.allclose(singles[0], singles[1])  # the draws do differ
+    with pytest.raises(ConfigError, match=r"noise\.shape"):
+        model.compute_loss(dict(batch, noise=noise[:4], tau=tau[:4]))

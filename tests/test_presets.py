@@ -76,6 +76,9 @@ def test_pi0_expert_must_share_the_backbone_attention_geometry():
     with pytest.raises(ConfigError) as err:
         get_preset("pi0-tiny", {"expert.context_cached": True})
     assert err.value.field == "expert.context_cached"
+    with pytest.raises(ConfigError) as err:
+        get_preset("pi0-tiny", {"expert.spatial_readout_views": 2})
+    assert err.value.field == "expert.spatial_readout_views" and err.value.value == 2
 
 
 def test_unknown_names():

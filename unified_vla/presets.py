@@ -85,6 +85,11 @@ class ExpertConfig(_Frozen):
     # Qwen-VLA variant of ours: context tokens are not tau-modulated and do not attend to the
     # action tokens, so their keys/values are computed once per chunk and reused across steps.
     context_cached: bool = False
+    # Spatial readout (ours, beyond the paper; 0 = off): the DiT's adaLN condition also gets a
+    # per-view, per-grid-position weighted sum of the visual tokens' VLM states, so *where* a
+    # token sits in its view reaches the expert (its joint attention has no context positions).
+    # The number is how many view slots the readout has (the most cameras an embodiment has).
+    spatial_readout_views: int = Field(default=0, ge=0, le=8)
 
 
 class ActionConfig(_Frozen):
@@ -105,6 +110,10 @@ class FlowConfig(_Frozen):
     beta_beta: float = Field(default=1.0, gt=0)
     time_min: float = Field(default=0.001, ge=0, lt=1)
     time_max: float = Field(default=1.0, gt=0, le=1)
+    # (noise, tau) draws per observation in one training step (ours; 1 = the papers). The
+    # context is encoded once and shared, so more draws cost only expert passes and average
+    # away the noise in the gradient that tells the expert how the chunk depends on the observation.
+    noise_samples: int = Field(default=1, ge=1, le=64)
 
     @model_validator(mode="after")
     def _range(self) -> FlowConfig:
@@ -157,6 +166,9 @@ class Preset(_Frozen):
                     )
             if self.expert.context_cached:
                 raise ConfigError("expert.context_cached", True, "only the DiT expert has a context-cached variant")
+            if self.expert.spatial_readout_views:
+                raise ConfigError("expert.spatial_readout_views", self.expert.spatial_readout_views,
+                                  "only the DiT expert has a spatial readout (pi0's expert attends with rotary positions)")
         elif self.expert.width != self.expert.num_heads * self.expert.head_dim:
             raise ConfigError(
                 "expert.head_dim", self.expert.head_dim,
@@ -222,8 +234,16 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      # gave 4), and full attention in every layer trains 2x faster than the hybrid stack,
                      # whose Gated-DeltaNet has only the reference PyTorch kernel on CPU (measured).
                      "full_attention_interval": 1},
-        "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256},
-        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+        # A random-init VLM this small does not learn to carry a token's grid position into its
+        # attention-pooled summary within a CPU budget (measured: instruction ignored, success at
+        # chance); the spatial readout gives the expert that position directly (README, Results).
+        # With it, 8 (noise, tau) draws per observation on the context-cached expert (one context
+        # pass shared by the draws: 1.8x a one-draw step) made the instruction matter within ~700
+        # steps where one draw had not by 1500 (README, Results).
+        "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256,
+                   "spatial_readout_views": 3, "context_cached": True},
+        "action": _QWEN_VLA_ACTION, "flow": {**_QWEN_VLA_FLOW, "noise_samples": 8},
+        "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
     },
     "qwen-vla-small": {
         "description": "Qwen-VLA design, random init, for benchmarks.",

@@ -19,6 +19,18 @@ output adaLN ``d -> 2 d`` (4.7M). ``tests/test_models_params.py`` pins each numb
 adaLN-Zero: every block's modulation and the output MLP's last layer are zero-initialised, so a
 fresh expert outputs exactly 0 for every input (a constant), as in DiT.
 
+Spatial readout (``expert.spatial_readout_views``, ours, beyond the paper): the joint attention
+has no positions for context tokens, so the expert can find the token that matters but not
+*where* in its view it is, unless the VLM wrote that into the token. A random-init tiny VLM does
+not within a CPU budget (measured: the instruction was ignored). The readout gives it directly::
+
+    visual-token VLM states h_j [B, J, d_vlm], j = view slot x grid cell
+    pooled = mean_j (G[j] * h_j)   G: [views, cells, d_vlm], learned   [B, d_vlm]
+    cond   = time_embed(tau) + Linear(pooled)                           [B, d]
+
+as DiT adds its class embedding to the timestep embedding and Diffusion Policy conditions FiLM
+on its flattened observation features. Without images (T2A) ``pooled`` is 0 and so is the term.
+
 Context-cached variant (``expert.context_cached``, ours, beyond the paper): context tokens are
 not tau-modulated (their shift / scale are 0 and their gates 1) and do not attend to action
 tokens. Their hidden states, and so their keys / values in every block, are then functions of
@@ -36,6 +48,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from unified_vla.errors import ConfigError
 from unified_vla.presets import Preset
 
 TIMESTEP_FREQUENCIES = 256
@@ -148,13 +161,15 @@ class DiTContext:
 
     ``tokens``: adapted context ``[B, T, d]``; ``mask``: ``[B, T]`` bool (False = padding);
     ``kv``: per block cached context keys / values (context-cached variant only);
-    ``backbone_hidden``: the VLM states ``[B, T, d_vlm]`` it came from (L_vl, RL value head).
+    ``backbone_hidden``: the VLM states ``[B, T, d_vlm]`` it came from (L_vl, RL value head);
+    ``observation``: the spatial readout's condition ``[B, d]`` (None without the readout).
     """
 
     tokens: torch.Tensor
     mask: torch.Tensor
     kv: list[tuple[torch.Tensor, torch.Tensor]] | None = None
     backbone_hidden: torch.Tensor | None = None
+    observation: torch.Tensor | None = None
 
 
 class DiTActionExpert(nn.Module):
@@ -162,10 +177,17 @@ class DiTActionExpert(nn.Module):
 
     def __init__(self, preset: Preset, context_width: int) -> None:
         super().__init__()
+        from unified_vla.models.configuration import visual_tokens_per_image
+
         e, a = preset.expert, preset.action
         self.width, self.horizon, self.action_dim = e.width, a.horizon, a.action_dim
         self.context_cached = e.context_cached
         self.adapter = nn.Linear(context_width, e.width)
+        self.readout_views = e.spatial_readout_views
+        if self.readout_views:
+            cells = visual_tokens_per_image(preset)
+            self.readout_gate = nn.Parameter(torch.empty(self.readout_views * cells, context_width))  # [V * N, d_vlm]
+            self.readout_proj = nn.Linear(context_width, e.width)
         self.action_in = nn.Sequential(nn.Linear(a.action_dim, e.width), nn.SiLU(), nn.Linear(e.width, e.width))
         # Fixed sinusoidal step positions: the action MLP is per step, so tokens need their index.
         self.register_buffer(
@@ -177,7 +199,13 @@ class DiTActionExpert(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Xavier linears, N(0, 0.02) timestep MLP, zero adaLN and zero output (DiT's adaLN-Zero)."""
+        """Xavier linears, N(0, 0.02) timestep MLP, zero adaLN and zero output (DiT's adaLN-Zero).
+
+        The readout gate starts N(0, 1): distinct per cell, so position is readable from step 0
+        (a constant start would be a plain mean, blind to position, until symmetry breaks).
+        """
+        if self.readout_views:
+            nn.init.normal_(self.readout_gate)
         for module in self.modules():
             if isinstance(module, nn.Linear):
                 nn.init.xavier_uniform_(module.weight)
@@ -194,23 +222,43 @@ class DiTActionExpert(nn.Module):
         nn.init.zeros_(self.final.out_mlp[-1].bias)
 
     # ---- context ------------------------------------------------------------------------------
-    def encode_context(self, hidden: torch.Tensor, mask: torch.Tensor, build_cache: bool = True) -> DiTContext:
+    def encode_context(
+        self, hidden: torch.Tensor, mask: torch.Tensor, build_cache: bool = True, visual_index: torch.Tensor | None = None
+    ) -> DiTContext:
         """Adapt VLM states ``[B, T, d_vlm]``; in the cached variant also run the context stream.
 
-        The cached variant's context tokens see only context keys and are not modulated, so their
-        per-block keys / values are computed here once and reused by every ``velocity`` call.
+        ``visual_index [B, T]``: each visual token's ``view slot x cells + grid cell``, -1 for
+        text and padding (the spatial readout's input; None = no images). The cached variant's
+        context tokens see only context keys and are not modulated, so their per-block keys /
+        values are computed here once and reused by every ``velocity`` call.
         """
         tokens = self.adapter(hidden.to(self.adapter.weight.dtype))  # [B, T, d]
         mask = mask.bool()
+        observation = self.spatial_readout(hidden, visual_index) if self.readout_views else None
         if not (self.context_cached and build_cache):
-            return DiTContext(tokens, mask)
+            return DiTContext(tokens, mask, observation=observation)
         kv: list[tuple[torch.Tensor, torch.Tensor]] = []
         x = tokens
         ctx_mask = mask[:, None, None, :]  # [B, 1, 1, T]
         unmodulated = _identity_modulation(x)
         for block in self.blocks:
             x = block(x, unmodulated, ctx_mask, kv_out=kv)
-        return DiTContext(tokens, mask, kv)
+        return DiTContext(tokens, mask, kv, observation=observation)
+
+    def spatial_readout(self, hidden: torch.Tensor, visual_index: torch.Tensor | None) -> torch.Tensor:
+        """``[B, d]``: the gated mean of the visual tokens' states, projected (0 without images)."""
+        b = hidden.shape[0]
+        if visual_index is None:
+            return hidden.new_zeros(b, self.width, dtype=self.readout_proj.weight.dtype)
+        slots = self.readout_gate.shape[0]
+        if int(visual_index.max()) >= slots:
+            views = int(visual_index.max()) // (slots // self.readout_views) + 1
+            raise ConfigError("expert.spatial_readout_views", self.readout_views,
+                              f"a sample has {views} camera views; the readout has slots for {self.readout_views}")
+        is_visual = (visual_index >= 0).unsqueeze(-1)  # [B, T, 1]
+        gate = self.readout_gate[visual_index.clamp(min=0)] * is_visual  # [B, T, d_vlm]
+        pooled = (gate * hidden.to(gate.dtype)).sum(1) / is_visual.sum(1).clamp(min=1)  # [B, d_vlm]
+        return self.readout_proj(pooled) * is_visual.any(1)  # no image: exactly 0, bias included
 
     # ---- velocity -------------------------------------------------------------------------------
     def forward(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
@@ -233,10 +281,15 @@ class DiTActionExpert(nn.Module):
             mask[:, :, :t, t:] = False
         return mask
 
+    def condition(self, context: DiTContext, tau: torch.Tensor) -> torch.Tensor:
+        """adaLN condition ``[B, d]``: the timestep embedding, plus the spatial readout when on."""
+        cond = self.time_embed(tau)
+        return cond if context.observation is None else cond + context.observation.to(cond.dtype)
+
     def _forward_joint(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         t = context.tokens.shape[1]
         x = torch.cat([context.tokens, self.action_tokens(noisy_actions)], dim=1)  # [B, T + H, d]
-        cond = self.time_embed(tau)  # [B, d]
+        cond = self.condition(context, tau)  # [B, d]
         mask = self.joint_attention_mask(context.mask)
         is_action = torch.zeros(1, t + self.horizon, 1, dtype=x.dtype, device=x.device)  # [1, T + H, 1]
         is_action[:, t:] = 1
@@ -250,7 +303,7 @@ class DiTActionExpert(nn.Module):
     def _forward_cached(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         b = noisy_actions.shape[0]
         x = self.action_tokens(noisy_actions)  # [B, H, d]
-        cond = self.time_embed(tau)
+        cond = self.condition(context, tau)
         keys = torch.cat([context.mask, context.mask.new_ones(b, self.horizon)], dim=1)
         mask = keys[:, None, None, :]  # [B, 1, 1, T + H]
         for block, kv in zip(self.blocks, context.kv, strict=True):

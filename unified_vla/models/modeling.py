@@ -109,21 +109,27 @@ class FlowVLA(nn.Module):
         """``(L, metrics)`` for one batch; ``batch`` may carry ``noise [B, H, K]`` and ``tau [B]``.
 
         ``L = lambda_act * L_act + lambda_vl * L_vl``: ``L_act`` the two-level masked flow-matching
-        loss on ``Y_tau = (1 - tau) Y0 + tau Y1`` against ``Y1 - Y0``; ``L_vl`` the next-token loss on
-        ``labels`` (absent labels: no ``L_vl``).
+        loss on ``Y_tau = (1 - tau) Y0 + tau Y1`` against ``Y1 - Y0``, over ``flow.noise_samples``
+        draws of (noise, tau) per observation (given ``noise`` / ``tau`` then have that many rows per
+        sample, draw-major); ``L_vl`` the next-token loss on ``labels`` (absent labels: no ``L_vl``).
         """
-        actions, mask = batch["actions"], batch["action_mask"]
+        draws = self.preset.flow.noise_samples
+        actions, mask = batch["actions"].repeat(draws, 1, 1), batch["action_mask"].repeat(draws, 1, 1)  # [D * B, H, K]
         device = actions.device
         noise = batch.get("noise")
         if noise is None:
             noise = torch.randn(actions.shape, generator=generator).to(device)
+        elif noise.shape != actions.shape:
+            raise ConfigError("noise.shape", tuple(noise.shape), f"must be {tuple(actions.shape)} (flow.noise_samples x batch, H, K)")
         tau = batch.get("tau")
         if tau is None:
             tau = sample_time(self.preset.flow, actions.shape[0], device, generator)
         x_tau, target = interpolate(actions.float(), noise.float(), tau)
-        # A frozen backbone's prefix is a constant: the cached path is then exact and cheaper.
-        context = self.prepare_context(batch, use_cache=self.backbone_frozen)
-        pred = self.velocity(context, x_tau * mask, tau)
+        # The cached path is exact and cheaper where the context does not depend on (Y_tau, tau):
+        # a frozen backbone's prefix, and the context-cached DiT (its context stream runs once for all draws).
+        context = self.prepare_context(batch, use_cache=self.backbone_frozen or self.preset.expert.context_cached)
+        expert_context = repeat_rows(context, draws) if draws > 1 else context  # one encoding, D draws
+        pred = self.velocity(expert_context, x_tau * mask, tau)
         l_act = masked_flow_matching_loss(pred, target, mask)
         l_vl = self.vl_loss(context, batch) if "labels" in batch else None
         loss = total_loss(l_act, l_vl, self.preset.loss.lambda_act, self.preset.loss.lambda_vl)
@@ -218,7 +224,8 @@ class QwenVLAModel(FlowVLA):
 
     def prepare_context(self, batch: dict[str, torch.Tensor], use_cache: bool = True) -> DiTContext:
         hidden = self.encode(batch)
-        context = self.expert.encode_context(hidden, batch["attention_mask"].bool(), build_cache=use_cache)
+        context = self.expert.encode_context(hidden, batch["attention_mask"].bool(), build_cache=use_cache,
+                                             visual_index=visual_token_index(batch))
         context.backbone_hidden = hidden
         return context
 
@@ -233,6 +240,32 @@ class QwenVLAModel(FlowVLA):
         if not bool((labels != IGNORE_INDEX).any()):
             return None
         return next_token_loss(self.vlm.lm_head(context.backbone_hidden), labels)
+
+
+def repeat_rows(context: Any, times: int) -> Any:
+    """A context dataclass with every batch-first tensor tiled ``times`` over the batch (draw-major)."""
+    import dataclasses
+
+    def tile(value):
+        if isinstance(value, torch.Tensor):
+            return value.repeat(times, *([1] * (value.dim() - 1)))
+        if isinstance(value, (list, tuple)):
+            return type(value)(tile(v) for v in value)
+        return value
+
+    return dataclasses.replace(context, **{f.name: tile(getattr(context, f.name)) for f in dataclasses.fields(context)})
+
+
+def visual_token_index(batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
+    """``[B, T]``: each visual token's rank among its sample's visual tokens, -1 elsewhere (None: no images).
+
+    Views enter in order and each fills ``cells`` tokens, so the rank is ``view slot x cells +
+    grid cell``, the spatial readout's index.
+    """
+    if "pixel_values" not in batch:
+        return None
+    is_visual = batch["mm_token_type_ids"].bool() & batch["attention_mask"].bool()  # [B, T]
+    return torch.where(is_visual, is_visual.long().cumsum(1) - 1, torch.full_like(is_visual, -1, dtype=torch.long))
 
 
 def build_model(

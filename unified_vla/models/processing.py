@@ -70,7 +70,8 @@ from unified_vla.presets import Preset
 # (its weights would load and silently compute something else).
 #   1: views before the prompt, Qwen3.5 rotary over 1/4 of each head (before 2026-12-16)
 #   2: prompt before the views (Qwen3.5), >= 16 rotary dims interleaved t/h/w
-MODEL_LAYOUT = 2
+#   3: qwen-vla-tiny's expert has the spatial readout (expert.spatial_readout_views = 3)
+MODEL_LAYOUT = 3
 
 
 @dataclass

@@ -35,19 +35,23 @@ def data_to_samples(batch: dict) -> list[VLASample]:
 
 
 def draw_noise(draws: torch.Tensor, seed: int, processor: VLAProcessor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Flow noise ``[B, H, K]`` and times ``tau [B]`` as a pure function of ``(seed, draw)``.
+    """Flow noise ``[D * B, H, K]`` and times ``tau [D * B]`` as a pure function of ``(seed, draw)``.
 
-    Seeding per global draw (not from the process RNG) makes a sample's training target the
-    same whichever rank or resumed process sees it: 2 DDP ranks at B/2 reproduce 1 process at B.
+    ``D = flow.noise_samples`` (noise, tau) pairs per sample, draw-major (row ``d * B + i``), as
+    ``compute_loss`` expects. Seeding per global draw (not from the process RNG) makes a sample's
+    training target the same whichever rank or resumed process sees it: 2 DDP ranks at B/2
+    reproduce 1 process at B.
     """
     preset = processor.preset
-    h, k = preset.action.horizon, preset.action.action_dim
-    noise = torch.empty(len(draws), h, k)
-    tau = torch.empty(len(draws))
+    h, k, samples = preset.action.horizon, preset.action.action_dim, preset.flow.noise_samples
+    b = len(draws)
+    noise = torch.empty(samples * b, h, k)
+    tau = torch.empty(samples * b)
     for i, draw in enumerate(draws.tolist()):
         generator = torch.Generator().manual_seed(seed * 1_000_003 + int(draw) + 1)
-        noise[i] = torch.randn(h, k, generator=generator)
-        tau[i] = sample_time(preset.flow, 1, generator=generator)[0]
+        for d in range(samples):
+            noise[d * b + i] = torch.randn(h, k, generator=generator)
+            tau[d * b + i] = sample_time(preset.flow, 1, generator=generator)[0]
     return noise, tau
 
 
