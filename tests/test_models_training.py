@@ -94,7 +94,7 @@ def test_t2a_switch_freezes_the_vlm_and_never_calls_the_vision_tower(name):
                        if model.preset.expert.spatial_readout_views else set())
     expert_grads = [p.grad for n, p in model.named_parameters() if not n.startswith("vlm.") and n not in readout]
     assert expert_grads and all(g is not None for g in expert_grads)
-    assert all(p.grad is None or torch.count_nonzero(p.grad) == 0 for n, p in model.named_parameters() if n in readout)
+    assert all(p.grad is None and not p.requires_grad for n, p in model.named_parameters() if n in readout)
     with_images = model.processor()(fake_samples(model.preset, 2, images=True))
     with pytest.raises(ConfigError, match="text-only"):
         model.compute_loss(with_images)
@@ -103,6 +103,7 @@ def test_t2a_switch_freezes_the_vlm_and_never_calls_the_vision_tower(name):
     model.zero_grad()
     model.compute_loss(with_images)[0].backward()
     assert calls and any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.vlm.parameters())
+    assert all(p.requires_grad and p.grad is not None for n, p in model.named_parameters() if n in readout)
 
 
 def test_frozen_backbone_training_loss_equals_the_joint_path():

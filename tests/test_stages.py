@@ -98,7 +98,8 @@ def test_t2a_freezes_the_vlm_and_never_sees_an_image(workspace, tmp_path, monkey
     assert all(torch.equal(final[k], initial[k]) for k in vlm if k in final), "every VLM parameter is bit-identical"
     assert all(not p.requires_grad for n, p in model.named_parameters() if n.startswith("vlm."))
     unchanged = [k for k in expert if torch.equal(final[k], initial[k])]
-    assert not unchanged, unchanged
+    # everything but the spatial readout trains; the readout reads visual tokens only (none in T2A)
+    assert unchanged == [k for k in expert if ".readout_" in k], unchanged
     lineage = json.loads((result.checkpoint / "lineage.json").read_text())
     assert lineage["stage"] == "t2a" and lineage["parent"] is None
     assert set(lineage["normalization_stats"]) == {"tabletop", "nav"}

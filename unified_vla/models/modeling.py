@@ -80,14 +80,21 @@ class FlowVLA(nn.Module):
         """T2A: ``freeze_backbone=True, text_only=True``; CPT / SFT: both False.
 
         A frozen backbone gets no gradients and runs under ``no_grad`` in eval mode; text-only
-        refuses batches with images, so the vision tower is never called.
+        refuses batches with images, so the vision tower is never called, and freezes the
+        expert's image-only parameters (the spatial readout), which would get no gradient.
         """
         self.backbone_frozen = freeze_backbone
         self.text_only = text_only
         for param in self.vlm.parameters():
             param.requires_grad_(not freeze_backbone)
+        for param in self.image_only_parameters():  # nothing to learn from without images
+            param.requires_grad_(not text_only)
         if freeze_backbone:
             self.vlm.eval()
+
+    def image_only_parameters(self) -> list[nn.Parameter]:
+        """Expert parameters that read only visual tokens (frozen by ``text_only``)."""
+        return []
 
     def train(self, mode: bool = True) -> FlowVLA:
         super().train(mode)
@@ -231,6 +238,11 @@ class QwenVLAModel(FlowVLA):
 
     def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         return self.expert(context, noisy_actions, tau)
+
+    def image_only_parameters(self) -> list[nn.Parameter]:
+        if not self.expert.readout_views:
+            return []
+        return [self.expert.readout_gate, *self.expert.readout_proj.parameters()]
 
     def context_states(self, context: DiTContext) -> tuple[torch.Tensor, torch.Tensor]:
         return context.backbone_hidden, context.mask
