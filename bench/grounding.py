@@ -12,7 +12,7 @@ its first two turns (dtheta) are compared with the scripted expert's:
 * ``vl_exact``: with ``--vl N``, exact-match of the backbone's answers (teacher-forced argmax)
   to N fresh ego-view questions per kind (``unified_vla.envs.vl_scenes``); chance is about 1/3.
 
-    .venv/bin/python bench/grounding.py runs/nav --rooms 30 --vl 150
+    .venv/bin/python bench/grounding.py runs/nav --rooms 30 --vl 150 [--dataset NAME]
 """
 
 from __future__ import annotations
@@ -87,10 +87,11 @@ def main() -> None:
     parser.add_argument("--rooms", type=int, default=30)
     parser.add_argument("--vl", type=int, default=0, help="VL questions per kind (0: skip)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--dataset", default=None, help="whose normalisation to use, when the checkpoint has several sim_base datasets")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     policy, meta, stats = load_policy(args.checkpoint)
-    dataset = dataset_for_embodiment(stats, "sim_base", None)
+    dataset = dataset_for_embodiment(stats, "sim_base", args.dataset)
     out = {"checkpoint": args.checkpoint, "preset": meta.lineage.preset, "step": meta.step,
            **instruction_sensitivity(policy, dataset, args.rooms)}
     if args.vl:
