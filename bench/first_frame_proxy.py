@@ -1,0 +1,128 @@
+"""Does the flow policy learn to read the instruction, on the frames where it matters? Prints JSON.
+
+Why: a closed-loop run takes half an hour and most of its frames come after the turn is decided.
+This proxy trains the real model with its real loss (``compute_loss``) on MobileNav *start* frames
+only (one random target per room, the scripted expert's 8-step chunk scaled by the waypoint bound)
+and, every ``--eval-every`` steps, samples the first chunk for every allowed target of fresh rooms
+with one shared noise. ``within_room_correlation`` / ``turn_spread`` compare the policy's first two
+turns with the expert's after removing each room's mean (the expert's spread is
+``expert_turn_spread``; ~0 means the instruction is ignored), in normalised units.
+
+    .venv/bin/python bench/first_frame_proxy.py --steps 800 [--set flow.noise_samples=1 ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+import yaml
+
+CHUNK_STEPS = 8
+
+
+def start_frames(first_seed: int, rooms: int, every_target: bool) -> list[dict]:
+    """``{room, image, instruction, chunk [8, 3]}``: one random allowed target per room, or all of them."""
+    from unified_vla.envs.experts import MobileNavExpert
+    from unified_vla.envs.mobile_nav import INSTRUCTIONS, MAX_WAYPOINT, MobileNavEnv
+
+    env = MobileNavEnv()
+    expert = MobileNavExpert(env, chunk_size=CHUNK_STEPS)
+    rng = np.random.default_rng(first_seed)
+    rows = []
+    for room in range(first_seed, first_seed + rooms):
+        env.reset(seed=room)
+        allowed = sum(INSTRUCTIONS.allows("train", (lm["colour"], lm["kind"])) for lm in env.landmarks)
+        for target in range(allowed) if every_target else [int(rng.integers(allowed))]:
+            obs, _ = env.reset(seed=room, options={"target": target})
+            rows.append({"room": room, "image": obs["images"]["ego"], "instruction": obs["instruction"],
+                         "chunk": expert.act() / MAX_WAYPOINT})
+    env.close()
+    return rows
+
+
+def to_sample(row: dict, horizon: int, width: int, with_actions: bool = True):
+    from unified_vla.models.processing import VLASample
+
+    actions = np.zeros((horizon, width), np.float32)
+    actions[:CHUNK_STEPS, :3] = row["chunk"]
+    mask = np.zeros((horizon, width), bool)
+    mask[:CHUNK_STEPS, [0, 2]] = True  # dx and dtheta (the expert never strafes)
+    return VLASample("sim_base", row["instruction"], [("ego", row["image"])],
+                     actions=actions if with_actions else None, action_mask=mask)
+
+
+def turn_agreement(predicted: np.ndarray, expert: np.ndarray, rooms: np.ndarray) -> dict:
+    """Correlation of the turns over all rows and within rooms, and the within-room spreads."""
+    def centred(values):
+        return values - np.array([values[rooms == r].mean() for r in rooms])
+
+    return {"correlation": round(float(np.corrcoef(predicted, expert)[0, 1]), 3),
+            "within_room_correlation": round(float(np.corrcoef(centred(predicted), centred(expert))[0, 1]), 3),
+            "turn_spread": round(float(centred(predicted).std()), 3),
+            "expert_turn_spread": round(float(centred(expert).std()), 3)}
+
+
+def main() -> None:
+    from unified_vla.models.modeling import build_model
+    from unified_vla.presets import get_preset
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--preset", default="qwen-vla-tiny")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="preset override (repeatable)")
+    parser.add_argument("--steps", type=int, default=800)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--rooms", type=int, default=6000)
+    parser.add_argument("--test-rooms", type=int, default=60)
+    parser.add_argument("--eval-every", type=int, default=100)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.set)}
+    model = build_model(get_preset(args.preset, overrides or None))
+    processor = model.processor()
+    h, k = model.preset.action.horizon, model.preset.action.action_dim
+    train = start_frames(0, args.rooms, every_target=False)
+    test = start_frames(10_000_000, args.test_rooms, every_target=True)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
+    warmup = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / 50))
+    rng = np.random.default_rng(0)
+
+    def evaluate() -> dict:
+        model.eval()
+        noise = torch.randn((1, h, k), generator=torch.Generator().manual_seed(0))
+        turns = []
+        with torch.no_grad():
+            for i in range(0, len(test), 60):
+                rows = test[i : i + 60]
+                batch = processor([to_sample(r, h, k, with_actions=False) for r in rows])
+                chunk = model.sample_actions(batch, noise=noise.expand(len(rows), h, k).contiguous())
+                turns += chunk[:, :2, 2].sum(1).tolist()
+        model.train()
+        expert = np.array([r["chunk"][:2, 2].sum() for r in test])
+        return turn_agreement(np.array(turns), expert, np.array([r["room"] for r in test]))
+
+    history, losses, started = [], [], time.perf_counter()
+    for step in range(1, args.steps + 1):
+        rows = [train[j] for j in rng.integers(len(train), size=args.batch_size)]
+        loss, _ = model.compute_loss(processor([to_sample(r, h, k) for r in rows]))
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        warmup.step()
+        losses.append(float(loss))
+        if step % args.eval_every == 0 or step == args.steps:
+            history.append({"step": step, "loss": round(float(np.mean(losses[-args.eval_every:])), 4), **evaluate()})
+    print(json.dumps({"preset": args.preset, "overrides": overrides, "steps": args.steps, "batch_size": args.batch_size,
+                      "lr": args.lr, "rooms": args.rooms, "history": history,
+                      "seconds": round(time.perf_counter() - started, 1)}))
+
+
+if __name__ == "__main__":
+    main()
