@@ -143,7 +143,7 @@ def main() -> None:
         loss.backward()
         optimizer.step()
         if step % args.eval_every == 0 or step == args.steps:
-            history.append({"step": step, "loss": round(float(loss), 4), "test_accuracy": accuracy()})
+            history.append({"step": step, "loss": round(float(loss.detach()), 4), "test_accuracy": accuracy()})
     majority = max(np.bincount([r["label"] for r in test], minlength=3)) / len(test)
     print(json.dumps({"readout": args.readout, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
                       "rooms": args.rooms, "majority_class": majority, "history": history,

@@ -116,7 +116,7 @@ def main() -> None:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optimizer.step()
         warmup.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         if step % args.eval_every == 0 or step == args.steps:
             history.append({"step": step, "loss": round(float(np.mean(losses[-args.eval_every:])), 4), **evaluate()})
     print(json.dumps({"preset": args.preset, "overrides": overrides, "steps": args.steps, "batch_size": args.batch_size,
