@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
+from bench_loader import load_bench
 
 
 def _probe():
-    spec = importlib.util.spec_from_file_location("bench_binding_probe", ROOT / "bench" / "binding_probe.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("binding_probe")
 
 
 def test_direction_labels_agree_with_the_experts_first_turn():

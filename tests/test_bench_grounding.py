@@ -2,19 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+from bench_loader import load_bench
 
 
 def _grounding():
-    spec = importlib.util.spec_from_file_location("bench_grounding", ROOT / "bench" / "grounding.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("grounding")
 
 
 class TurnPolicy:
