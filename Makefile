@@ -47,8 +47,12 @@ test: $(STAMP)  ## run the fast test suite (pytest exit 5, "no tests collected",
 test-slow: $(STAMP)  ## run the slow tests too
 	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m 'slow or not slow' $(PYTEST_ARGS)"
 
-bench: $(STAMP)  ## run the benchmarks (JSON on stdout)
-	@for b in bench/*.py; do $(BIN)/python $$b; done
+# The speed benchmarks. The three learning diagnostics are run by hand with their arguments (each
+# file's docstring gives the command): grounding.py needs a checkpoint, the two probes train for minutes.
+BENCHES := bench/action_space.py bench/data.py bench/envs.py bench/models.py
+
+bench: $(STAMP)  ## run the speed benchmarks (JSON on stdout)
+	@set -e; for b in $(BENCHES); do $(BIN)/python $$b; done
 
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)

@@ -148,6 +148,44 @@ def test_noise_perturbs_execution_but_labels_stay_expert(tmp_path):
     env.close()
 
 
+def test_chunk_labels_are_the_experts_plan_not_the_noisy_path(tmp_path):
+    """Under DART noise the next recorded actions depend on noise still to come; the plan does not."""
+    from unified_vla.data.dataset import LeRobotSource
+
+    root = tmp_path / "noisy"
+    collect("uvla/MobileNav-v0", episodes=1, out=root, noise=0.3, seed=3)
+    raw, source = lerobot(root), LeRobotSource(root)
+    env = gym.make("uvla/MobileNav-v0")
+    env.reset(seed=3)
+    np.testing.assert_allclose(raw[0]["action_plan"].numpy(), make_expert(env, chunk_size=8).act(), atol=1e-6)
+    env.close()
+    recorded = np.stack([raw.hf_dataset[i]["action"].numpy() for i in range(len(raw))])  # [N, 3]
+    differs = 0
+    for i in range(len(raw)):
+        plan = raw[i]["action_plan"].numpy()  # [8, 3]
+        np.testing.assert_array_equal(plan[0], recorded[i])
+        sample = source.sample(i)
+        assert sample["action_mask"][:, :3].all(axis=1).sum() == 8  # whole chunk, even at the episode's end
+        expected = source.action_normalizer.normalize(plan.astype(np.float64))
+        np.testing.assert_allclose(sample["actions"][:8, :3], expected, atol=1e-6)
+        future = recorded[i + 1 : i + 8]
+        differs += not np.allclose(plan[1 : 1 + len(future)], future, atol=1e-3)
+    assert differs > len(raw) // 2  # the noisy path's later labels are not the plan
+
+
+def test_a_plan_of_the_wrong_shape_is_refused(datasets, tmp_path):
+    from unified_vla.data.dataset import LeRobotSource
+
+    root = tmp_path / "bad_plan"
+    shutil.copytree(datasets["uvla/MobileNav-v0"], root)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["features"]["action_plan"]["shape"] = [4, 3]
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(ConfigError, match=r"action_plan.*\[4, 3\].*\[>= 8, 3\]"):
+        LeRobotSource(root)
+
+
 def test_vectorised_collection_equals_single_env(tmp_path):
     single = collect("uvla/MobileNav-v0", episodes=3, out=tmp_path / "one", num_envs=1, noise=0.2)
     double = collect("uvla/MobileNav-v0", episodes=3, out=tmp_path / "two", num_envs=2, noise=0.2)

@@ -26,12 +26,14 @@ def test_collected_dataset_opens_as_unified_samples(collected):
     frames = len(raw)
     actions = np.stack([raw[i]["action"].numpy() for i in range(frames)]).astype(np.float64)  # [N, c]
     np.testing.assert_array_equal(source.stats.action.q99, np.quantile(actions, 0.99, axis=0))
-    sample = source.sample(frames - 3)  # three frames before the end
+    # three frames before the end the label is still a whole chunk: the expert's plan from that state
+    sample = source.sample(frames - 3)
     steps = int(sample["action_mask"].any(axis=1).sum())
-    assert steps == min(3, source.steps)
+    assert steps == source.steps
+    plan = raw[frames - 3]["action_plan"].numpy()[:steps].astype(np.float64)  # [steps, c]
+    np.testing.assert_array_equal(plan[0], actions[frames - 3])  # its first step is the recorded action
     native = source.action_normalizer.unnormalize(sample["actions"][:steps, :body.num_action_channels])
-    unclipped = (actions[frames - 3:frames - 3 + steps] >= source.stats.action.q01) & \
-                (actions[frames - 3:frames - 3 + steps] <= source.stats.action.q99)
-    np.testing.assert_allclose(native[unclipped], actions[frames - 3:frames - 3 + steps][unclipped], atol=1e-5)
+    unclipped = (plan >= source.stats.action.q01) & (plan <= source.stats.action.q99)
+    np.testing.assert_allclose(native[unclipped], plan[unclipped], atol=1e-5)
     assert [v for v, _ in sample["images"]] == list(body.cameras)
     assert sample["prompt"] == body.render_prompt(sample["task"], fps=source.fps, chunk_size=source.steps)

@@ -100,7 +100,8 @@ def test_vector_env_resets_by_seed_and_carries_expert_actions():
     obs, info = envs.reset(seed=[3, 4])
     single = gym.make("uvla/MobileNav-v0")
     assert obs["instruction"][1] == single.reset(seed=4)[0]["instruction"]
-    assert info["expert_action"].shape == (2, 3)
+    assert info["expert_action"].shape == (2, 3) and info["expert_plan"].shape == (2, 8, 3)  # sim_base chunk 8
+    np.testing.assert_array_equal(info["expert_plan"][:, 0], info["expert_action"])
     stepped, *_ = envs.step(np.full((2, 3), 0.1, np.float32))
     obs, info = reset_envs(envs, np.array([False, True]), [9])
     assert obs["instruction"][1] == single.reset(seed=9)[0]["instruction"]

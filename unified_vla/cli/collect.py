@@ -1,13 +1,18 @@
 """``uvla collect``: scripted-expert demonstrations written as a LeRobot (v3) dataset.
 
 Layout (the one ``unified_vla.data`` reads): ``observation.images.<view>`` (dtype ``image``,
-not video), ``observation.state``, ``action`` (native channels), the instruction as the frame's
-task, ``next.reward`` / ``next.done`` / ``next.success``; ``meta/info.json`` records
+not video), ``observation.state``, ``action`` (native channels), ``action_plan`` (the expert's chunk
+planned from the frame's state, ``[chunk_size, c]``), the instruction as the frame's task, ``next.reward`` / ``next.done`` / ``next.success``; ``meta/info.json`` records
 ``uvla_embodiment``, the env id, split, resolution, expert noise and each episode's seed.
 
 Diversity without label noise (DART-style): with ``--noise s`` the *executed* action is the
 expert's plus Gaussian noise of ``s`` times each channel's half-range (gripper channels
-excepted), while the *recorded* action is the expert's clean action for the state visited. Only successful episodes
+excepted), while the *recorded* action is the expert's clean action for the state visited, and the
+recorded plan is the chunk the expert would execute from there. The plan is the chunk label: the
+next actions *recorded along the noisy path* depend on noise still to come (measured at noise 0.3
+on MobileNav: their turn differs from the plan's by 0.10 rad rms, as much as the turns vary
+inside a chunk; at 0.1 on the tabletop the gripper differs by 0.43 rms), so as labels they
+would teach noise. Without noise the two agree. Only successful episodes
 are kept unless ``--keep-failures``. Episodes are written in seed order, so the dataset is the
 same for any ``--num-envs``.
 """
@@ -71,7 +76,7 @@ def collect(
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, image_key, update_info
+    from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, image_key, update_info
     from unified_vla.embodiment import load_embodiment
     from unified_vla.envs import suite_spec
     from unified_vla.envs.base import check_split
@@ -95,6 +100,7 @@ def collect(
     }
     features[STATE_KEY] = {"dtype": "float32", "shape": (body.num_state_channels,), "names": [c.name for c in body.state_channels]}
     features[ACTION_KEY] = {"dtype": "float32", "shape": (body.num_action_channels,), "names": list(body.action_names)}
+    features[ACTION_PLAN_KEY] = {"dtype": "float32", "shape": (body.chunk_size, body.num_action_channels), "names": None}
     features.update(FRAME_EXTRA_FEATURES)
 
     previous_seeds: list[int] = []
@@ -164,7 +170,7 @@ def collect(
                 if noise > 0:
                     executed = np.clip(expert + noise * half_range * rngs[i].standard_normal(expert.shape), low, high)
                 actions[i] = executed
-                buffers[i].append({"obs": o, "action": expert})
+                buffers[i].append({"obs": o, "action": expert, "plan": np.asarray(inf["expert_plan"], np.float32)})
             obs, reward, terminated, truncated, info = envs.step(actions)
             stepped = _split_batch(obs, info, num_envs)
             done = np.logical_or(terminated, truncated)
@@ -278,13 +284,14 @@ def _split_batch(obs: dict, info: dict, num_envs: int) -> list[tuple[dict, dict]
 def _write_episode(dataset, frames: list[dict], body) -> None:
     import numpy as np
 
-    from unified_vla.data.writer import ACTION_KEY, STATE_KEY, image_key
+    from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, STATE_KEY, image_key
 
     for frame in frames:
         obs = frame["obs"]
         row = {image_key(view): obs["images"][view] for view in body.cameras}
         row[STATE_KEY] = np.asarray(obs["state"], np.float32)
         row[ACTION_KEY] = np.asarray(frame["action"], np.float32)
+        row[ACTION_PLAN_KEY] = frame["plan"]
         row["next.reward"] = np.array([frame["reward"]], np.float32)
         row["next.done"] = np.array([frame["done"]], bool)
         row["next.success"] = np.array([frame["success"]], bool)

@@ -19,10 +19,13 @@ A unified sample is a plain dict, the same for every embodiment:
 ``draw``           the sampler position that produced the sample (``-1`` if none)
 =================  ==========================================================================
 
-Frame indexing is LeRobot's: ``delta_timestamps={"action": [0, 1/fps, ...]}`` gathers the
-chunk and reports ``action_is_pad`` for steps past the episode end. LeRobot fills those steps
-by repeating the last action; we zero them and mask them out instead, so no repeated action
-ever reaches the loss.
+The chunk label is the frame's ``action_plan`` when the dataset has one (``uvla collect``
+records the scripted expert's chunk planned from each frame's state: a function of the state
+alone, whatever noise the collection executed), its first ``H_task`` steps all valid. Otherwise
+(recorded data, ``uvla data`` sets) it is the next ``H_task`` recorded actions: LeRobot's
+``delta_timestamps={"action": [0, 1/fps, ...]}`` gathers them and reports ``action_is_pad`` for
+steps past the episode end. LeRobot fills those steps by repeating the last action; we zero
+them and mask them out instead, so no repeated action ever reaches the loss.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import numpy as np
 
 from unified_vla.action_space import pack_actions, pack_state
 from unified_vla.data.stats import DatasetStats
-from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, IMAGE_KEY_PREFIX, STATE_KEY, image_key
+from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, EMBODIMENT_INFO_KEY, IMAGE_KEY_PREFIX, STATE_KEY, image_key
 from unified_vla.embodiment import Embodiment, load_embodiment
 from unified_vla.errors import ConfigError
 
@@ -144,6 +147,14 @@ class LeRobotSource:
         self.instructions = tuple(instructions)
         self.horizon, self.action_dim = int(horizon), int(action_dim)
         self.steps = min(body.chunk_size, self.horizon)  # H_task
+        plan = features.get(ACTION_PLAN_KEY)
+        self.has_plan = plan is not None
+        if self.has_plan and (len(plan["shape"]) != 2 or plan["shape"][0] < self.steps or plan["shape"][1] != width):
+            raise ConfigError(
+                field("path"), str(path),
+                f"its '{ACTION_PLAN_KEY}' is {list(plan['shape'])}; {body.name} needs [>= {self.steps}, {width}]",
+                source=source,
+            )
         self.with_images = with_images
         self.image_size = image_size
         self.seed = int(seed)
@@ -196,8 +207,12 @@ class LeRobotSource:
 
     def sample(self, index: int, draw: int = -1) -> dict:
         item = self.lerobot[int(index)]
-        native = item[ACTION_KEY].numpy()  # [H_task, c] (LeRobot repeats the last action past the end)
-        is_pad = item[f"{ACTION_KEY}_is_pad"].numpy()  # [H_task]
+        if self.has_plan:
+            native = item[ACTION_PLAN_KEY].numpy()[: self.steps]  # [H_task, c], planned from this state
+            is_pad = np.zeros(self.steps, bool)
+        else:
+            native = item[ACTION_KEY].numpy()  # [H_task, c] (LeRobot repeats the last action past the end)
+            is_pad = item[f"{ACTION_KEY}_is_pad"].numpy()  # [H_task]
         valid = int((~is_pad).sum())
         if valid == 0 or is_pad[:valid].any():
             raise RuntimeError(f"{self.name}[{index}]: padding must be trailing, got {is_pad.tolist()}")

@@ -26,6 +26,9 @@ from unified_vla.errors import ConfigError
 IMAGE_KEY_PREFIX = "observation.images."
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
+# The scripted expert's chunk planned from each frame's state, [chunk_size, c] (``uvla collect``):
+# the chunk label when present, so DART noise never leaks into a label (see unified_vla.data.dataset).
+ACTION_PLAN_KEY = "action_plan"
 EMBODIMENT_INFO_KEY = "uvla_embodiment"
 
 

@@ -25,7 +25,9 @@ VECTOR_MODES = ("auto", "sync", "async")
 
 
 class ExpertActionInInfo(gym.Wrapper):
-    """Puts the scripted expert's next action in ``info["expert_action"]``.
+    """Puts the scripted expert's next action in ``info["expert_action"]`` and its plan of one
+    chunk from the current state in ``info["expert_plan"]`` (``[chunk_size, c]``, the embodiment's
+    chunk; its first row is the next action).
 
     The expert reads simulator ground truth, which lives inside the sub-process of an async
     vector env; computing it there keeps collection batched.
@@ -35,15 +37,19 @@ class ExpertActionInInfo(gym.Wrapper):
         super().__init__(env)
         from unified_vla.envs.experts import make_expert
 
-        self.expert = make_expert(env)
+        self.expert = make_expert(env, chunk_size=env.unwrapped.embodiment.chunk_size)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        return obs, {**info, "expert_action": self.expert.act(obs)[0]}
+        return obs, self._with_expert(info)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, {**info, "expert_action": self.expert.act(obs)[0]}
+        return obs, reward, terminated, truncated, self._with_expert(info)
+
+    def _with_expert(self, info: dict) -> dict:
+        plan = self.expert.act()  # [chunk_size, c]
+        return {**info, "expert_action": plan[0], "expert_plan": plan}
 
 
 class ChunkedActions(gym.Wrapper):
