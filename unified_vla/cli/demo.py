@@ -5,14 +5,19 @@ folder per stage, the evaluation JSONs, ``summary.json`` and ``losses.png``. Re-
 same command continues where it stopped: complete stages are kept, interrupted ones resume
 from their newest checkpoint. ``--fresh`` starts over.
 
-Budgets: ``--quick`` (CI, a few minutes: proves every step runs), the default demo (measured
-9 min 20 s on 2 idle cores) and ``--results`` (the longer run behind the README's results table).
+Budgets: ``--quick`` (CI, a few minutes: proves every step runs) and the default demo (measured
+7 min 41 s on 2 cores). ``--results`` is the longer run behind the README's results table, and a
+different recipe: the tiny model cannot learn the evaluated tasks through the staged recipe on
+a CPU budget (README, Results), so it trains one SFT teleop run per evaluated env on that env's
+DART-noised demos, the two runs side by side on one core each, then evaluates each 100 + 100 episodes.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -45,9 +50,26 @@ BUDGETS = {
                     steps={"t2a": 6, "cpt": 6, "sft": 6}, batch_size=4, eval_episodes=2, save_every=3),
     "demo": Budget("demo", eval_env_episodes=60, other_episodes=10, hands_episodes=8, vl_samples=256,
                    steps={"t2a": 200, "cpt": 200, "sft": 300}, batch_size=16, eval_episodes=20, save_every=100),
-    "results": Budget("results", eval_env_episodes=300, other_episodes=40, hands_episodes=16, vl_samples=1024,
-                      steps={"t2a": 1000, "cpt": 1500, "sft": 3000}, batch_size=32, eval_episodes=100, save_every=500),
 }
+
+
+@dataclass(frozen=True)
+class ResultsBudget:
+    name: str
+    episodes: int  # demonstrations per evaluated env
+    steps: int
+    batch_size: int
+    lr: float
+    warmup_steps: int
+    eval_episodes: int  # per split
+    save_every: int
+
+
+# Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
+RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
+                 "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
+RESULTS_BUDGET = ResultsBudget("results", episodes=1000, steps=4000, batch_size=32, lr=1e-3, warmup_steps=50,
+                               eval_episodes=100, save_every=500)
 
 
 @user_errors
@@ -62,11 +84,15 @@ def demo(
     """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
     if quick and results:
         raise ConfigError("--quick/--results", "both", "choose one budget")
-    budget = BUDGETS["quick" if quick else "results" if results else "demo"]
     if fresh and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = run_recipe(budget, preset, out, num_envs)
+    if results:
+        summary = run_results(RESULTS_BUDGET, preset, out, num_envs)
+        console.print(summary_table(summary))
+        console.print(f"summary: {out / 'summary.json'}")
+        return
+    summary = run_recipe(BUDGETS["quick" if quick else "demo"], preset, out, num_envs)
     console.print(summary_table(summary))
     console.print(f"summary: {out / 'summary.json'}, loss curves: {out / 'losses.png'}")
 
@@ -80,11 +106,67 @@ def run_recipe(budget: Budget, preset: str, out: Path, num_envs: int = 2) -> dic
         stages.append({"stage": stage, "final_loss": result.final_loss, "steps": result.step,
                        "checkpoint": str(result.checkpoint)})
         parent = str(out / stage)
-    evaluations = evaluate_final(out / "sft", budget, num_envs)
+    evaluations = evaluate_checkpoint(out / "sft", EVAL_ENVS, budget.eval_episodes, num_envs)
     summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_losses(out, out / "losses.png")
     return summary
+
+
+def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
+    """Per evaluated env: collect its demos, SFT teleop on them (both runs at once), evaluate."""
+    from unified_vla.cli.collect import collect
+    from unified_vla.training.checkpoint import list_checkpoints
+
+    import yaml
+
+    runs: dict[str, tuple[Path, Path]] = {}  # env id -> (run folder, mixture file)
+    for env_id, demos in RESULTS_DEMOS.items():
+        name = env_id.removeprefix("uvla/").removesuffix("-v0").lower()
+        data = out / "data" / name
+        if not (data / "meta" / "info.json").is_file():
+            console.print(f"collecting {budget.episodes} expert episodes of {env_id} (noise {demos['noise']})")
+            collect(env_id, episodes=budget.episodes, out=data, noise=demos["noise"], seed=demos["seed"],
+                    num_envs=num_envs, overwrite=data.exists(), show_progress=True)
+        mixture = out / f"{name}.yaml"  # a mixture's name is its file's stem
+        mixture.write_text(yaml.safe_dump({"name": name, "description": f"{env_id} demos for the results run",
+                                           "datasets": [{"path": str(data.resolve()), "weight": 1.0, "loss": "action",
+                                                         "stages": ["sft"]}]}, sort_keys=False))
+        runs[env_id] = (out / f"sft-{name}", mixture)
+    training = []
+    for env_id, (run_dir, mixture) in runs.items():
+        done = list_checkpoints(run_dir)
+        if done and int(done[-1].name.removeprefix("step_")) == budget.steps:
+            console.print(f"sft ({env_id}): complete in {run_dir}, kept")
+            continue
+        command = [sys.executable, "-m", "unified_vla.cli.main", "stage", "sft", "--branch", "teleop",
+                   "--preset", preset, "--mixture", str(mixture), "--out", str(run_dir), *(["--resume"] if done else [])]
+        for key in ("steps", "batch_size", "lr", "warmup_steps", "save_every"):
+            command += ["--set", f"{key}={getattr(budget, key)}"]
+        log = run_dir.with_suffix(".log")
+        console.print(f"sft ({env_id}): {budget.steps} steps in {run_dir}, log {log}")
+        training.append((env_id, log, subprocess.Popen(command, stdout=log.open("a"), stderr=subprocess.STDOUT)))
+    for env_id, log, process in training:
+        if process.wait() != 0:
+            raise ConfigError("--results", env_id, f"its SFT run failed (exit {process.returncode}); see {log}")
+    stages, evaluations = [], []
+    for env_id, (run_dir, _) in runs.items():
+        checkpoint = list_checkpoints(run_dir)[-1]
+        meta_loss = _final_loss(checkpoint)
+        stages.append({"stage": f"sft {env_id.removeprefix('uvla/').removesuffix('-v0')}", "final_loss": meta_loss,
+                       "steps": budget.steps, "checkpoint": str(checkpoint)})
+        evaluations += evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs)
+    summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations,
+               "demos": RESULTS_DEMOS}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _final_loss(checkpoint: Path) -> float:
+    from unified_vla.training.checkpoint import load_checkpoint
+
+    meta, _ = load_checkpoint(checkpoint)
+    return float(meta.trainer_state.get("loss", float("nan")))
 
 
 def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
@@ -110,7 +192,7 @@ def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
 def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | None):
     """Run (or keep, or resume) one stage of the recipe in this process."""
     from unified_vla.cli.stage import load_stage_module
-    from unified_vla.training.checkpoint import list_checkpoints, load_checkpoint
+    from unified_vla.training.checkpoint import list_checkpoints
     from unified_vla.training.config import default_config_path, load_stage_config
     from unified_vla.training.run import TrainResult
 
@@ -125,14 +207,13 @@ def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | No
     run_dir = out / stage
     done = list_checkpoints(run_dir)
     if done and int(done[-1].name.removeprefix("step_")) == steps:
-        meta, _ = load_checkpoint(done[-1])
         console.print(f"{stage}: complete in {run_dir}, kept")
-        return TrainResult(run_dir=run_dir, step=steps, final_loss=float(meta.trainer_state.get("loss", float("nan"))),
-                           checkpoint=done[-1])
+        return TrainResult(run_dir=run_dir, step=steps, final_loss=_final_loss(done[-1]), checkpoint=done[-1])
     return load_stage_module(stage).main(config, run_dir, init=None if stage == "t2a" else init, resume=bool(done))
 
 
-def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict]:
+def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int) -> list[dict]:
+    """Train and held-out success of one checkpoint in each env, executing half of each chunk."""
     from unified_vla.embodiment import load_embodiment
     from unified_vla.envs.registration import suite_spec
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy, save_results
@@ -142,7 +223,7 @@ def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict
     torch.set_num_threads(1)  # the envs run in their own processes beside the policy
     policy, meta, stats = load_policy(checkpoint)
     rows = []
-    for env_id in EVAL_ENVS:
+    for env_id in env_ids:
         embodiment = suite_spec(env_id).embodiment
         dataset = dataset_for_embodiment(stats, embodiment, None)
         # Receding horizon: execute the first half of each predicted chunk, then re-plan from the new
@@ -150,7 +231,7 @@ def evaluate_final(checkpoint: Path, budget: Budget, num_envs: int) -> list[dict
         chunk = policy.processor.chunk_steps(load_embodiment(embodiment))
         execute = max(1, chunk // 2)
         for split in ("train", "heldout"):
-            summary = evaluate(policy, env_id, budget.eval_episodes, dataset=dataset, split=split,
+            summary = evaluate(policy, env_id, episodes, dataset=dataset, split=split,
                                num_envs=num_envs, execute_steps=execute)
             save_results(summary, checkpoint / "eval" / f"{env_id.replace('/', '_')}-{split}.json")
             rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95",
@@ -168,7 +249,7 @@ def summary_table(summary: dict) -> Table:
     for row in summary["evaluations"]:
         low, high = row["ci95"]
         short = row["env"].removeprefix("uvla/").removesuffix("-v0")
-        table.add_row("eval (sft)", "", "", short, row["split"],
+        table.add_row("eval", "", "", short, row["split"],
                       f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%})", f"[{low:.0%}, {high:.0%}]")
     return table
 
