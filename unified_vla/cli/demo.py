@@ -115,19 +115,21 @@ def run_recipe(budget: Budget, preset: str, out: Path, num_envs: int = 2) -> dic
 
 def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
     """Per evaluated env: collect its demos, SFT teleop on them (both runs at once), evaluate."""
-    from unified_vla.cli.collect import collect
-    from unified_vla.training.checkpoint import list_checkpoints
-
     import yaml
+
+    from unified_vla.cli.collect import SEEDS_INFO_KEY, collect
+    from unified_vla.training.checkpoint import list_checkpoints
 
     runs: dict[str, tuple[Path, Path]] = {}  # env id -> (run folder, mixture file)
     for env_id, demos in RESULTS_DEMOS.items():
         name = env_id.removeprefix("uvla/").removesuffix("-v0").lower()
         data = out / "data" / name
-        if not (data / "meta" / "info.json").is_file():
+        info = data / "meta" / "info.json"
+        # collect writes the episode seeds last: without all of them the collection was interrupted
+        if not info.is_file() or len(json.loads(info.read_text()).get(SEEDS_INFO_KEY, [])) != budget.episodes:
             console.print(f"collecting {budget.episodes} expert episodes of {env_id} (noise {demos['noise']})")
             collect(env_id, episodes=budget.episodes, out=data, noise=demos["noise"], seed=demos["seed"],
-                    num_envs=num_envs, overwrite=data.exists(), show_progress=True)
+                    num_envs=num_envs, overwrite=info.is_file(), show_progress=True)
         mixture = out / f"{name}.yaml"  # a mixture's name is its file's stem
         mixture.write_text(yaml.safe_dump({"name": name, "description": f"{env_id} demos for the results run",
                                            "datasets": [{"path": str(data.resolve()), "weight": 1.0, "loss": "action",
@@ -145,15 +147,21 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
             command += ["--set", f"{key}={getattr(budget, key)}"]
         log = run_dir.with_suffix(".log")
         console.print(f"sft ({env_id}): {budget.steps} steps in {run_dir}, log {log}")
-        training.append((env_id, log, subprocess.Popen(command, stdout=log.open("a"), stderr=subprocess.STDOUT)))
-    for env_id, log, process in training:
-        if process.wait() != 0:
-            raise ConfigError("--results", env_id, f"its SFT run failed (exit {process.returncode}); see {log}")
+        with log.open("a") as stream:  # the child keeps its own copy of the descriptor
+            training.append((env_id, log, subprocess.Popen(command, stdout=stream, stderr=subprocess.STDOUT)))
+    try:
+        failed = [(env_id, log, code) for env_id, log, process in training if (code := process.wait()) != 0]
+    finally:  # interrupted: stop the other run too (both resume from their newest checkpoint)
+        for *_, process in training:
+            if process.poll() is None:
+                process.terminate()
+    if failed:
+        env_id, log, code = failed[0]
+        raise ConfigError("--results", env_id, f"its SFT run failed (exit {code}); see {log}")
     stages, evaluations = [], []
     for env_id, (run_dir, _) in runs.items():
         checkpoint = list_checkpoints(run_dir)[-1]
-        meta_loss = _final_loss(checkpoint)
-        stages.append({"stage": f"sft {env_id.removeprefix('uvla/').removesuffix('-v0')}", "final_loss": meta_loss,
+        stages.append({"stage": f"sft {env_id.removeprefix('uvla/').removesuffix('-v0')}", "final_loss": _final_loss(checkpoint),
                        "steps": budget.steps, "checkpoint": str(checkpoint)})
         evaluations += evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs)
     summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations,
