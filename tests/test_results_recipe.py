@@ -48,3 +48,20 @@ def test_a_rerun_keeps_complete_runs(results_run):
     again = demo_cli.run_results(SMOKE, "qwen-vla-tiny", out, num_envs=1)
     assert {p: p.stat().st_mtime_ns for p in weights} == weights
     assert [r["successes"] for r in again["evaluations"]] == [r["successes"] for r in first["evaluations"]]
+
+
+def test_an_interrupted_collection_is_redone_and_another_size_refused(tmp_path):
+    from unified_vla.cli.collect import SEEDS_INFO_KEY, collect
+    from unified_vla.errors import ConfigError
+
+    root = tmp_path / "nav"
+    collect("uvla/MobileNav-v0", episodes=2, out=root)
+    assert demo_cli._collected(root, 2)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    with pytest.raises(ConfigError, match="2 episodes where this budget collects 3"):
+        demo_cli._collected(root, 3)
+    del info[SEEDS_INFO_KEY]  # as a collection killed before its last write leaves it
+    info_path.write_text(json.dumps(info))
+    assert not demo_cli._collected(root, 2)
+    assert not demo_cli._collected(tmp_path / "absent", 2)

@@ -117,19 +117,17 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
     """Per evaluated env: collect its demos, SFT teleop on them (both runs at once), evaluate."""
     import yaml
 
-    from unified_vla.cli.collect import SEEDS_INFO_KEY, collect
+    from unified_vla.cli.collect import collect
     from unified_vla.training.checkpoint import list_checkpoints
 
     runs: dict[str, tuple[Path, Path]] = {}  # env id -> (run folder, mixture file)
     for env_id, demos in RESULTS_DEMOS.items():
         name = env_id.removeprefix("uvla/").removesuffix("-v0").lower()
         data = out / "data" / name
-        info = data / "meta" / "info.json"
-        # collect writes the episode seeds last: without all of them the collection was interrupted
-        if not info.is_file() or len(json.loads(info.read_text()).get(SEEDS_INFO_KEY, [])) != budget.episodes:
+        if not _collected(data, budget.episodes):
             console.print(f"collecting {budget.episodes} expert episodes of {env_id} (noise {demos['noise']})")
             collect(env_id, episodes=budget.episodes, out=data, noise=demos["noise"], seed=demos["seed"],
-                    num_envs=num_envs, overwrite=info.is_file(), show_progress=True)
+                    num_envs=num_envs, overwrite=data.exists(), show_progress=True)
         mixture = out / f"{name}.yaml"  # a mixture's name is its file's stem
         mixture.write_text(yaml.safe_dump({"name": name, "description": f"{env_id} demos for the results run",
                                            "datasets": [{"path": str(data.resolve()), "weight": 1.0, "loss": "action",
@@ -170,6 +168,25 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
     return summary
 
 
+def _collected(root: Path, episodes: int) -> bool:
+    """Whether ``root`` holds a complete collection of ``episodes`` (then it is kept).
+
+    ``uvla collect`` writes the episode seeds last, so a collection without them was interrupted
+    and is collected again; a complete one of another size is refused rather than replaced."""
+    from unified_vla.cli.collect import SEEDS_INFO_KEY
+
+    info = root / "meta" / "info.json"
+    if not info.is_file():
+        return False
+    seeds = json.loads(info.read_text()).get(SEEDS_INFO_KEY)
+    if seeds is None:
+        return False
+    if len(seeds) != episodes:
+        raise ConfigError("--out", str(root), f"holds a collection of {len(seeds)} episodes where this budget "
+                          f"collects {episodes}; choose another --out or pass --fresh")
+    return True
+
+
 def _final_loss(checkpoint: Path) -> float:
     from unified_vla.training.checkpoint import load_checkpoint
 
@@ -187,10 +204,11 @@ def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
         spec, _ = load_mixture(mixture)
         for entry in spec.datasets:
             path = data_root / entry.path
-            if entry.create is not None and entry.create.env in EVAL_ENVS and not path.exists():
+            if entry.create is not None and entry.create.env in EVAL_ENVS and not _collected(path, budget.eval_env_episodes):
                 console.print(f"collecting {budget.eval_env_episodes} expert episodes of {entry.create.env}")
                 path.parent.mkdir(parents=True, exist_ok=True)
-                collect(entry.create.env, episodes=budget.eval_env_episodes, out=path, num_envs=num_envs, show_progress=True)
+                collect(entry.create.env, episodes=budget.eval_env_episodes, out=path, num_envs=num_envs,
+                        overwrite=path.exists(), show_progress=True)
     for mixture in STAGE_MIXTURES.values():
         prepare(mixture, stage=None, data_root=data_root, episodes=budget.other_episodes,
                 hands_episodes=budget.hands_episodes, vl_samples=budget.vl_samples, resolution=64,
