@@ -122,7 +122,7 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
 
     runs: dict[str, tuple[Path, Path]] = {}  # env id -> (run folder, mixture file)
     for env_id, demos in RESULTS_DEMOS.items():
-        name = env_id.removeprefix("uvla/").removesuffix("-v0").lower()
+        name = short_env_name(env_id).lower()
         data = out / "data" / name
         if not _collected(data, budget.episodes):
             console.print(f"collecting {budget.episodes} expert episodes of {env_id} (noise {demos['noise']})")
@@ -159,13 +159,18 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
     stages, evaluations = [], []
     for env_id, (run_dir, _) in runs.items():
         checkpoint = list_checkpoints(run_dir)[-1]
-        stages.append({"stage": f"sft {env_id.removeprefix('uvla/').removesuffix('-v0')}", "final_loss": _final_loss(checkpoint),
+        stages.append({"stage": f"sft {short_env_name(env_id)}", "final_loss": _final_loss(checkpoint),
                        "steps": budget.steps, "checkpoint": str(checkpoint)})
         evaluations += evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs)
     summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations,
                "demos": RESULTS_DEMOS}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def short_env_name(env_id: str) -> str:
+    """``uvla/MobileNav-v0`` -> ``MobileNav``."""
+    return env_id.removeprefix("uvla/").removesuffix("-v0")
 
 
 def _collected(root: Path, episodes: int) -> bool:
@@ -274,7 +279,7 @@ def summary_table(summary: dict) -> Table:
         table.add_row(row["stage"], str(row["steps"]), f"{row['final_loss']:.4f}", "", "", "", "")
     for row in summary["evaluations"]:
         low, high = row["ci95"]
-        short = row["env"].removeprefix("uvla/").removesuffix("-v0")
+        short = short_env_name(row["env"])
         table.add_row("eval", "", "", short, row["split"],
                       f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%})", f"[{low:.0%}, {high:.0%}]")
     return table

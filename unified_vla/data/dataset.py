@@ -162,7 +162,8 @@ class LeRobotSource:
 
         self.lerobot = LeRobotDataset(
             info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
-            delta_timestamps={ACTION_KEY: [h / self.fps for h in range(self.steps)]},
+            # the chunk of recorded next actions, only when there is no plan to train on instead
+            delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
             video_backend="pyav",  # images are stored as PNG frames; naming a backend skips LeRobot's probe
         )
         if not with_images:  # T2A: never decode an image
