@@ -20,7 +20,13 @@ PYTEST_ARGS ?=
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
 
+# The venv takes ~8 GB (3.2 GB of it CUDA libraries the torch 2.14.1 wheel links against, unused
+# on CPU): say so before pip runs out of disk half way ("[Errno 28] No space left on device").
+VENV_NEEDS_MB := 8500
+
 $(STAMP): pyproject.toml requirements.lock
+	@free_mb=$$(df -Pm . | awk 'NR == 2 {print $$4}'); if [ "$$free_mb" -lt $(VENV_NEEDS_MB) ]; then \
+	  echo "warning: the install needs ~$(VENV_NEEDS_MB) MB for .venv and $$(pwd) has $$free_mb MB free" >&2; fi
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet -c requirements.lock torch==2.14.1 torchvision==0.29.1
 	$(PIP) install --quiet -c requirements.lock -e '.[test]'

@@ -1,20 +1,30 @@
-"""Does the flow policy learn to read the instruction, on the frames where it matters? Prints JSON.
+"""Does the flow policy learn what the first chunk depends on, on the frames where it matters? Prints JSON.
 
-Why: a closed-loop run takes half an hour and most of its frames come after the turn is decided.
-This proxy trains the real model with its real loss (``compute_loss``) on MobileNav *start* frames
-only (one random target per room, the scripted expert's 8-step chunk scaled by the waypoint bound)
-and, every ``--eval-every`` steps, samples the first chunk for every allowed target of fresh rooms
-with one shared noise. ``within_room_correlation`` / ``turn_spread`` compare the policy's first two
-turns with the expert's after removing each room's mean (the expert's spread is
-``expert_turn_spread``; ~0 means the instruction is ignored), in normalised units.
+Why: a closed-loop run takes an hour and most of its frames come after the decision is made.
+This proxy trains the real model with its real loss (``compute_loss``) on *start* frames only and,
+every ``--eval-every`` steps, samples the first chunk on fresh scenes with one shared noise.
+
+``--env nav`` (MobileNav): one random target per room, the expert's 8-step chunk scaled by the
+waypoint bound; evaluated for every allowed target of fresh rooms. ``within_room_correlation`` /
+``turn_spread`` compare the policy's first two turns with the expert's after removing each room's
+mean (the expert's spread is ``expert_turn_spread``; ~0 means the instruction is ignored).
+
+``--env tabletop`` (TabletopPickPlace, both views): the expert's 16-step plan, positions scaled by
+the per-step bound, gripper to [-1, 1]. What the first chunk needs is where the named cube is
+relative to the hand: ``xy_correlation`` (mean over x and y) / ``xy_rmse_cm`` compare the policy's summed xy motion
+over the first 8 steps with the expert's, ``toward_target`` is the share of layouts whose predicted
+end point is nearer the named cube than the other one (0.5 = blind), ``mean_only_rmse_cm`` what
+predicting the mean motion scores.
 
     .venv/bin/python bench/first_frame_proxy.py --steps 800 [--set flow.noise_samples=1 ...]
+    .venv/bin/python bench/first_frame_proxy.py --env tabletop --steps 1000
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import numpy as np
@@ -22,6 +32,8 @@ import torch
 import yaml
 
 CHUNK_STEPS = 8
+TABLETOP_CHUNK = 16
+TABLETOP_SCORED_STEPS = 8  # the steps a receding-horizon eval executes of each chunk
 
 
 def start_frames(first_seed: int, rooms: int, every_target: bool) -> list[dict]:
@@ -42,6 +54,53 @@ def start_frames(first_seed: int, rooms: int, every_target: bool) -> list[dict]:
                          "chunk": expert.act() / MAX_WAYPOINT})
     env.close()
     return rows
+
+
+def tabletop_start_frames(first_seed: int, layouts: int) -> list[dict]:
+    """``{room, images, instruction, chunk [16, 4], hand, cube, other}`` at each layout's reset."""
+    from unified_vla.envs.experts import TabletopExpert
+    from unified_vla.envs.tabletop import MAX_DELTA, TabletopPickPlaceEnv
+
+    env = TabletopPickPlaceEnv()
+    expert = TabletopExpert(env, chunk_size=TABLETOP_CHUNK)
+    rows = []
+    for layout in range(first_seed, first_seed + layouts):
+        obs, _ = env.reset(seed=layout)
+        plan = expert.act()  # [16, 4]: dx, dy, dz in m, gripper in [0, 1]
+        chunk = np.concatenate([plan[:, :3] / MAX_DELTA, 2.0 * plan[:, 3:] - 1.0], axis=1)
+        rows.append({"room": layout, "images": list(obs["images"].items()), "instruction": obs["instruction"],
+                     "chunk": chunk.astype(np.float32), "hand": env.hand_position()[:2].copy(),
+                     "cube": env.cube_position("cube_a")[:2], "other": env.cube_position("cube_b")[:2]})
+    env.close()
+    return rows
+
+
+def tabletop_sample(row: dict, horizon: int, width: int, with_actions: bool = True):
+    from unified_vla.models.processing import VLASample
+
+    actions = np.zeros((horizon, width), np.float32)
+    actions[:TABLETOP_CHUNK, :4] = row["chunk"]
+    mask = np.zeros((horizon, width), bool)
+    mask[:TABLETOP_CHUNK, :4] = True
+    return VLASample("sim_arm", row["instruction"], row["images"],
+                     actions=actions if with_actions else None, action_mask=mask)
+
+
+def reach_agreement(predicted: np.ndarray, rows: list[dict]) -> dict:
+    """Predicted vs expert summed xy motion ([N, 2] m) over the scored steps, and which cube it heads for."""
+    from unified_vla.envs.tabletop import MAX_DELTA
+
+    expert = np.array([r["chunk"][:TABLETOP_SCORED_STEPS, :2].sum(0) * MAX_DELTA for r in rows])  # [N, 2]
+    end = np.array([r["hand"] for r in rows]) + predicted
+    to_target = np.linalg.norm(end - np.array([r["cube"] for r in rows]), axis=1)
+    to_other = np.linalg.norm(end - np.array([r["other"] for r in rows]), axis=1)
+    rmse = lambda error: round(float(np.sqrt((error ** 2).sum(1).mean())) * 100, 2)  # noqa: E731  (cm)
+    per_axis = [np.corrcoef(predicted[:, a], expert[:, a])[0, 1] for a in range(2)]
+    return {"xy_correlation": round(float(np.mean(per_axis)), 3),
+            "xy_rmse_cm": rmse(predicted - expert), "mean_only_rmse_cm": rmse(expert - expert.mean(0)),
+            "toward_target": round(float((to_target < to_other).mean()), 3),
+            "predicted_motion_cm": round(float(np.linalg.norm(predicted, axis=1).mean()) * 100, 2),
+            "expert_motion_cm": round(float(np.linalg.norm(expert, axis=1).mean()) * 100, 2)}
 
 
 def to_sample(row: dict, horizon: int, width: int, with_actions: bool = True):
@@ -71,12 +130,13 @@ def main() -> None:
     from unified_vla.presets import get_preset
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", choices=("nav", "tabletop"), default="nav")
     parser.add_argument("--preset", default="qwen-vla-tiny")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="preset override (repeatable)")
     parser.add_argument("--steps", type=int, default=800)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--rooms", type=int, default=6000)
+    parser.add_argument("--rooms", type=int, default=6000, help="training rooms / tabletop layouts")
     parser.add_argument("--test-rooms", type=int, default=60)
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--threads", type=int, default=1)
@@ -87,8 +147,14 @@ def main() -> None:
     model = build_model(get_preset(args.preset, overrides or None))
     processor = model.processor()
     h, k = model.preset.action.horizon, model.preset.action.action_dim
-    train = start_frames(0, args.rooms, every_target=False)
-    test = start_frames(10_000_000, args.test_rooms, every_target=True)
+    tabletop = args.env == "tabletop"
+    if tabletop:
+        train, test = tabletop_start_frames(0, args.rooms), tabletop_start_frames(10_000_000, args.test_rooms)
+        make_sample = tabletop_sample
+    else:
+        train = start_frames(0, args.rooms, every_target=False)
+        test = start_frames(10_000_000, args.test_rooms, every_target=True)
+        make_sample = to_sample
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
     warmup = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / 50))
     rng = np.random.default_rng(0)
@@ -96,21 +162,26 @@ def main() -> None:
     def evaluate() -> dict:
         model.eval()
         noise = torch.randn((1, h, k), generator=torch.Generator().manual_seed(0))
-        turns = []
+        turns, reaches = [], []
         with torch.no_grad():
             for i in range(0, len(test), 60):
                 rows = test[i : i + 60]
-                batch = processor([to_sample(r, h, k, with_actions=False) for r in rows])
+                batch = processor([make_sample(r, h, k, with_actions=False) for r in rows])
                 chunk = model.sample_actions(batch, noise=noise.expand(len(rows), h, k).contiguous())
                 turns += chunk[:, :2, 2].sum(1).tolist()
+                reaches += chunk[:, :TABLETOP_SCORED_STEPS, :2].sum(1).tolist()
         model.train()
+        if tabletop:
+            from unified_vla.envs.tabletop import MAX_DELTA
+
+            return reach_agreement(np.array(reaches) * MAX_DELTA, test)
         expert = np.array([r["chunk"][:2, 2].sum() for r in test])
         return turn_agreement(np.array(turns), expert, np.array([r["room"] for r in test]))
 
     history, losses, started = [], [], time.perf_counter()
     for step in range(1, args.steps + 1):
         rows = [train[j] for j in rng.integers(len(train), size=args.batch_size)]
-        loss, _ = model.compute_loss(processor([to_sample(r, h, k) for r in rows]))
+        loss, _ = model.compute_loss(processor([make_sample(r, h, k) for r in rows]))
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -119,7 +190,8 @@ def main() -> None:
         losses.append(float(loss.detach()))
         if step % args.eval_every == 0 or step == args.steps:
             history.append({"step": step, "loss": round(float(np.mean(losses[-args.eval_every:])), 4), **evaluate()})
-    print(json.dumps({"preset": args.preset, "overrides": overrides, "steps": args.steps, "batch_size": args.batch_size,
+            print(json.dumps(history[-1]), file=sys.stderr, flush=True)  # progress; the result is stdout's JSON
+    print(json.dumps({"env": args.env, "preset": args.preset, "overrides": overrides, "steps": args.steps, "batch_size": args.batch_size,
                       "lr": args.lr, "rooms": args.rooms, "history": history,
                       "seconds": round(time.perf_counter() - started, 1)}))
 

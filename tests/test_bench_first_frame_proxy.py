@@ -32,3 +32,31 @@ def test_start_frames_hold_the_experts_chunk_for_every_allowed_target():
     room = max({5, 6, 7}, key=lambda q: sum(r["room"] == q for r in rows))
     first_turns = [r["chunk"][0, 2] for r in rows if r["room"] == room]
     assert len(first_turns) >= 2 and np.ptp(first_turns) > 0.1  # another target, another turn
+
+
+def test_tabletop_start_frames_hold_the_experts_plan_toward_the_named_cube():
+    proxy = _proxy()
+    from unified_vla.envs.tabletop import MAX_DELTA
+
+    rows = proxy.tabletop_start_frames(3, layouts=4)
+    assert [r["room"] for r in rows] == [3, 4, 5, 6]
+    for r in rows:
+        assert r["chunk"].shape == (proxy.TABLETOP_CHUNK, 4) and np.abs(r["chunk"]).max() <= 1 + 1e-6
+        assert [view for view, _ in r["images"]] == ["third_person", "cam_wrist"]
+        reach = r["chunk"][: proxy.TABLETOP_SCORED_STEPS, :2].sum(0) * MAX_DELTA  # the plan heads for cube_a
+        assert np.linalg.norm(r["hand"] + reach - r["cube"]) < np.linalg.norm(r["hand"] + reach - r["other"])
+    sample = proxy.tabletop_sample(rows[0], horizon=16, width=32)
+    assert sample.embodiment == "sim_arm" and sample.action_mask.sum() == proxy.TABLETOP_CHUNK * 4
+    assert np.array_equal(sample.actions[:, :4], rows[0]["chunk"]) and not sample.actions[:, 4:].any()
+
+
+def test_reach_agreement_separates_reading_and_blind_policies():
+    proxy = _proxy()
+    from unified_vla.envs.tabletop import MAX_DELTA
+
+    rows = proxy.tabletop_start_frames(0, layouts=40)
+    expert = np.array([r["chunk"][: proxy.TABLETOP_SCORED_STEPS, :2].sum(0) * MAX_DELTA for r in rows])
+    reading = proxy.reach_agreement(expert, rows)
+    assert reading["xy_correlation"] > 0.999 and reading["xy_rmse_cm"] < 1e-6 and reading["toward_target"] == 1.0
+    blind = proxy.reach_agreement(np.repeat(expert.mean(0, keepdims=True), len(rows), axis=0), rows)
+    assert np.isclose(blind["xy_rmse_cm"], blind["mean_only_rmse_cm"]) and blind["toward_target"] < 0.8
