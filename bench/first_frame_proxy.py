@@ -13,8 +13,10 @@ mean (the expert's spread is ``expert_turn_spread``; ~0 means the instruction is
 the per-step bound, gripper to [-1, 1]. What the first chunk needs is where the named cube is
 relative to the hand: ``xy_correlation`` (mean over x and y) / ``xy_rmse_cm`` compare the policy's summed xy motion
 over the first 8 steps with the expert's, ``toward_target`` is the share of layouts whose predicted
-end point is nearer the named cube than the other one (0.5 = blind), ``mean_only_rmse_cm`` what
-predicting the mean motion scores.
+end point is nearer the named cube than the other one (0.5 = blind), ``midpoint_correlation`` the
+same correlation with the motion to the midpoint of the two cubes (higher than ``xy_correlation``:
+it localises the cubes but not the named one), ``mean_only_rmse_cm`` what predicting the mean
+motion scores.
 
     .venv/bin/python bench/first_frame_proxy.py --steps 800 [--set flow.noise_samples=1 ...]
     .venv/bin/python bench/first_frame_proxy.py --env tabletop --steps 1000
@@ -95,8 +97,13 @@ def reach_agreement(predicted: np.ndarray, rows: list[dict]) -> dict:
     to_target = np.linalg.norm(end - np.array([r["cube"] for r in rows]), axis=1)
     to_other = np.linalg.norm(end - np.array([r["other"] for r in rows]), axis=1)
     rmse = lambda error: round(float(np.sqrt((error ** 2).sum(1).mean())) * 100, 2)  # noqa: E731  (cm)
-    per_axis = [np.corrcoef(predicted[:, a], expert[:, a])[0, 1] for a in range(2)]
-    return {"xy_correlation": round(float(np.mean(per_axis)), 3),
+    midpoint = (np.array([r["cube"] for r in rows]) + np.array([r["other"] for r in rows])) / 2 - np.array([r["hand"] for r in rows])
+
+    def correlation(a, b):
+        return round(float(np.mean([np.corrcoef(a[:, i], b[:, i])[0, 1] for i in range(2)])), 3)
+
+    return {"xy_correlation": correlation(predicted, expert),
+            "midpoint_correlation": correlation(predicted, midpoint),  # > xy_correlation: it finds cubes, not the named one
             "xy_rmse_cm": rmse(predicted - expert), "mean_only_rmse_cm": rmse(expert - expert.mean(0)),
             "toward_target": round(float((to_target < to_other).mean()), 3),
             "predicted_motion_cm": round(float(np.linalg.norm(predicted, axis=1).mean()) * 100, 2),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import textwrap
 
@@ -97,6 +98,21 @@ def test_prepare_creates_what_is_missing_and_keeps_what_exists(tmp_path):
     stats = run("stats", tmp_path / "p.yaml", "--data-root", tmp_path)
     assert stats.exit_code == 0, stats.output
     assert "sim_base" in stats.output and "hands (synthetic)" in stats.output
+
+    # Interrupted creations (each creator's last mark removed) are refused, then redone on request.
+    for info_path, key in ((tmp_path / "data/nav/meta/info.json", "uvla_episode_seeds"),
+                           (tmp_path / "data/hands/meta/info.json", "uvla_generator")):
+        info = json.loads(info_path.read_text())
+        del info[key]
+        info_path.write_text(json.dumps(info))
+    (tmp_path / "data/vl/uvla_vl.json").unlink()
+    refused = run(*args)
+    assert refused.exit_code == 2 and "datasets[0].path" in refused.output and "--redo-incomplete" in refused.output
+    assert (tmp_path / "data/nav/meta/info.json").is_file()  # nothing deleted unasked
+    redone = run(*args, "--redo-incomplete")
+    assert redone.exit_code == 0, redone.output
+    assert redone.output.count("interrupted creation") == 3 and redone.output.count("created:") == 3
+    assert run(*args).output.count("exists (kept)") == 3
 
 
 def test_prepare_without_a_create_entry_is_a_clean_error(data_root, tmp_path):

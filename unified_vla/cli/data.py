@@ -120,6 +120,23 @@ def show(
                       + (" ..." if channels > 8 else ""))
 
 
+def creation_mark_missing(path: Path, create) -> str | None:
+    """What ``path`` lacks of the mark each creator writes last (None: the creation completed)."""
+    import json
+
+    if create.generator == "vl":
+        from unified_vla.data.vl_data import VL_INFO_FILE
+
+        return None if (path / VL_INFO_FILE).is_file() else f"no {VL_INFO_FILE}"
+    info_path = path / "meta" / "info.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    if create.env is not None:
+        from unified_vla.cli.collect import SEEDS_INFO_KEY
+
+        return None if SEEDS_INFO_KEY in info else f"no {SEEDS_INFO_KEY} in meta/info.json"
+    return None if "uvla_generator" in info else "no uvla_generator in meta/info.json"
+
+
 @app.command()
 @user_errors
 def prepare(
@@ -130,8 +147,16 @@ def prepare(
     resolution: int = typer.Option(64, "--resolution", help="Image side in pixels for what is created."),
     num_envs: int = typer.Option(1, "--num-envs", help="Parallel envs while collecting."),
     seed: int = typer.Option(0, "--seed"),
+    redo_incomplete: bool = typer.Option(False, "--redo-incomplete",
+                                         help="Delete and create again a dataset whose creation was interrupted."),
 ) -> None:
-    """Create every missing dataset of a mixture as its entries' `create` say; existing ones are kept."""
+    """Create every missing dataset of a mixture as its entries' `create` say; complete ones are kept.
+
+    A folder left by an interrupted creation (its completion mark missing) is refused, naming it,
+    unless ``--redo-incomplete``: it is never trained on as if it were whole, nor deleted unasked.
+    """
+    import shutil
+
     from unified_vla.data.mixture import load_mixture
     from unified_vla.errors import ConfigError
 
@@ -145,7 +170,16 @@ def prepare(
         if stage is not None and stage not in entry.stages:
             continue
         path = Path(entry.path) if Path(entry.path).is_absolute() else root / entry.path
-        if path.exists():
+        missing = creation_mark_missing(path, entry.create) if path.exists() and entry.create is not None else None
+        if missing is not None and not redo_incomplete:
+            raise ConfigError(f"datasets[{i}].path", entry.path,
+                              f"{path} is an interrupted creation ({missing}); delete it or pass --redo-incomplete",
+                              source=source)
+        if missing is not None:
+            console.print(f"{escape(str(path))} is an interrupted creation ({missing}): creating it again")
+            shutil.rmtree(path)
+            plan.append((entry, path))
+        elif path.exists():
             table.add_row(entry.display_name, escape(str(path)), "-", "exists (kept)")
         elif entry.create is None:
             raise ConfigError(f"datasets[{i}].create", None,

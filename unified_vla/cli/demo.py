@@ -217,7 +217,7 @@ def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
     for mixture in STAGE_MIXTURES.values():
         prepare(mixture, stage=None, data_root=data_root, episodes=budget.other_episodes,
                 hands_episodes=budget.hands_episodes, vl_samples=budget.vl_samples, resolution=64,
-                num_envs=num_envs, seed=0)
+                num_envs=num_envs, seed=0, redo_incomplete=True)  # the demo owns its data folder
 
 
 def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | None):
