@@ -134,7 +134,9 @@ def creation_mark_missing(path: Path, create) -> str | None:
         from unified_vla.cli.collect import SEEDS_INFO_KEY
 
         return None if SEEDS_INFO_KEY in info else f"no {SEEDS_INFO_KEY} in meta/info.json"
-    return None if "uvla_generator" in info else "no uvla_generator in meta/info.json"
+    from unified_vla.data.human_hands import GENERATOR_INFO_KEY
+
+    return None if GENERATOR_INFO_KEY in info else f"no {GENERATOR_INFO_KEY} in meta/info.json"
 
 
 @app.command()

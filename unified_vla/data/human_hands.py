@@ -28,6 +28,7 @@ NUM_EIGENGRASPS = 10
 SYNERGY_STD = np.array([1.0, 0.6, 0.4, 0.25, 0.15, 0.1])  # hidden grasp synergies, decreasing
 FINGER_NOISE = 0.02  # rad, isotropic jitter on top of the synergies
 PCA_FILE = "meta/eigengrasp_pca.safetensors"
+GENERATOR_INFO_KEY = "uvla_generator"  # written last: a dataset without it was interrupted
 TASKS = (
     "open and close both hands",
     "reach forward and grasp the cup",
@@ -170,6 +171,6 @@ def generate_human_hands_dataset(
         fps=10, image_shape=(image_size, image_size), with_state=False,
     )
     basis.save(out / PCA_FILE)
-    update_info(out, {"uvla_synthetic": True, "uvla_generator": "unified_vla.data.human_hands",
+    update_info(out, {"uvla_synthetic": True, GENERATOR_INFO_KEY: "unified_vla.data.human_hands",
                       "uvla_eigengrasp_basis": PCA_FILE, "uvla_seed": seed})
     return out
