@@ -93,11 +93,11 @@ def reach_agreement(predicted: np.ndarray, rows: list[dict]) -> dict:
     from unified_vla.envs.tabletop import MAX_DELTA
 
     expert = np.array([r["chunk"][:TABLETOP_SCORED_STEPS, :2].sum(0) * MAX_DELTA for r in rows])  # [N, 2]
-    end = np.array([r["hand"] for r in rows]) + predicted
-    to_target = np.linalg.norm(end - np.array([r["cube"] for r in rows]), axis=1)
-    to_other = np.linalg.norm(end - np.array([r["other"] for r in rows]), axis=1)
+    hand, cube, other = (np.array([r[key] for r in rows]) for key in ("hand", "cube", "other"))  # [N, 2] each
+    end = hand + predicted
+    to_target, to_other = np.linalg.norm(end - cube, axis=1), np.linalg.norm(end - other, axis=1)
     rmse = lambda error: round(float(np.sqrt((error ** 2).sum(1).mean())) * 100, 2)  # noqa: E731  (cm)
-    midpoint = (np.array([r["cube"] for r in rows]) + np.array([r["other"] for r in rows])) / 2 - np.array([r["hand"] for r in rows])
+    midpoint = (cube + other) / 2 - hand
 
     def correlation(a, b):
         return round(float(np.mean([np.corrcoef(a[:, i], b[:, i])[0, 1] for i in range(2)])), 3)

@@ -56,6 +56,17 @@ class CollectSummary:
         return self.successes / max(self.attempts, 1)
 
 
+
+def collected_episodes(root: str | Path) -> int | None:
+    """Episodes of the finished collection at ``root``; None if there is none or it was interrupted.
+
+    ``collect`` writes the episode seeds last, so a dataset without them did not finish.
+    """
+    info = Path(root) / "meta" / "info.json"
+    seeds = json.loads(info.read_text()).get(SEEDS_INFO_KEY) if info.is_file() else None
+    return None if seeds is None else len(seeds)
+
+
 def collect(
     env_id: str,
     episodes: int,

@@ -128,12 +128,12 @@ def creation_mark_missing(path: Path, create) -> str | None:
         from unified_vla.data.vl_data import VL_INFO_FILE
 
         return None if (path / VL_INFO_FILE).is_file() else f"no {VL_INFO_FILE}"
+    if create.env is not None:
+        from unified_vla.cli.collect import SEEDS_INFO_KEY, collected_episodes
+
+        return None if collected_episodes(path) is not None else f"no {SEEDS_INFO_KEY} in meta/info.json"
     info_path = path / "meta" / "info.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else {}
-    if create.env is not None:
-        from unified_vla.cli.collect import SEEDS_INFO_KEY
-
-        return None if SEEDS_INFO_KEY in info else f"no {SEEDS_INFO_KEY} in meta/info.json"
     from unified_vla.data.human_hands import GENERATOR_INFO_KEY
 
     return None if GENERATOR_INFO_KEY in info else f"no {GENERATOR_INFO_KEY} in meta/info.json"

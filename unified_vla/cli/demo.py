@@ -178,18 +178,13 @@ def _collected(root: Path, episodes: int) -> bool:
 
     ``uvla collect`` writes the episode seeds last, so a collection without them was interrupted
     and is collected again; a complete one of another size is refused rather than replaced."""
-    from unified_vla.cli.collect import SEEDS_INFO_KEY
+    from unified_vla.cli.collect import collected_episodes
 
-    info = root / "meta" / "info.json"
-    if not info.is_file():
-        return False
-    seeds = json.loads(info.read_text()).get(SEEDS_INFO_KEY)
-    if seeds is None:
-        return False
-    if len(seeds) != episodes:
-        raise ConfigError("--out", str(root), f"holds a collection of {len(seeds)} episodes where this budget "
+    found = collected_episodes(root)
+    if found is not None and found != episodes:
+        raise ConfigError("--out", str(root), f"holds a collection of {found} episodes where this budget "
                           f"collects {episodes}; choose another --out or pass --fresh")
-    return True
+    return found is not None
 
 
 def _final_loss(checkpoint: Path) -> float:
