@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import textwrap
 
@@ -122,6 +123,33 @@ def test_open_errors_name_file_field_and_value(mixture_path, tmp_path):
     with pytest.raises(ConfigError, match="action channels but the dataset") as err:
         open_mixture(width, data_root=mixture_path.parent)
     assert err.value.field == "datasets[0].embodiment" and err.value.source == str(width)
+
+
+def test_an_episode_frames_window_samples_only_that_phase_with_the_whole_datasets_stats(mixture_path, opened):
+    from unified_vla.data.loader import open_mixture
+    from unified_vla.evaluation.runner import dataset_for_embodiment
+
+    window = mixture_path.parent / "window.yaml"  # franka's episodes have 4 and 9 frames: rows 0-3, 4-12
+    window.write_text("name: window\ndatasets:\n  - {path: franka, weight: 1, stages: [sft]}\n"
+                      "  - {path: franka, name: franka_start, weight: 1, stages: [sft], episode_frames: [1, 3]}\n")
+    full, start = open_mixture(window, data_root=mixture_path.parent, image_size=16).sources
+    assert len(full) == 13 and len(start) == 4 and start.rows.tolist() == [1, 2, 5, 6]
+    for i, row in enumerate(start.rows):
+        a, b = start.sample(i), full.sample(int(row))
+        assert np.array_equal(a["actions"], b["actions"]) and a["prompt"] == b["prompt"]
+        assert all(np.array_equal(x[1], y[1]) for x, y in zip(a["images"], b["images"], strict=True))
+    assert start.stats.action.to_dict() == full.stats.action.to_dict()  # one normalisation for both entries
+    assert start.stats.state.to_dict() == full.stats.state.to_dict()
+    both = {s.name: s.stats for s in (full, start)}  # what eval finds in such a checkpoint: either will do
+    assert dataset_for_embodiment(both, "franka", None) == "franka"
+    other = dataclasses.replace(opened.sources[1].stats, dataset="other", embodiment="franka")  # aloha's numbers
+    with pytest.raises(ConfigError, match="name one with --dataset"):
+        dataset_for_embodiment({"franka": full.stats, "other": other}, "franka", None)
+    beyond = mixture_path.parent / "beyond.yaml"
+    beyond.write_text("name: beyond\ndatasets:\n  - {path: franka, weight: 1, stages: [sft], episode_frames: [9, 12]}\n")
+    with pytest.raises(ConfigError, match="longest episode has 9 frames") as err:
+        open_mixture(beyond, data_root=mixture_path.parent, image_size=16)
+    assert err.value.field == "datasets[0].episode_frames" and err.value.source == str(beyond)
 
 
 def batches(loader, n):

@@ -93,6 +93,10 @@ def test_pool_may_not_mix_explicit_weights_and_rules(tmp_path):
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], create: {}}\n", "datasets[0].create"),
     ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], create: {generator: vl}}\n", "datasets[0].create"),
     ("name: other\ndatasets:\n  - {path: a, weight: 1, stages: [cpt]}\n", "name"),
+    ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], episode_frames: [4, 4]}\n", "datasets[0].episode_frames"),
+    ("name: g\ndatasets:\n  - {path: a, weight: 1, stages: [cpt], episode_frames: [-1, 4]}\n", "datasets[0].episode_frames"),
+    ("name: g\ndatasets:\n  - {path: a, weight: 1, loss: vl, stages: [cpt], episode_frames: [0, 4]}\n",
+     "datasets[0].episode_frames"),
 ])
 def test_schema_errors_name_the_field(tmp_path, body, field):
     path = write(tmp_path, "g", body)

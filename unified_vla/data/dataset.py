@@ -97,6 +97,7 @@ class LeRobotSource:
         with_images: bool = True,
         image_size: int | None = None,
         instructions: Sequence[str] = (),
+        episode_frames: tuple[int, int] | None = None,
         seed: int = 0,
         source: str | None = None,
         field_prefix: str = "",
@@ -172,17 +173,31 @@ class LeRobotSource:
         # LeRobot turns each PNG into a float [3, h, w] tensor; we want the uint8 [h, w, 3] it came
         # from, so decode straight to uint8 (same values, no float round trip, ~2x faster at 224).
         self.lerobot.hf_dataset.set_transform(_to_torch_keeping_uint8_images)
-        self.stats = self._compute_stats()
+        self.stats = self._compute_stats()  # of the whole dataset, also under an episode_frames window
+        self.rows = self._rows_in_window(episode_frames, source, field("episode_frames"))  # [N_used] table rows
         self.action_normalizer = self.stats.action_normalizer(normalization)
         self.state_normalizer = self.stats.state_normalizer(normalization)
 
     # ---- sizes ----------------------------------------------------------------------------
     def __len__(self) -> int:
-        return self.lerobot.num_frames
+        return len(self.rows)
 
     @property
     def num_episodes(self) -> int:
         return self.lerobot.num_episodes
+
+    def _rows_in_window(self, window: tuple[int, int] | None, source: str | None, field: str) -> np.ndarray:
+        """The table rows this source samples: all, or those whose in-episode index is in the window."""
+        if window is None:
+            return np.arange(self.lerobot.num_frames)
+        start, stop = window
+        table = self.lerobot.hf_dataset.select_columns(["frame_index"]).with_format("arrow")[:]
+        in_episode = table.column("frame_index").to_numpy()  # [N], the index inside its episode
+        rows = np.flatnonzero((in_episode >= start) & (in_episode < stop))
+        if len(rows) == 0:
+            raise ConfigError(field, [start, stop], f"no frame of {self.path} lies in it (its longest episode has "
+                              f"{int(in_episode.max()) + 1} frames)", source=source)
+        return rows
 
     # ---- stats ----------------------------------------------------------------------------
     def raw_column(self, key: str) -> np.ndarray:
@@ -207,7 +222,7 @@ class LeRobotSource:
         return fill_template(self.instructions[pick], task)
 
     def sample(self, index: int, draw: int = -1) -> dict:
-        item = self.lerobot[int(index)]
+        item = self.lerobot[int(self.rows[index])]
         if self.has_plan:
             native = item[ACTION_PLAN_KEY].numpy()[: self.steps]  # [H_task, c], planned from this state
             is_pad = np.zeros(self.steps, bool)

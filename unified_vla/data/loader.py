@@ -88,7 +88,8 @@ def open_mixture(
         else:
             opened = LeRobotSource(path, name=entry.display_name, embodiment=entry.embodiment, horizon=horizon,
                                    action_dim=action_dim, normalization=normalization, with_images=with_images,
-                                   image_size=image_size, instructions=entry.instructions, seed=seed,
+                                   image_size=image_size, instructions=entry.instructions,
+                                   episode_frames=entry.episode_frames, seed=seed,
                                    source=source, field_prefix=prefix)
         entries.append(entry)
         sources.append(opened)

@@ -9,6 +9,10 @@ A mixture file (``data_mixtures/NAME.yaml``) lists datasets, each with:
   ``alpha`` from the file, 0.43 as in pi0) or ``n^0.5`` with an explicit exponent;
 * ``loss``: ``action`` or ``vl``; ``stages``: which of ``t2a, cpt, sft, rl`` use it;
 * ``instructions``: optional templates such as ``"please {task}"``;
+* ``episode_frames``: optional ``[start, stop]``, only the frames whose index inside their
+  episode is in ``start <= i < stop`` (e.g. ``[0, 8]``, each episode's approach), so a phase of
+  a task can be weighted by listing the same dataset twice under two names; normalisation stats
+  still come from the whole dataset, so both entries un-normalise alike;
 * ``create``: optional, how ``uvla data prepare`` makes the dataset if it is missing
   (``{env: uvla/TabletopPickPlace-v0}`` runs that env's expert, ``{generator: vl}`` or
   ``{generator: human_hands}`` runs a generator of this package).
@@ -36,7 +40,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, model_validator
 
 from unified_vla.errors import ConfigError
 
@@ -74,6 +78,7 @@ class DatasetEntry(BaseModel):
     group: str | None = None
     stages: tuple[Stage, ...] = Field(min_length=1)
     instructions: tuple[str, ...] = ()
+    episode_frames: tuple[StrictInt, StrictInt] | None = None
     create: CreateSpec | None = None
 
     @field_validator("weight", mode="before")
@@ -118,6 +123,12 @@ class DatasetEntry(BaseModel):
             raise ConfigError("stages", list(self.stages), "T2A sees no images: a 'vl' dataset cannot feed stage t2a")
         if self.loss == "vl" and self.instructions:
             raise ConfigError("instructions", list(self.instructions), "instruction templates apply to action datasets only")
+        if self.episode_frames is not None:
+            start, stop = self.episode_frames
+            if start < 0 or stop <= start:
+                raise ConfigError("episode_frames", list(self.episode_frames), "[start, stop] with 0 <= start < stop")
+            if self.loss == "vl":
+                raise ConfigError("episode_frames", list(self.episode_frames), "a window of episode frames applies to action datasets only")
         if self.create is not None and (self.create.generator == "vl") != (self.loss == "vl"):
             raise ConfigError("create", self.create.model_dump(exclude_none=True),
                               f"a 'loss: {self.loss}' dataset cannot be made that way (generator vl makes VL data only)")

@@ -45,6 +45,11 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
     return policy, meta, stats
 
 
+def stats_key(stats) -> str:
+    """What un-normalising depends on: datasets with equal keys turn a chunk into the same actions."""
+    return json.dumps([stats.action.to_dict(), None if stats.state is None else stats.state.to_dict()], sort_keys=True)
+
+
 def dataset_for_embodiment(stats: dict, embodiment: str, requested: str | None) -> str:
     """The dataset whose stats un-normalise this embodiment's actions."""
     if requested is not None:
@@ -52,6 +57,8 @@ def dataset_for_embodiment(stats: dict, embodiment: str, requested: str | None) 
             raise ConfigError("--dataset", requested, f"the checkpoint has stats for: {', '.join(stats)}")
         return requested
     matches = [name for name, s in stats.items() if s.embodiment == embodiment]
+    if len({stats_key(stats[name]) for name in matches}) == 1:  # e.g. one dataset listed twice (episode_frames)
+        return matches[0]
     if len(matches) != 1:
         raise ConfigError("--dataset", None, f"{len(matches)} datasets of embodiment '{embodiment}' in the checkpoint "
                           f"({', '.join(matches) or 'none'}); name one with --dataset")
