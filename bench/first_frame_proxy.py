@@ -20,6 +20,12 @@ motion scores.
 
     .venv/bin/python bench/first_frame_proxy.py --steps 800 [--set flow.noise_samples=1 ...]
     .venv/bin/python bench/first_frame_proxy.py --env tabletop --steps 1000
+
+``--checkpoint RUN_OR_CHECKPOINT`` trains nothing: it scores a stage checkpoint's first tabletop
+chunk (native units, through its ``Policy``) on ``--test-rooms`` layouts from ``--first-layout``
+(default fresh ones; 0 = the layouts ``uvla collect --seed 0`` trained it on).
+
+    .venv/bin/python bench/first_frame_proxy.py --env tabletop --checkpoint runs/tab --test-rooms 100 [--first-layout 0]
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import yaml
 CHUNK_STEPS = 8
 TABLETOP_CHUNK = 16
 TABLETOP_SCORED_STEPS = 8  # the steps a receding-horizon eval executes of each chunk
+FRESH_LAYOUTS = 10_000_000  # first seed of the scored rooms / layouts: never a training one
 
 
 def start_frames(first_seed: int, rooms: int, every_target: bool) -> list[dict]:
@@ -132,6 +139,13 @@ def turn_agreement(predicted: np.ndarray, expert: np.ndarray, rooms: np.ndarray)
             "expert_turn_spread": round(float(centred(expert).std()), 3)}
 
 
+def checkpoint_reach(policy, embodiment: str, dataset: str, rows: list[dict]) -> dict:
+    """``reach_agreement`` of a trained policy's own first chunks (one sampled chunk a layout)."""
+    reaches = [policy.predict({"embodiment": embodiment, "dataset": dataset, "instruction": r["instruction"],
+                               "images": dict(r["images"])})[:TABLETOP_SCORED_STEPS, :2].sum(0) for r in rows]  # [2] m each
+    return reach_agreement(np.array(reaches), rows)
+
+
 def main() -> None:
     from unified_vla.models.modeling import build_model
     from unified_vla.presets import get_preset
@@ -147,20 +161,35 @@ def main() -> None:
     parser.add_argument("--test-rooms", type=int, default=60)
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--checkpoint", help="score this tabletop run / checkpoint instead of training (see above)")
+    parser.add_argument("--first-layout", type=int, default=FRESH_LAYOUTS, help="first scored layout seed")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    if args.checkpoint:
+        from unified_vla.evaluation.runner import dataset_for_embodiment, load_policy
+        from unified_vla.envs.registration import suite_spec
+
+        if args.env != "tabletop":
+            parser.error("--checkpoint scores tabletop checkpoints (navigation has bench/grounding.py)")
+        policy, meta, stats = load_policy(args.checkpoint)
+        embodiment = suite_spec("uvla/TabletopPickPlace-v0").embodiment
+        dataset = dataset_for_embodiment(stats, embodiment, None)
+        rows = tabletop_start_frames(args.first_layout, args.test_rooms)
+        print(json.dumps({"checkpoint": args.checkpoint, "step": meta.step, "first_layout": args.first_layout,
+                          "layouts": args.test_rooms, **checkpoint_reach(policy, embodiment, dataset, rows)}))
+        return
     overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.set)}
     model = build_model(get_preset(args.preset, overrides or None))
     processor = model.processor()
     h, k = model.preset.action.horizon, model.preset.action.action_dim
     tabletop = args.env == "tabletop"
     if tabletop:
-        train, test = tabletop_start_frames(0, args.rooms), tabletop_start_frames(10_000_000, args.test_rooms)
+        train, test = tabletop_start_frames(0, args.rooms), tabletop_start_frames(FRESH_LAYOUTS, args.test_rooms)
         make_sample = tabletop_sample
     else:
         train = start_frames(0, args.rooms, every_target=False)
-        test = start_frames(10_000_000, args.test_rooms, every_target=True)
+        test = start_frames(FRESH_LAYOUTS, args.test_rooms, every_target=True)
         make_sample = to_sample
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
     warmup = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / 50))

@@ -60,3 +60,27 @@ def test_reach_agreement_separates_reading_and_blind_policies():
     assert reading["xy_correlation"] > 0.999 and reading["xy_rmse_cm"] < 1e-6 and reading["toward_target"] == 1.0
     blind = proxy.reach_agreement(np.repeat(expert.mean(0, keepdims=True), len(rows), axis=0), rows)
     assert np.isclose(blind["xy_rmse_cm"], blind["mean_only_rmse_cm"]) and blind["toward_target"] < 0.8
+
+
+
+class _PolicyTo:
+    """A stand-in Policy whose native chunk steps 1/8 of the way from the hand to a point (rows in order)."""
+
+    def __init__(self, rows, key):
+        self.goals = iter([r[key] - r["hand"] for r in rows])
+        self.seen = []
+
+    def predict(self, observation):
+        self.seen.append((observation["embodiment"], observation["dataset"], sorted(observation["images"])))
+        return np.tile(np.array([*(next(self.goals) / 8), 0.0, 1.0]), (16, 1))  # [16, 4] native: m, gripper
+
+
+def test_checkpoint_reach_scores_the_policys_own_native_chunks():
+    proxy = _proxy()
+    rows = proxy.tabletop_start_frames(0, layouts=20)
+    to_named, to_other = _PolicyTo(rows, "cube"), _PolicyTo(rows, "other")
+    named = proxy.checkpoint_reach(to_named, "sim_arm", "tab", rows)
+    other = proxy.checkpoint_reach(to_other, "sim_arm", "tab", rows)
+    assert named["toward_target"] == 1.0 and other["toward_target"] == 0.0
+    assert named["xy_rmse_cm"] < other["xy_rmse_cm"] and named["xy_correlation"] > other["xy_correlation"]
+    assert to_named.seen[0] == ("sim_arm", "tab", ["cam_wrist", "third_person"])
