@@ -56,7 +56,6 @@ class CollectSummary:
         return self.successes / max(self.attempts, 1)
 
 
-
 def collected_episodes(root: str | Path) -> int | None:
     """Episodes of the finished collection at ``root``; None if there is none or it was interrupted.
 
