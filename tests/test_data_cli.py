@@ -118,3 +118,25 @@ def test_prepare_creates_what_is_missing_and_keeps_what_exists(tmp_path):
 def test_prepare_without_a_create_entry_is_a_clean_error(data_root, tmp_path):
     result = run("prepare", data_root / "mini.yaml", "--data-root", tmp_path)
     assert result.exit_code == 2 and "datasets[0].create" in result.output
+
+
+def test_piped_stats_keep_long_cells_whole(tmp_path):
+    """Redirected to a log (no terminal, no COLUMNS), the table must not cut names to 'a_long…' at rich's 80 columns."""
+    import os
+    import subprocess
+    import sys
+
+    from unified_vla.data.fake import write_fake_dataset
+
+    write_fake_dataset(tmp_path / "arm", "widowx", [5], image_size=8)
+    long_name = "widowx_pick_place_start_frames_only"
+    (tmp_path / "piped.yaml").write_text(textwrap.dedent(f"""\
+        name: piped
+        datasets:
+          - {{path: arm, name: {long_name}, weight: 1, stages: [cpt]}}
+        """))
+    env = {key: value for key, value in os.environ.items() if key != "COLUMNS"}
+    result = subprocess.run([sys.executable, "-m", "unified_vla.cli.main", "data", "stats", str(tmp_path / "piped.yaml"),
+                             "--data-root", str(tmp_path)], capture_output=True, text=True, env=env)
+    assert result.returncode == 0, result.stderr
+    assert long_name in result.stdout and "…" not in result.stdout

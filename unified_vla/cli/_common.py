@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import os
+import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -12,8 +14,11 @@ from rich.markup import escape
 
 from unified_vla.errors import ConfigError
 
-console = Console()
-err_console = Console(stderr=True)
+# Piped or redirected output (a log, `| tee`) has no terminal width; rich would then fall back to 80 columns and cut
+# table cells to "tab_p…". A wide fixed width keeps every cell whole; COLUMNS, when set, still wins.
+_PIPED_WIDTH = None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200
+console = Console(width=_PIPED_WIDTH)
+err_console = Console(stderr=True, width=_PIPED_WIDTH)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
