@@ -307,8 +307,11 @@ def _write_episode(dataset, frames: list[dict], body) -> None:
         row["next.success"] = np.array([frame["success"]], bool)
         row["task"] = str(obs["instruction"])
         dataset.add_frame(row)
-    with warnings.catch_warnings():  # LeRobot's histogram of the bool columns warns per episode
+    with warnings.catch_warnings():
+        # LeRobot's histogram of the bool columns warns per episode, and `datasets` encodes each [1]-shaped reward /
+        # done / success value (the shape LeRobot requires) with float(array), which NumPy >= 1.25 flags per frame.
         warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
+        warnings.filterwarnings("ignore", message="Conversion of an array with ndim > 0 to a scalar", category=DeprecationWarning)
         dataset.save_episode()
 
 
