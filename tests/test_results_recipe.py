@@ -1,4 +1,4 @@
-"""``uvla demo --results``: per evaluated env, demos with its noise -> SFT teleop -> eval (smoke size)."""
+"""``uvla demo --results``: per evaluated env, demos with its noise -> start-frame stage -> SFT teleop -> eval (smoke size)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ from unified_vla.cli import demo as demo_cli
 from unified_vla.data.mixture import load_mixture
 from unified_vla.training.checkpoint import list_checkpoints
 
-SMOKE = demo_cli.ResultsBudget("smoke", episodes=2, steps=2, batch_size=2, lr=1e-3, warmup_steps=1,
-                               eval_episodes=1, save_every=1)
+SMOKE = demo_cli.ResultsBudget("smoke", episodes=2, start_steps={env: 2 for env in demo_cli.RESULTS_DEMOS},
+                               steps={env: 3 for env in demo_cli.RESULTS_DEMOS}, batch_size=2, start_lr=2e-3, lr=1e-3,
+                               warmup_steps=1, eval_episodes=1, save_every=1)
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +21,11 @@ def results_run(tmp_path_factory):
     return out, demo_cli.run_results(SMOKE, "qwen-vla-tiny", out, num_envs=1)
 
 
-def test_each_env_gets_its_own_demos_run_and_evaluation(results_run):
+def test_each_env_gets_its_own_demos_start_stage_sft_and_evaluation(results_run):
     out, summary = results_run
-    assert [row["steps"] for row in summary["stages"]] == [SMOKE.steps] * 2
+    assert [(row["stage"], row["steps"]) for row in summary["stages"]] == [
+        (f"{phase} {env.removeprefix('uvla/').removesuffix('-v0')}", steps)
+        for env in demo_cli.RESULTS_DEMOS for phase, steps in (("start", 2), ("sft", 3))]
     assert sorted((row["env"], row["split"]) for row in summary["evaluations"]) == sorted(
         (env, split) for env in demo_cli.RESULTS_DEMOS for split in ("train", "heldout"))
     assert all(row["episodes"] == SMOKE.eval_episodes for row in summary["evaluations"])
@@ -32,19 +35,28 @@ def test_each_env_gets_its_own_demos_run_and_evaluation(results_run):
         info = json.loads((out / "data" / name / "meta" / "info.json").read_text())
         assert info["uvla_env"] == env_id and info["uvla_expert_noise"] == demos["noise"]
         assert info["uvla_episode_seeds"][0] == demos["seed"] and info["total_episodes"] == SMOKE.episodes
-        spec, _ = load_mixture(out / f"{name}.yaml")  # validated like a shipped mixture
-        assert [s.path for s in spec.datasets] == [str((out / "data" / name).resolve())]
-        checkpoints = list_checkpoints(out / f"sft-{name}")
-        assert checkpoints[-1].name == f"step_{SMOKE.steps:08d}"
-        lineage = json.loads((checkpoints[-1] / "lineage.json").read_text())
+        data = str((out / "data" / name).resolve())
+        start_spec, _ = load_mixture(out / f"{name}_start.yaml")  # validated like a shipped mixture
+        assert [(s.path, s.episode_frames, s.stages) for s in start_spec.datasets] == [(data, (0, 1), ("cpt",))]
+        spec, _ = load_mixture(out / f"{name}.yaml")
+        assert [(s.path, s.episode_frames, s.stages) for s in spec.datasets] == [(data, None, ("sft",))]
+        start = list_checkpoints(out / f"start-{name}")[-1]
+        assert start.name == f"step_{SMOKE.start_steps[env_id]:08d}"
+        start_lineage = json.loads((start / "lineage.json").read_text())
+        assert start_lineage["stage"] == "cpt" and start_lineage["config"]["lr"] == SMOKE.start_lr
+        sft = list_checkpoints(out / f"sft-{name}")[-1]
+        assert sft.name == f"step_{SMOKE.steps[env_id]:08d}"
+        lineage = json.loads((sft / "lineage.json").read_text())
         assert lineage["stage"] == "sft" and lineage["config"]["branch"] == "teleop"
         assert lineage["config"]["lr"] == SMOKE.lr and lineage["config"]["batch_size"] == SMOKE.batch_size
+        assert lineage["parent"]["stage"] == "cpt" and f"start-{name}" in lineage["parent"]["path"]
+        assert (sft / "eval" / f"{env_id.replace('/', '_')}-train.json").exists()
 
 
 def test_a_rerun_keeps_complete_runs(results_run):
     out, first = results_run
-    weights = {p: p.stat().st_mtime_ns for p in out.glob("sft-*/checkpoints/*/model.safetensors")}
-    assert len(weights) >= 2
+    weights = {p: p.stat().st_mtime_ns for p in out.glob("*-*/checkpoints/*/model.safetensors")}
+    assert len(weights) >= 4
     again = demo_cli.run_results(SMOKE, "qwen-vla-tiny", out, num_envs=1)
     assert {p: p.stat().st_mtime_ns for p in weights} == weights
     assert [r["successes"] for r in again["evaluations"]] == [r["successes"] for r in first["evaluations"]]
@@ -65,3 +77,22 @@ def test_an_interrupted_collection_is_redone_and_another_size_refused(tmp_path):
     info_path.write_text(json.dumps(info))
     assert not demo_cli._collected(root, 2)
     assert not demo_cli._collected(tmp_path / "absent", 2)
+
+
+def test_chains_run_in_order_side_by_side_and_a_failure_stops_its_chain(tmp_path):
+    """Each env's jobs run one after another (the SFT needs its start stage); a failed job raises, naming it."""
+    import sys
+
+    from unified_vla.errors import ConfigError
+
+    def job(label, code=0):
+        marker = tmp_path / f"{label}.done"
+        script = f"import pathlib, sys; pathlib.Path({str(marker)!r}).write_text(str(len(list(pathlib.Path({str(tmp_path)!r}).glob('*.done'))))); sys.exit({code})"
+        return demo_cli.TrainJob(label, tmp_path / label, steps=1, command=[sys.executable, "-c", script])
+
+    demo_cli._train_chains({"a": [job("a1"), job("a2")], "b": [job("b1")]})
+    assert int((tmp_path / "a2.done").read_text()) > int((tmp_path / "a1.done").read_text())
+    assert (tmp_path / "b1.done").exists() and (tmp_path / "a1.log").exists()
+    with pytest.raises(ConfigError, match="c1.*exit 3"):
+        demo_cli._train_chains({"c": [job("c1", code=3), job("c2")]})
+    assert not (tmp_path / "c2.done").exists()

@@ -8,8 +8,10 @@ from their newest checkpoint. ``--fresh`` starts over.
 Budgets: ``--quick`` (CI, a few minutes: proves every step runs) and the default demo (measured
 7 min 41 s on 2 cores). ``--results`` is the longer run behind the README's results table, and a
 different recipe: the tiny model cannot learn the evaluated tasks through the staged recipe on
-a CPU budget (README, Results), so it trains one SFT teleop run per evaluated env on that env's
-DART-noised demos, the two runs side by side on one core each, then evaluates each 100 + 100 episodes.
+a CPU budget (README, Results), so per evaluated env it trains on that env's DART-noised demos in
+two runs — a start-frame stage (``uvla stage cpt`` on each episode's first frame only, where the
+instruction picks the target) then SFT teleop on whole episodes from it — the two envs' chains side
+by side on one core each, then evaluates each 100 + 100 episodes.
 """
 
 from __future__ import annotations
@@ -57,8 +59,10 @@ BUDGETS = {
 class ResultsBudget:
     name: str
     episodes: int  # demonstrations per evaluated env
-    steps: int
+    start_steps: dict  # env id -> steps of its start-frame stage
+    steps: dict  # env id -> steps of its SFT on whole episodes
     batch_size: int
+    start_lr: float
     lr: float
     warmup_steps: int
     eval_episodes: int  # per split
@@ -68,8 +72,12 @@ class ResultsBudget:
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
 RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
                  "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
-RESULTS_BUDGET = ResultsBudget("results", episodes=1000, steps=4000, batch_size=32, lr=1e-3, warmup_steps=50,
-                               eval_episodes=100, save_every=500)
+# Start-frame steps: where each env's first decision had been learnt when measured (README, Results); the SFT
+# steps then make the two chains about equally long (~3500-3800 steps, ~2 h side by side).
+RESULTS_BUDGET = ResultsBudget("results", episodes=1000,
+                               start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 800},
+                               steps={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 3000},
+                               batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500)
 
 
 @user_errors
@@ -113,59 +121,113 @@ def run_recipe(budget: Budget, preset: str, out: Path, num_envs: int = 2) -> dic
     return summary
 
 
-def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
-    """Per evaluated env: collect its demos, SFT teleop on them (both runs at once), evaluate."""
-    import yaml
+@dataclass(frozen=True)
+class TrainJob:
+    """One ``uvla stage`` run of the results recipe, as its own process."""
 
-    from unified_vla.cli.collect import collect
+    label: str  # "start MobileNav", "sft MobileNav"
+    run_dir: Path
+    steps: int
+    command: list[str]  # without --resume
+
+
+def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
+    """Per evaluated env: collect its demos, a start-frame stage then SFT teleop on them (the envs side by side), evaluate."""
     from unified_vla.training.checkpoint import list_checkpoints
 
-    runs: dict[str, tuple[Path, Path]] = {}  # env id -> (run folder, mixture file)
+    chains: dict[str, list[TrainJob]] = {}
     for env_id, demos in RESULTS_DEMOS.items():
         name = short_env_name(env_id).lower()
         data = out / "data" / name
         if not _collected(data, budget.episodes):
+            from unified_vla.cli.collect import collect
+
             console.print(f"collecting {budget.episodes} expert episodes of {env_id} (noise {demos['noise']})")
             collect(env_id, episodes=budget.episodes, out=data, noise=demos["noise"], seed=demos["seed"],
                     num_envs=num_envs, overwrite=data.exists(), show_progress=True)
-        mixture = out / f"{name}.yaml"  # a mixture's name is its file's stem
-        mixture.write_text(yaml.safe_dump({"name": name, "description": f"{env_id} demos for the results run",
-                                           "datasets": [{"path": str(data.resolve()), "weight": 1.0, "loss": "action",
-                                                         "stages": ["sft"]}]}, sort_keys=False))
-        runs[env_id] = (out / f"sft-{name}", mixture)
-    training = []
-    for env_id, (run_dir, mixture) in runs.items():
-        done = list_checkpoints(run_dir)
-        if done and int(done[-1].name.removeprefix("step_")) == budget.steps:
-            console.print(f"sft ({env_id}): complete in {run_dir}, kept")
-            continue
-        command = [sys.executable, "-m", "unified_vla.cli.main", "stage", "sft", "--branch", "teleop",
-                   "--preset", preset, "--mixture", str(mixture), "--out", str(run_dir), *(["--resume"] if done else [])]
-        for key in ("steps", "batch_size", "lr", "warmup_steps", "save_every"):
-            command += ["--set", f"{key}={getattr(budget, key)}"]
-        log = run_dir.with_suffix(".log")
-        console.print(f"sft ({env_id}): {budget.steps} steps in {run_dir}, log {log}")
-        with log.open("a") as stream:  # the child keeps its own copy of the descriptor
-            training.append((env_id, log, subprocess.Popen(command, stdout=stream, stderr=subprocess.STDOUT)))
-    try:
-        failed = [(env_id, log, code) for env_id, log, process in training if (code := process.wait()) != 0]
-    finally:  # interrupted: stop the other run too (both resume from their newest checkpoint)
-        for *_, process in training:
-            if process.poll() is None:
-                process.terminate()
-    if failed:
-        env_id, log, code = failed[0]
-        raise ConfigError("--results", env_id, f"its SFT run failed (exit {code}); see {log}")
+        start_mixture, mixture = _results_mixtures(out, name, data)
+        start_dir, sft_dir = out / f"start-{name}", out / f"sft-{name}"
+        stage_command = [sys.executable, "-m", "unified_vla.cli.main", "stage"]
+        shared = ["--preset", preset, "--set", f"batch_size={budget.batch_size}", "--set", f"warmup_steps={budget.warmup_steps}",
+                  "--set", f"save_every={budget.save_every}"]
+        chains[env_id] = [
+            TrainJob(f"start {short_env_name(env_id)}", start_dir, budget.start_steps[env_id],
+                     [*stage_command, "cpt", "--mixture", str(start_mixture), "--out", str(start_dir), *shared,
+                      "--set", f"steps={budget.start_steps[env_id]}", "--set", f"lr={budget.start_lr}"]),
+            TrainJob(f"sft {short_env_name(env_id)}", sft_dir, budget.steps[env_id],
+                     [*stage_command, "sft", "--branch", "teleop", "--mixture", str(mixture), "--init", str(start_dir),
+                      "--out", str(sft_dir), *shared, "--set", f"steps={budget.steps[env_id]}", "--set", f"lr={budget.lr}"]),
+        ]
+    _train_chains(chains)
     stages, evaluations = [], []
-    for env_id, (run_dir, _) in runs.items():
-        checkpoint = list_checkpoints(run_dir)[-1]
-        stages.append({"stage": f"sft {short_env_name(env_id)}", "final_loss": _final_loss(checkpoint),
-                       "steps": budget.steps, "checkpoint": str(checkpoint)})
+    for env_id, jobs in chains.items():
+        for job in jobs:
+            checkpoint = list_checkpoints(job.run_dir)[-1]
+            stages.append({"stage": job.label, "final_loss": _final_loss(checkpoint), "steps": job.steps,
+                           "checkpoint": str(checkpoint)})
         evaluations += evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs)
     summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations,
                "demos": RESULTS_DEMOS}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _results_mixtures(out: Path, name: str, data: Path) -> tuple[Path, Path]:
+    """The start-frame mixture (each episode's frame 0, for the cpt stage) and the whole-episode one (for sft)."""
+    import yaml
+
+    entry = {"path": str(data.resolve()), "weight": 1.0, "loss": "action"}
+    mixtures = []
+    for stem, extra, description in (
+            (f"{name}_start", {"name": f"{name}_start", "episode_frames": [0, 1], "stages": ["cpt"]},
+             "each episode's first frame: where the instruction picks the target"),
+            (name, {"stages": ["sft"]}, "whole episodes")):
+        path = out / f"{stem}.yaml"  # a mixture's name is its file's stem
+        path.write_text(yaml.safe_dump({"name": stem, "description": f"{name} demos for the results run, {description}",
+                                        "datasets": [{**entry, **extra}]}, sort_keys=False))
+        mixtures.append(path)
+    return mixtures[0], mixtures[1]
+
+
+def _train_chains(chains: dict[str, list[TrainJob]]) -> None:
+    """Run each env's jobs in order, the envs' chains side by side; a complete run is kept, an interrupted one resumes."""
+    import time
+
+    from unified_vla.training.checkpoint import list_checkpoints
+
+    queues = {env_id: list(jobs) for env_id, jobs in chains.items()}
+    running: dict[str, tuple[TrainJob, Path, subprocess.Popen]] = {}
+    try:
+        while queues or running:
+            for env_id in [e for e in queues if e not in running]:
+                while queues[env_id]:
+                    job = queues[env_id].pop(0)
+                    done = list_checkpoints(job.run_dir)
+                    if done and int(done[-1].name.removeprefix("step_")) == job.steps:
+                        console.print(f"{job.label}: complete in {job.run_dir}, kept")
+                        continue
+                    log = job.run_dir.with_suffix(".log")
+                    console.print(f"{job.label}: {job.steps} steps in {job.run_dir}, log {log}")
+                    with log.open("a") as stream:  # the child keeps its own copy of the descriptor
+                        process = subprocess.Popen([*job.command, *(["--resume"] if done else [])], stdout=stream,
+                                                   stderr=subprocess.STDOUT)
+                    running[env_id] = (job, log, process)
+                    break
+                if not queues[env_id]:
+                    del queues[env_id]
+            for env_id, (job, log, process) in list(running.items()):
+                code = process.poll()
+                if code is None:
+                    continue
+                del running[env_id]
+                if code != 0:
+                    raise ConfigError("--results", job.label, f"its run failed (exit {code}); see {log}")
+            if running:
+                time.sleep(0.5)
+    finally:  # interrupted or failed: stop the other chain too (every run resumes from its newest checkpoint)
+        for _, _, process in running.values():
+            if process.poll() is None:
+                process.terminate()
 
 
 def short_env_name(env_id: str) -> str:
