@@ -218,6 +218,24 @@ def test_eval_reports_success_with_an_interval(workspace, tmp_path):
     assert "all" in cli.stdout
 
 
+def test_eval_is_reproducible_and_leaves_the_callers_rng_alone(workspace, tmp_path):
+    """The flow noise is seeded from the episode seeds: a re-evaluation prints the same numbers, whatever ran before."""
+    import torch
+
+    from unified_vla.evaluation.runner import evaluate, load_policy
+
+    load_stage_module("t2a").main(_config("t2a", workspace, steps=1), tmp_path / "t2a")
+    policy, _, _ = load_policy(tmp_path / "t2a")
+    runs = []
+    for disturbance in (0, 1):
+        torch.manual_seed(disturbance)  # a caller whose global generator is somewhere else each time
+        before = torch.get_rng_state()
+        summary = evaluate(policy, "uvla/MobileNav-v0", 2, dataset="nav", progress=False)
+        assert torch.equal(torch.get_rng_state(), before)
+        runs.append([(r["success"], r["distance"], r["decisions"]) for r in summary["records"]])
+    assert runs[0] == runs[1]
+
+
 def test_teleop_branch_needs_one_embodiment(workspace, tmp_path):
     config = _config("sft", workspace, steps=1).with_overrides({"branch": "teleop"}, source="test")
     with pytest.raises(ConfigError, match="exactly one embodiment"):

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from unified_vla.errors import ConfigError
 from unified_vla.evaluation.stats import summarize
@@ -118,33 +119,37 @@ def evaluate(
         return reset_envs(envs, mask, seeds)
 
     bar = _progress(env_id, episodes) if progress else None
-    try:
-        obs, _ = launch(np.ones(num_envs, dtype=bool))
-        while any(r is not None for r in running):
-            observations = [_observation(obs, i, body.name, dataset) for i in range(num_envs)]
-            chunks = policy.predict_batch(observations)
-            actions = np.stack([np.clip(c[:steps], low, high) for c in chunks]).astype(np.float32)  # [N, steps, c]
-            if recorder is not None and running[0] is not None:
-                recorder.log_decision(running[0], decisions[0], observations[0], actions[0])
-            obs, _, terminated, truncated, info = envs.step(actions)
-            done = np.logical_or(terminated, truncated)
-            for i in range(num_envs):
-                decisions[i] += 1
-                if done[i] and running[i] is not None:
-                    records.append({"episode": running[i], "seed": seed + running[i],
-                                    "instruction": observations[i]["instruction"],
-                                    "success": bool(info["success"][i]), "decisions": decisions[i],
-                                    **_final_info(info, i)})
-                    if recorder is not None and i == 0:
-                        recorder.log_outcome(running[i], bool(info["success"][i]))
-                    if bar is not None:
-                        bar[0].update(bar[1], advance=1)
-            if done.any():
-                obs, _ = launch(done)
-    finally:
-        if bar is not None:
-            bar[0].stop()
-        envs.close()
+    # The policy's flow noise comes from torch's global generator: seed it from the episode seeds' base (and restore
+    # the caller's state after) so the same checkpoint, seeds and --num-envs print the same success every time.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        try:
+            obs, _ = launch(np.ones(num_envs, dtype=bool))
+            while any(r is not None for r in running):
+                observations = [_observation(obs, i, body.name, dataset) for i in range(num_envs)]
+                chunks = policy.predict_batch(observations)
+                actions = np.stack([np.clip(c[:steps], low, high) for c in chunks]).astype(np.float32)  # [N, steps, c]
+                if recorder is not None and running[0] is not None:
+                    recorder.log_decision(running[0], decisions[0], observations[0], actions[0])
+                obs, _, terminated, truncated, info = envs.step(actions)
+                done = np.logical_or(terminated, truncated)
+                for i in range(num_envs):
+                    decisions[i] += 1
+                    if done[i] and running[i] is not None:
+                        records.append({"episode": running[i], "seed": seed + running[i],
+                                        "instruction": observations[i]["instruction"],
+                                        "success": bool(info["success"][i]), "decisions": decisions[i],
+                                        **_final_info(info, i)})
+                        if recorder is not None and i == 0:
+                            recorder.log_outcome(running[i], bool(info["success"][i]))
+                        if bar is not None:
+                            bar[0].update(bar[1], advance=1)
+                if done.any():
+                    obs, _ = launch(done)
+        finally:
+            if bar is not None:
+                bar[0].stop()
+            envs.close()
     records.sort(key=lambda r: r["episode"])
     summary = summarize(records)
     summary.update(env=env_id, split=split, dataset=dataset, execute_steps=steps, seed=seed, records=records)
