@@ -203,7 +203,7 @@ def _train_chains(chains: dict[str, list[TrainJob]]) -> None:
                 while queues[env_id]:
                     job = queues[env_id].pop(0)
                     done = list_checkpoints(job.run_dir)
-                    if done and int(done[-1].name.removeprefix("step_")) == job.steps:
+                    if _finished(done, job.steps):
                         console.print(f"{job.label}: complete in {job.run_dir}, kept")
                         continue
                     log = job.run_dir.with_suffix(".log")
@@ -247,6 +247,11 @@ def _collected(root: Path, episodes: int) -> bool:
         raise ConfigError("--out", str(root), f"holds a collection of {found} episodes where this budget "
                           f"collects {episodes}; choose another --out or pass --fresh")
     return found is not None
+
+
+def _finished(checkpoints: list[Path], steps: int) -> bool:
+    """Whether a run's newest complete checkpoint (``list_checkpoints`` order) is its last step."""
+    return bool(checkpoints) and int(checkpoints[-1].name.removeprefix("step_")) == steps
 
 
 def _final_loss(checkpoint: Path) -> float:
@@ -294,7 +299,7 @@ def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | No
     config = load_stage_config(path, overrides)
     run_dir = out / stage
     done = list_checkpoints(run_dir)
-    if done and int(done[-1].name.removeprefix("step_")) == steps:
+    if _finished(done, steps):
         console.print(f"{stage}: complete in {run_dir}, kept")
         return TrainResult(run_dir=run_dir, step=steps, final_loss=_final_loss(done[-1]), checkpoint=done[-1])
     return load_stage_module(stage).main(config, run_dir, init=None if stage == "t2a" else init, resume=bool(done))
