@@ -192,6 +192,30 @@ def test_policy_predicts_a_native_chunk_unnormalised_with_the_stats(name):
         policy.predict({**obs, "dataset": "bridge"})
 
 
+def test_policy_feeds_views_in_the_prompts_camera_order_whatever_the_dict_order():
+    """A vector env's Dict space sorts view names (cam_wrist before third_person); the policy
+    must still feed the views in the order the data pipeline trained on (the prompt's cameras)."""
+    torch.manual_seed(0)
+    model = build_model(get_preset("qwen-vla-tiny"))
+    randomize_expert_(model)
+    body = load_embodiment("sim_arm")
+    assert list(body.cameras) == ["third_person", "cam_wrist"]
+    rng = np.random.default_rng(0)
+    stats = ChannelStats.from_array(rng.normal(size=(200, body.num_action_channels)))
+    policy = Policy(model, {"sim_arm": stats})
+    third, wrist = (rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(2))
+    obs = {"embodiment": "sim_arm", "instruction": "put the red cube on the green square"}
+    camera_order = {**obs, "images": {"third_person": third, "cam_wrist": wrist}}
+    sorted_order = {**obs, "images": {"cam_wrist": wrist, "third_person": third}}
+    assert [view for view, _ in policy.sample(sorted_order).images] == ["third_person", "cam_wrist"]
+    noise = torch.randn(model.preset.action.horizon, model.preset.action.action_dim)
+    assert np.array_equal(policy.predict(camera_order, noise=noise), policy.predict(sorted_order, noise=noise))
+    swapped = {**obs, "images": {"third_person": wrist, "cam_wrist": third}}
+    assert not np.allclose(policy.predict(camera_order, noise=noise), policy.predict(swapped, noise=noise))
+    with pytest.raises(ConfigError, match="'ego'"):
+        policy.sample({**obs, "images": {"ego": third}})
+
+
 def train_fixed_batch(name, steps, lr=3e-3, images=True, seed=0):
     torch.manual_seed(seed)
     model = build_model(get_preset(name))

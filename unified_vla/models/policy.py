@@ -10,6 +10,12 @@ Stats are per dataset (never merged); ``observation["dataset"]`` picks them and 
 embodiment name. The normaliser is the preset's (quantile for Qwen-VLA, z-score for pi0), so
 ``predict`` inverts exactly what the data pipeline applied. Images a prompt's camera list does
 not name are refused; missing views are simply not fed (the prompt tags the ones present).
+
+Views are fed in the prompt's camera order, whatever order the observation dict has: the data
+pipeline feeds them that way, and the model tells views apart by their slot (token positions,
+the spatial readout's per-view gates). A gymnasium ``Dict`` space sorts its keys, so a vector
+env hands the tabletop's views as (cam_wrist, third_person) -- fed as they came, every
+closed-loop tabletop evaluation before 2026-12-16 showed the policy its two cameras swapped.
 """
 
 from __future__ import annotations
@@ -46,7 +52,10 @@ class Policy:
         body = load_embodiment(observation["embodiment"])
         key = observation.get("dataset", body.name)
         images = observation.get("images") or {}
-        views = [(view, np.asarray(image)) for view, image in images.items()]
+        for view in images:
+            if view not in body.cameras:
+                raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+        views = [(view, np.asarray(images[view])) for view in body.cameras if view in images]
         state = state_mask = None
         if self.model.preset.action.use_state and observation.get("state") is not None:
             native = np.asarray(observation["state"], dtype=np.float64)
