@@ -139,3 +139,11 @@ def test_bench_prints_clean_json():
     report = json.loads(out.stdout)
     modes = {(r["mode"], r["num_envs"]) for r in report["results"]}
     assert modes == {("single", 1), ("vector", 2)} and all(r["steps_per_s"] > 0 for r in report["results"])
+
+
+def test_the_eval_replan_interval_is_the_envs_own_or_half_the_chunk():
+    """``uvla eval`` and the demo execute this many actions of each chunk before re-planning."""
+    tabletop, nav, handover = (suite_spec(f"uvla/{n}-v0") for n in ("TabletopPickPlace", "MobileNav", "BimanualHandover"))
+    assert (tabletop.execute_steps(16), nav.execute_steps(8)) == (2, 4)
+    assert handover.replan_every is None and handover.execute_steps(16) == 8
+    assert tabletop.execute_steps(1) == 1 and handover.execute_steps(1) == 1  # never 0, never past the chunk

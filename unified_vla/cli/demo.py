@@ -306,8 +306,7 @@ def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | No
 
 
 def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int) -> list[dict]:
-    """Train and held-out success of one checkpoint in each env, executing half of each chunk."""
-    from unified_vla.embodiment import load_embodiment
+    """Train and held-out success of one checkpoint in each env, re-planning at each env's default interval."""
     from unified_vla.envs.registration import suite_spec
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy, save_results
 
@@ -319,13 +318,9 @@ def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int)
     for env_id in env_ids:
         embodiment = suite_spec(env_id).embodiment
         dataset = dataset_for_embodiment(stats, embodiment, None)
-        # Receding horizon: execute the first half of each predicted chunk, then re-plan from the new
-        # observation (in the BC pilots this doubled navigation success over open-loop chunks).
-        chunk = policy.processor.chunk_steps(load_embodiment(embodiment))
-        execute = max(1, chunk // 2)
+        # Receding horizon: each env's default (EnvSpec.replan_every, else half the chunk).
         for split in ("train", "heldout"):
-            summary = evaluate(policy, env_id, episodes, dataset=dataset, split=split,
-                               num_envs=num_envs, execute_steps=execute)
+            summary = evaluate(policy, env_id, episodes, dataset=dataset, split=split, num_envs=num_envs)
             save_results(summary, checkpoint / "eval" / f"{env_id.replace('/', '_')}-{split}.json")
             rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95",
                                                  "execute_steps")})

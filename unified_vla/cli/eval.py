@@ -17,7 +17,7 @@ def eval_command(
     episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes to run."),
     split: str = typer.Option("train", "--split", help="Instruction/layout split: train or heldout."),
     num_envs: int = typer.Option(1, "--num-envs", help="Parallel envs (subprocesses for MuJoCo and SUMO)."),
-    execute_steps: int | None = typer.Option(None, "--execute-steps", help="Actions executed per predicted chunk (default: all)."),
+    execute_steps: int | None = typer.Option(None, "--execute-steps", help="Actions executed per predicted chunk before re-planning (default: the env's, e.g. 2 for the tabletop, 4 for MobileNav; else half the chunk)."),
     dataset: str | None = typer.Option(None, "--dataset", help="Whose normalisation stats to use (default: the one of this env's embodiment)."),
     out: Path | None = typer.Option(None, "--out", help="Results JSON (default: CHECKPOINT/eval/<env>-<split>.json)."),
     rerun: Path | None = typer.Option(None, "--rerun", help="Record the first env's episodes to this .rrd file."),

@@ -20,15 +20,25 @@ class EnvSpec:
     family: str  # manipulation | navigation
     max_episode_steps: int
     vector_mode: str  # "async" for simulators that want a process each (MuJoCo GL, libsumo)
+    # Receding horizon at evaluation: actions executed from each predicted chunk before the policy
+    # re-plans from a new observation; None: half the chunk. Measured on the make-results
+    # checkpoints (README, Results): the tabletop at SFT step 2000 succeeded in 11 / 16 / 21 / 11
+    # of the same 30 episodes executing 8 / 4 / 2 / 1 of its 16 steps; navigation executes 4 of 8.
+    replan_every: int | None = None
+
+    def execute_steps(self, chunk_steps: int) -> int:
+        """The default number of actions to execute per predicted chunk of ``chunk_steps``."""
+        steps = self.replan_every if self.replan_every is not None else chunk_steps // 2
+        return max(1, min(steps, chunk_steps))
 
 
 SUITE: dict[str, EnvSpec] = {
     spec.id: spec
     for spec in (
-        EnvSpec("uvla/TabletopPickPlace-v0", "unified_vla.envs.tabletop:TabletopPickPlaceEnv", "sim_arm", "manipulation", 60, "async"),
+        EnvSpec("uvla/TabletopPickPlace-v0", "unified_vla.envs.tabletop:TabletopPickPlaceEnv", "sim_arm", "manipulation", 60, "async", replan_every=2),
         EnvSpec("uvla/BimanualHandover-v0", "unified_vla.envs.bimanual:BimanualHandoverEnv", "sim_dual_arm", "manipulation", 80, "async"),
         EnvSpec("uvla/BimanualLiftBar-v0", "unified_vla.envs.bimanual:BimanualLiftBarEnv", "sim_dual_arm", "manipulation", 60, "async"),
-        EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async"),
+        EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async", replan_every=4),
         EnvSpec("uvla/HighwayParking-v0", "unified_vla.envs.highway:HighwayParkingEnv", "sim_car", "navigation", 150, "sync"),
         EnvSpec("uvla/SumoDrive-v0", "unified_vla.envs.sumo:SumoDriveEnv", "sumo_car", "navigation", 120, "async"),
     )

@@ -1,7 +1,8 @@
 """Closed-loop evaluation of a checkpoint in the simulation suite.
 
 The policy predicts one chunk per decision from the current observation; the env executes
-its first ``execute_steps`` actions (default: the whole chunk) and the policy re-plans. Each
+its first ``execute_steps`` actions (default: the env's ``replan_every``, else half the chunk) and
+the policy re-plans. Each
 episode is seeded from ``seed + i`` — a range disjoint from the seeds ``uvla collect`` uses for
 demonstrations (0, 1, 2, ...), so evaluation layouts are never training layouts.
 """
@@ -90,7 +91,7 @@ def evaluate(
     spec = suite_spec(env_id)
     body = load_embodiment(spec.embodiment)
     chunk_steps = policy.processor.chunk_steps(body)
-    steps = chunk_steps if execute_steps is None else execute_steps
+    steps = spec.execute_steps(chunk_steps) if execute_steps is None else execute_steps
     if not 1 <= steps <= chunk_steps:
         raise ConfigError("--execute-steps", execute_steps, f"must be within 1..{chunk_steps} (the predicted chunk)")
     num_envs = min(num_envs, episodes)
