@@ -72,11 +72,12 @@ class ResultsBudget:
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
 RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
                  "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
-# Start-frame steps: where each env's first decision had been learnt when measured (README, Results); the SFT
-# steps then make the two chains about equally long (~3500-3800 steps, ~2 h side by side).
+# Start-frame steps: where each env's first decision had been learnt when measured (README, Results). SFT steps:
+# the tabletop's 3000-step schedule beat its 2000-step one at every checkpoint measured (71% at its step 2000 vs
+# 60%); the tabletop chain (4500 steps, ~2 h 40 min at one thread) is the longer of the two side by side.
 RESULTS_BUDGET = ResultsBudget("results", episodes=1000,
                                start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 800},
-                               steps={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 3000},
+                               steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 3000},
                                batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500)
 
 
