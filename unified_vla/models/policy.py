@@ -29,7 +29,7 @@ from unified_vla.action_space import ChannelStats, make_normalizer, pack_state, 
 from unified_vla.embodiment import load_embodiment
 from unified_vla.errors import ConfigError
 from unified_vla.models.modeling import FlowVLA
-from unified_vla.models.processing import VLASample
+from unified_vla.models.processing import VLASample, check_views
 
 
 class Policy:
@@ -52,9 +52,7 @@ class Policy:
         body = load_embodiment(observation["embodiment"])
         key = observation.get("dataset", body.name)
         images = observation.get("images") or {}
-        for view in images:
-            if view not in body.cameras:
-                raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+        check_views(body, images)
         views = [(view, np.asarray(images[view])) for view in body.cameras if view in images]
         state = state_mask = None
         if self.model.preset.action.use_state and observation.get("state") is not None:

@@ -98,6 +98,13 @@ class VLASample:
     prompt: str | None = None
 
 
+def check_views(body: Embodiment, views) -> None:
+    """Refuse a view the embodiment's prompt does not name (its cameras are what the prompt tags)."""
+    for view in views:
+        if view not in body.cameras:
+            raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+
+
 class VLAProcessor:
     """Turns ``VLASample``s into the batch dict the models take (see the module docstring)."""
 
@@ -128,9 +135,7 @@ class VLAProcessor:
         if body is None:
             prompt = sample.instruction
         else:
-            for view, _ in sample.images:
-                if view not in body.cameras:
-                    raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
+            check_views(body, [view for view, _ in sample.images])
             prompt = sample.prompt if sample.prompt is not None else body.render_prompt(
                 sample.instruction, chunk_size=self.chunk_steps(body))
         return prompt + views if self.is_qwen else views + prompt
