@@ -1,4 +1,4 @@
-"""``uvla stage {t2a,cpt,sft}``: run one training stage (single process, or ``--nproc N`` via torchrun).
+"""``uvla stage {t2a,cpt,sft,rl}``: run one training stage (supervised ones single-process or ``--nproc N`` via torchrun).
 
 The same options parse ``python stages/<stage>.py ...`` and ``torchrun ... stages/<stage>.py ...``
 (see ``run_script``), so a stage behaves identically however it is launched.
@@ -22,7 +22,7 @@ from unified_vla.presets import DEFAULT_PRESET
 STAGES_DIR = Path(__file__).resolve().parents[2] / "stages"
 STAGES = ("t2a", "cpt", "sft")
 
-app = typer.Typer(help="Run a training stage: t2a -> cpt -> sft (rl when it lands).", no_args_is_help=True)
+app = typer.Typer(help="Run a training stage: t2a -> cpt -> sft -> rl.", no_args_is_help=True)
 
 
 def load_stage_module(stage: str) -> ModuleType:
@@ -32,6 +32,7 @@ def load_stage_module(stage: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location(f"uvla_stage_{stage}", path)
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
+    sys.modules[spec.name] = module  # dataclasses (and pickling) look a class's module up there
     spec.loader.exec_module(module)
     return module
 
@@ -108,12 +109,59 @@ def _launch_torchrun(stage: str, nproc: int, options: dict) -> None:
     raise typer.Exit(subprocess.call(cmd))
 
 
+def resolve_rl_config(preset: str, config: Path | None, env: str | None, num_envs: int | None, sets: list[str]):
+    """The RL config: the shipped one for the preset or ``--config``, then ``--env`` / ``--num-envs`` / ``--set``."""
+    from unified_vla.rl.config import load_rl_config
+    from unified_vla.training.config import default_config_path, parse_overrides
+
+    path = config if config is not None else default_config_path("rl", preset)
+    if config is None and not path.exists():
+        raise ConfigError("--preset", preset, f"has no shipped rl config ({path}); pass --config FILE")
+    overrides = parse_overrides(sets)
+    if env is not None:
+        overrides["env"] = env
+    if num_envs is not None:
+        overrides["num_envs"] = num_envs
+    resolved = load_rl_config(path, overrides)
+    if resolved.preset != preset:
+        raise ConfigError("--preset", preset, f"but the config {path} is for preset '{resolved.preset}'")
+    return resolved
+
+
+def _rl_command():
+    @user_errors
+    def command(
+        out: Path = typer.Option(..., "--out", help="Run folder: config, metrics, evaluations, checkpoints (model + value head)."),
+        init: str | None = typer.Option(None, "--init", help="SFT (or earlier) checkpoint or run folder: the actor and its normalisation stats."),
+        env: str | None = typer.Option(None, "--env", help="Suite env id to fine-tune in (default: the config's), e.g. uvla/MobileNav-v0."),
+        preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets); must be the --init checkpoint's."),
+        config: Path | None = typer.Option(None, "--config", help="RL config YAML (default: stages/configs/PRESET/rl.yaml)."),
+        num_envs: int | None = typer.Option(None, "--num-envs", min=1, help="Parallel rollout envs (default: the config's num_envs)."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint."),
+        sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set lr=1e-5 --set noise_level=0.3 (repeatable; fields in the config YAML)."),
+    ) -> None:
+        """RL: PPO on the flow policy in sim (VLM frozen; DiT actor + stop-gradient value head), from an SFT checkpoint."""
+        resolved = resolve_rl_config(preset, config, env, num_envs, sets)
+        init_path = init
+        if init_path is None and resume:  # a resumed run finds its parent in its own lineage
+            from unified_vla.training.checkpoint import load_checkpoint
+
+            init_path = load_checkpoint(out)[0].lineage.parent["path"]
+        result = load_stage_module("rl").main(resolved, out, init=init_path, resume=resume)
+        last = result.evaluations[-1] if result.evaluations else None
+        score = f", eval success {last['success_rate']:.0%} at iteration {last['iteration']}" if last else ""
+        console.print(f"[bold green]rl[/] done: iteration {result.step}{score}, checkpoint {result.checkpoint}")
+
+    return command
+
+
 for _stage in STAGES:
     app.command(_stage)(_stage_command(_stage))
+app.command("rl")(_rl_command())
 
 
 def run_script(stage: str) -> None:
     """Entry point of ``python stages/<stage>.py ...`` (also what torchrun launches)."""
     single = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-    single.command()(_stage_command(stage))
+    single.command()(_rl_command() if stage == "rl" else _stage_command(stage))
     single()

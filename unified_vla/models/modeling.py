@@ -75,6 +75,25 @@ class FlowVLA(nn.Module):
         weights = valid.to(hidden.dtype).unsqueeze(-1)  # [B, T, 1]
         return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1)
 
+    # ---- RL: the frozen backbone's share of a context ---------------------------------------------
+    # RL keeps the VLM frozen, so what it computes for an observation never changes during PPO: the
+    # rollout stores it once and every epoch rebuilds only the trainable rest of the context.
+    def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Batch-first tensors (``[B, ...]``) the frozen backbone computes for ``batch``; see ``frozen_layout``."""
+        raise NotImplementedError
+
+    def context_from_frozen(self, frozen: dict[str, torch.Tensor]) -> Any:
+        """The context ``prepare_context(batch)`` would give, rebuilt from ``frozen_context(batch)``."""
+        raise NotImplementedError
+
+    def frozen_layout(self) -> dict[str, tuple[int, float]]:
+        """Key -> (sequence dim, padding value) for the frozen tensors that have a token axis.
+
+        Right-padding a token axis with these values (masked keys) changes nothing the expert
+        computes, so frozen contexts of prompts of different lengths can be stacked.
+        """
+        raise NotImplementedError
+
     # ---- stage switches (subclasses hold the backbone as ``self.vlm``) -----------------------------
     def configure_stage(self, freeze_backbone: bool, text_only: bool) -> None:
         """T2A: ``freeze_backbone=True, text_only=True``; CPT / SFT: both False.
@@ -238,6 +257,24 @@ class QwenVLAModel(FlowVLA):
 
     def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         return self.expert(context, noisy_actions, tau)
+
+    def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        if not self.backbone_frozen:
+            raise ConfigError("backbone_frozen", False, "a frozen context needs configure_stage(freeze_backbone=True)")
+        frozen = {"hidden": self.encode(batch), "mask": batch["attention_mask"].bool()}
+        index = visual_token_index(batch)
+        if index is not None:
+            frozen["visual_index"] = index
+        return frozen
+
+    def context_from_frozen(self, frozen: dict[str, torch.Tensor]) -> DiTContext:
+        context = self.expert.encode_context(frozen["hidden"], frozen["mask"], build_cache=True,
+                                             visual_index=frozen.get("visual_index"))
+        context.backbone_hidden = frozen["hidden"]
+        return context
+
+    def frozen_layout(self) -> dict[str, tuple[int, float]]:
+        return {"hidden": (1, 0.0), "mask": (1, False), "visual_index": (1, -1)}
 
     def image_only_parameters(self) -> list[nn.Parameter]:
         if not self.expert.readout_views:

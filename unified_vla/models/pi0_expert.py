@@ -212,6 +212,31 @@ class Pi0Model(FlowVLA):
             _, out, _ = self.run_layers(context.prefix_embs, suffix, mask, positions)
         return self.action_out_proj(out[:, -h:]).float()  # [B, H, K]
 
+    def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The whole cached prefix: with the VLM frozen nothing trainable enters it (the state token is the expert's)."""
+        if not self.backbone_frozen:
+            raise ConfigError("backbone_frozen", False, "a frozen context needs configure_stage(freeze_backbone=True)")
+        context = self.prepare_context(batch, use_cache=True)
+        frozen = {"prefix_embs": context.prefix_embs, "prefix_valid": context.prefix_valid,
+                  "prefix_hidden": context.prefix_hidden}
+        if context.state is not None:
+            frozen["state"] = context.state
+        for i, (k, v) in enumerate(context.kv):
+            frozen[f"kv.{i}.k"], frozen[f"kv.{i}.v"] = k, v
+        return frozen
+
+    def context_from_frozen(self, frozen: dict[str, torch.Tensor]) -> Pi0Context:
+        layers = len(self.expert.layers)
+        kv = [(frozen[f"kv.{i}.k"], frozen[f"kv.{i}.v"]) for i in range(layers)]
+        return Pi0Context(frozen["prefix_embs"], frozen["prefix_valid"], frozen.get("state"), kv=kv,
+                          prefix_hidden=frozen["prefix_hidden"])
+
+    def frozen_layout(self) -> dict[str, tuple[int, float]]:
+        layout = {"prefix_embs": (1, 0.0), "prefix_valid": (1, False), "prefix_hidden": (1, 0.0)}
+        for i in range(len(self.expert.layers)):  # keys / values [B, heads, P, d_head]
+            layout[f"kv.{i}.k"], layout[f"kv.{i}.v"] = (2, 0.0), (2, 0.0)
+        return layout
+
     def context_states(self, context: Pi0Context) -> tuple[torch.Tensor, torch.Tensor]:
         if context.prefix_hidden is None:
             raise ConfigError("use_cache", False, "prefix states exist on the cached path: prepare_context(use_cache=True)")

@@ -69,11 +69,19 @@ class Policy:
 
     @torch.no_grad()
     def predict_batch(self, observations: list[Mapping], noise: torch.Tensor | None = None) -> list[np.ndarray]:
+        batch, samples = self.model_batch(observations)
+        chunks = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps)  # [B, H, K]
+        return self.to_native(chunks, observations, samples)
+
+    def model_batch(self, observations: list[Mapping]) -> tuple[dict[str, torch.Tensor], list[VLASample]]:
+        """The model's input batch for these observations (and their samples, for ``to_native``)."""
         samples = [self.sample(obs) for obs in observations]
-        batch = {k: v.to(self.device) for k, v in self.processor(samples).items()}
-        chunks = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps).cpu().numpy()  # [B, H, K]
+        return {k: v.to(self.device) for k, v in self.processor(samples).items()}, samples
+
+    def to_native(self, chunks: torch.Tensor, observations: list[Mapping], samples: list[VLASample]) -> list[np.ndarray]:
+        """Normalised chunks ``[B, H, K]`` -> each observation's native ``float64[steps, c]`` chunk."""
         out = []
-        for obs, sample, chunk in zip(observations, samples, chunks, strict=True):
+        for obs, sample, chunk in zip(observations, samples, chunks.detach().cpu().numpy(), strict=True):
             body = sample.embodiment
             key = obs.get("dataset", body.name)
             if key not in self.action_stats:

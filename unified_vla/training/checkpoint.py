@@ -62,7 +62,10 @@ class CheckpointManager:
         trainer_state: dict[str, Any] | None = None,
         rng: dict[str, Any] | None = None,
         ema: Any | None = None,
+        extra: dict[str, nn.Module] | None = None,
     ) -> Path:
+        """``extra``: further modules saved beside the model as ``NAME.safetensors`` (RL's value head),
+        so ``model.safetensors`` stays loadable on its own by ``load_policy``."""
         self.folder.mkdir(parents=True, exist_ok=True)
         for stale in self.folder.glob(".tmp-*"):
             shutil.rmtree(stale, ignore_errors=True)
@@ -74,6 +77,8 @@ class CheckpointManager:
             from safetensors.torch import save_file
 
             save_file({k: v.contiguous() for k, v in ema.state_dict().items()}, str(tmp / "ema.safetensors"))
+        for name, module in (extra or {}).items():
+            save_model(unwrap(module), str(tmp / f"{name}.safetensors"))
         torch.save(
             {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {}},
             tmp / "training_state.pt",
@@ -129,6 +134,7 @@ def load_checkpoint(
     scheduler: Any | None = None,
     ema: Any | None = None,
     strict: bool = True,
+    extra: dict[str, nn.Module] | None = None,
 ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
     """Load whatever parts are given; returns the metadata and the RNG state dict.
 
@@ -142,6 +148,11 @@ def load_checkpoint(
         missing, unexpected = load_model(unwrap(model), str(folder / "model.safetensors"), strict=strict)
         if strict and (missing or unexpected):
             raise ConfigError("checkpoint", str(folder), f"weights do not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
+    for name, module in (extra or {}).items():
+        file = folder / f"{name}.safetensors"
+        if not file.exists():
+            raise ConfigError("checkpoint", str(folder), f"has no {file.name} (saved by another stage?)")
+        load_model(unwrap(module), str(file), strict=True)
     state = torch.load(folder / "training_state.pt", weights_only=True, map_location="cpu")
     if optimizer is not None:
         optimizer.load_state_dict(state["optimizer"])

@@ -105,7 +105,12 @@ def default_config_path(stage: str, preset: str) -> Path:
 
 
 def shipped_stage_configs() -> list[Path]:
-    return sorted(STAGE_CONFIG_DIR.glob("*/*.yaml"))
+    """The supervised stages' shipped configs (``rl.yaml`` has its own schema: ``shipped_rl_configs``)."""
+    return sorted(p for p in STAGE_CONFIG_DIR.glob("*/*.yaml") if p.stem != "rl")
+
+
+def shipped_rl_configs() -> list[Path]:
+    return sorted(STAGE_CONFIG_DIR.glob("*/rl.yaml"))
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

@@ -36,8 +36,11 @@ SUMMARY_FILE = "summary.json"
 FAULT_KILL_ENV = "UVLA_FAULT_KILL_AFTER_STEP"
 
 
-def prepare_run_dir(out: str | Path, config: StageConfig, resume: bool, ctx: DistContext) -> Path:
-    """Create ``out`` (or check it for ``--resume``); never overwrite a previous run's checkpoints."""
+def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext,
+                    validate: Callable[[Any, str], Any] = validate_stage_config) -> Path:
+    """Create ``out`` (or check it for ``--resume``); never overwrite a previous run's checkpoints.
+
+    ``config`` is a stage config (``StageConfig``, or ``RLConfig`` with its own ``validate``)."""
     out = Path(out)
     saved = out / CONFIG_FILE
     if not ctx.is_main:  # rank 0 alone checks and writes; the others would race its first metrics line
@@ -45,7 +48,7 @@ def prepare_run_dir(out: str | Path, config: StageConfig, resume: bool, ctx: Dis
     if resume:
         if not list_checkpoints(out):
             raise ConfigError("--resume", str(out), "no complete checkpoint to resume from there")
-        previous = validate_stage_config(yaml.safe_load(saved.read_text()), source=str(saved))
+        previous = validate(yaml.safe_load(saved.read_text()), str(saved))
         changed = {k for k, v in config.model_dump().items() if previous.model_dump()[k] != v}
         if changed:
             raise ConfigError("--resume", sorted(changed),

@@ -1,0 +1,215 @@
+"""Stage IV — RL: PPO on the flow policy in simulation, from an SFT checkpoint (DESIGN.md section 7).
+
+The actor is the SFT model's DiT expert; its chunks get a log-probability by turning one Euler
+step into a Gaussian (``unified_vla/rl/flow_sde.py``). The VLM is frozen: its share of each
+observation's context is computed once in the rollout and reused by every PPO epoch. The critic
+is an MLP on the VLM's mean state behind a stop-gradient, at ``critic_lr_mult`` x the actor's
+learning rate. One executed chunk is one PPO step; the reward is 1 on success, else 0.
+
+    uvla stage rl --init runs/nav/sft --env uvla/MobileNav-v0 --out runs/nav/rl [--num-envs 8] [--set k=v]
+
+Reads top to bottom like CleanRL's ``ppo_continuous_action.py``: setup, then per iteration a
+rollout, GAE, the update, a closed-loop evaluation (``uvla eval``'s evaluator, the same held-out
+seeds every time) and a checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from unified_vla.errors import ConfigError
+from unified_vla.rl.config import RLConfig, validate_rl_config
+
+STAGE = "rl"
+# Fault injection for the resume test: the process SIGKILLs itself right after this iteration's checkpoint.
+FAULT_KILL_ENV = "UVLA_FAULT_KILL_AFTER_STEP"
+
+
+@dataclass
+class RLResult:
+    run_dir: Path
+    step: int  # iterations done
+    final_loss: float  # the last iteration's value loss (the CLI prints it as the stage's loss)
+    checkpoint: Path
+    history: list[dict] = field(default_factory=list)  # one row per iteration
+    evaluations: list[dict] = field(default_factory=list)  # {"iteration", "success_rate", "ci95", ...}
+
+
+def main(config: RLConfig, out: str | Path, init: str | None = None, resume: bool = False,
+         progress: bool = True) -> RLResult:
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.envs.vector import make_vector_env
+    from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy
+    from unified_vla.rl.ppo import gae
+    from unified_vla.rl.rollout import collect_rollout
+    from unified_vla.rl.update import ppo_update
+    from unified_vla.rl.value import ValueHead, build_rl_optimizer
+    from unified_vla.training.checkpoint import CheckpointManager, load_checkpoint, parent_record
+    from unified_vla.training.distributed import DistContext
+    from unified_vla.training.lineage import Lineage
+    from unified_vla.training.metrics import MetricsLogger
+    from unified_vla.training.run import prepare_run_dir
+    from unified_vla.training.seeding import rng_state, seed_everything, set_rng_state
+
+    # 1. threads, seeds, the run folder (refuses to overwrite; --resume checks the config is the same)
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
+    seed_everything(config.seed)
+    run_dir = prepare_run_dir(out, config, resume, DistContext(), validate=validate_rl_config)
+    checkpoints = CheckpointManager(run_dir, keep_last=config.keep_last)
+
+    # 2. the actor: the parent's policy (weights + the normalisation stats it was trained with), VLM frozen
+    if init is None:
+        raise ConfigError("--init", None, "the RL stage starts from an SFT (or earlier) checkpoint: pass --init RUN")
+    parent = parent_record(init)
+    policy, parent_meta, stats = load_policy(parent["path"])
+    from unified_vla.training.lineage import check_init
+
+    check_init(parent_meta.lineage, str(init), STAGE, config.preset)
+    model = policy.model
+    model.configure_stage(freeze_backbone=True, text_only=False)
+    spec = suite_spec(config.env)
+    body = load_embodiment(spec.embodiment)
+    dataset = dataset_for_embodiment(stats, body.name, config.dataset)
+    chunk_steps = policy.processor.chunk_steps(body)
+    execute_steps = config.execute_steps or spec.execute_steps(chunk_steps)
+    if execute_steps > chunk_steps:
+        raise ConfigError("execute_steps", execute_steps, f"must be within 1..{chunk_steps} (the predicted chunk)")
+    num_steps = config.num_inference_steps or model.preset.flow.num_inference_steps
+
+    # 3. the critic and one optimiser with two groups (critic at critic_lr_mult x the actor's lr)
+    hidden_width = model.pooled_context(model.context_from_frozen(model.frozen_context(
+        policy.model_batch([_probe_observation(body, dataset)])[0]))).shape[-1]
+    value_head = ValueHead(hidden_width, config.value_hidden)
+    actor_params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = build_rl_optimizer(actor_params, value_head, config.lr, config.critic_lr_mult, config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)  # constant (PPO's usual)
+    lineage = Lineage(stage=STAGE, preset=model.preset.name, family=model.preset.family, size=model.preset.size,
+                      step=0, parent=parent, config=config.model_dump(), mixture=None,
+                      normalization_stats=parent_meta.lineage.normalization_stats)
+
+    # 4. resume: weights, critic, optimiser, RNG and the rollout episode counter
+    start, episode, evaluations, history = 0, 0, [], []
+    if resume:
+        meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, extra={"value_head": value_head})
+        set_rng_state(rng)
+        start, episode = meta.step, meta.trainer_state["episode"]
+        evaluations, history = meta.trainer_state["evaluations"], meta.trainer_state["history"]
+    logger = MetricsLogger(run_dir)
+    kill_after = int(os.environ.get(FAULT_KILL_ENV, "-1"))
+
+    def evaluate_now(iteration: int) -> dict:
+        model.eval()
+        summary = evaluate(policy, config.env, config.eval_episodes, dataset=dataset, split=config.split,
+                           num_envs=config.eval_num_envs, execute_steps=execute_steps, progress=False)
+        row = {"iteration": iteration, "env_chunks": iteration * config.rollout_chunks * config.num_envs,
+               "wall_s": wall_offset + time.perf_counter() - started,
+               **{k: summary[k] for k in ("episodes", "successes", "success_rate", "ci95")}}
+        (run_dir / "evaluations").mkdir(exist_ok=True)
+        (run_dir / "evaluations" / f"iteration_{iteration:05d}.json").write_text(json.dumps(summary, indent=2))
+        return row
+
+    # 5. the envs: async (one process each for MuJoCo / libsumo); one step executes one chunk
+    mode = "async" if spec.vector_mode == "async" else "sync"
+    envs = make_vector_env(config.env, config.num_envs, mode=mode, chunk_size=execute_steps, split=config.split)
+    bar = _progress(start, config.iterations) if progress else None
+    started, wall_offset = time.perf_counter(), (history[-1]["wall_s"] if history else 0.0)  # wall-clock of the run
+    try:
+        if start == 0 and not evaluations:  # the SFT start, on the same evaluation seeds
+            evaluations.append(evaluate_now(0))
+            logger.log(0, {"eval_success": evaluations[-1]["success_rate"]})
+        for iteration in range(start, config.iterations):
+            generator = torch.Generator().manual_seed(config.seed * 1_000_003 + iteration)
+            tick = time.perf_counter()
+            # 6. rollout: chunks x envs decisions with one stochastic denoising step each
+            model.eval()
+            buffer, last_value, episode = collect_rollout(
+                policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=config.rollout_chunks,
+                execute_steps=execute_steps, noise_level=config.noise_level, sde_steps=config.sde_steps,
+                num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed)
+            rollout_s = time.perf_counter() - tick
+            # 7. advantages: chunk-level GAE over [T, N], bootstrapped from the last observation's value
+            rewards, values, dones = buffer.stacked("rewards"), buffer.stacked("values"), buffer.stacked("dones")
+            advantages, returns = gae(rewards, values, dones, last_value, config.gamma, config.gae_lambda)
+            # 8. the PPO update (the actor waits while the critic warms up)
+            model.train()
+            rows = buffer.flatten(model.frozen_layout())
+            update = ppo_update(model, value_head, optimizer, rows, advantages.reshape(-1), returns.reshape(-1),
+                                config=config, num_steps=num_steps, generator=generator,
+                                train_actor=iteration >= config.value_warmup_iterations)
+            done_iterations = iteration + 1
+            finished = buffer.episodes
+            row = {"rollout_success": _mean([e["success"] for e in finished]),
+                   "rollout_return": _mean([e["return"] for e in finished]), "episodes": len(finished),
+                   "rollout_s": rollout_s, "update_s": time.perf_counter() - tick - rollout_s,
+                   "wall_s": wall_offset + time.perf_counter() - started,
+                   **update}
+            # 9. closed-loop evaluation every eval_every iterations (and at the end)
+            if done_iterations % config.eval_every == 0 or done_iterations == config.iterations:
+                evaluations.append(evaluate_now(done_iterations))
+                row["eval_success"] = evaluations[-1]["success_rate"]
+            logger.log(done_iterations, row)
+            history.append({"iteration": done_iterations, **row})
+            if bar is not None:
+                bar[0].update(bar[1], advance=1, success=row["rollout_success"], ret=row["rollout_return"],
+                              kl=update.get("approx_kl", float("nan")),
+                              evals=evaluations[-1]["success_rate"] if evaluations else float("nan"))
+            # 10. checkpoint: the full model (loadable by uvla eval), the value head beside it
+            if done_iterations % config.save_every == 0 or done_iterations == config.iterations:
+                checkpoints.save(done_iterations, model, optimizer, scheduler, lineage,
+                                 trainer_state={"episode": episode, "evaluations": evaluations, "history": history,
+                                                "loss": update.get("value_loss", float("nan"))},
+                                 rng=rng_state(), extra={"value_head": value_head})
+                if done_iterations == kill_after:
+                    os.kill(os.getpid(), signal.SIGKILL)
+    finally:
+        if bar is not None:
+            bar[0].stop()
+        envs.close()
+        logger.close()
+    (run_dir / "evaluations.json").write_text(json.dumps(evaluations, indent=2))
+    latest = checkpoints.latest()
+    return RLResult(run_dir=run_dir, step=config.iterations,
+                    final_loss=history[-1].get("value_loss", float("nan")) if history else float("nan"),
+                    checkpoint=latest if latest is not None else run_dir, history=history, evaluations=evaluations)
+
+
+def _probe_observation(body, dataset: str) -> dict:
+    """A blank observation of the embodiment: sizes the value head from the VLM's width."""
+    import numpy as np
+
+    return {"embodiment": body.name, "dataset": dataset, "instruction": "probe",
+            "images": {view: np.zeros((32, 32, 3), np.uint8) for view in body.cameras}}
+
+
+def _mean(values: list) -> float:
+    return float(sum(values) / len(values)) if values else float("nan")
+
+
+def _progress(start: int, total: int):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn("[bold]rl[/]"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("success {task.fields[success]:.2f}"), TextColumn("return {task.fields[ret]:.2f}"),
+        TextColumn("kl {task.fields[kl]:.4f}"), TextColumn("eval {task.fields[evals]:.2f}"),
+        TimeRemainingColumn(), transient=False,
+    )
+    task = bar.add_task("rl", total=total, completed=start, success=float("nan"), ret=float("nan"),
+                        kl=float("nan"), evals=float("nan"))
+    bar.start()
+    return bar, task
+
+
+if __name__ == "__main__":
+    from unified_vla.cli.stage import run_script
+
+    run_script(STAGE)

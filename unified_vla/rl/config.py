@@ -1,0 +1,107 @@
+"""The RL stage config: ``stages/configs/<preset>/rl.yaml``, validated like the supervised ones.
+
+RL has its own fields (rollouts, PPO, the SDE noise) instead of a data mixture and batch size;
+the freeze rules (VLM frozen, DiT + value head train) are the stage's definition, in its script.
+CLI overrides: ``--set key=value`` (re-validated, so a typo names the field and the value).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from unified_vla.errors import ConfigError, from_pydantic
+from unified_vla.presets import preset_names
+
+
+class RLConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    stage: Literal["rl"]
+    preset: str = Field(strict=True)
+    env: str = Field(strict=True)  # the suite env id to fine-tune on (--env overrides)
+    split: Literal["train", "heldout"] = "train"  # instruction split of rollouts and evaluation
+    dataset: str | None = None  # which of the parent's datasets' stats un-normalise (None: the env's embodiment)
+    num_envs: int = Field(default=8, ge=1, strict=True)
+    iterations: int = Field(ge=1, strict=True)  # PPO iterations (rollout + update)
+    rollout_chunks: int = Field(default=16, ge=1, strict=True)  # chunks per env per iteration
+    execute_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the env's replan_every
+    num_inference_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the preset's
+    noise_level: float = Field(default=0.5, gt=0)  # a in sigma_t = a sqrt(t / (1 - t))
+    sde_steps: Literal["one", "all"] = "one"
+    epochs: int = Field(default=4, ge=1, strict=True)
+    minibatch_size: int = Field(default=32, ge=1, strict=True)
+    lr: float = Field(gt=0, le=1.0)  # the actor's; the critic's is critic_lr_mult x this
+    critic_lr_mult: float = Field(default=20.0, gt=0)
+    weight_decay: float = Field(default=0.0, ge=0)
+    gamma: float = Field(default=0.99, gt=0, le=1)
+    gae_lambda: float = Field(default=0.95, ge=0, le=1)
+    clip_eps: float = Field(default=0.2, gt=0, lt=1)
+    value_clip_eps: float | None = Field(default=0.2, gt=0)
+    value_coef: float = Field(default=0.5, ge=0)
+    grad_clip: float = Field(default=1.0, gt=0)
+    target_kl: float | None = Field(default=None, gt=0)  # stop an iteration's epochs past this KL
+    normalize_advantages: bool = Field(default=True, strict=True)
+    value_warmup_iterations: int = Field(default=0, ge=0, strict=True)  # actor frozen while the critic fits
+    value_hidden: int = Field(default=256, ge=1, strict=True)
+    eval_every: int = Field(default=5, ge=1, strict=True)  # iterations between closed-loop evaluations
+    eval_episodes: int = Field(default=50, ge=1, strict=True)
+    eval_num_envs: int = Field(default=2, ge=1, strict=True)
+    seed: int = Field(default=0, ge=0, strict=True)
+    save_every: int = Field(default=5, ge=1, strict=True)  # iterations
+    keep_last: int = Field(default=2, ge=1, strict=True)
+    threads: int | None = Field(default=1, ge=1, strict=True)
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, preset: str) -> str:
+        if preset not in preset_names():
+            from unified_vla.errors import unknown_name_error
+
+            raise unknown_name_error("preset", preset, preset_names())
+        return preset
+
+    @field_validator("env")
+    @classmethod
+    def _known_env(cls, env: str) -> str:
+        from unified_vla.envs.registration import suite_spec
+
+        suite_spec(env)
+        return env
+
+    @model_validator(mode="after")
+    def _rules(self) -> RLConfig:
+        if self.value_warmup_iterations >= self.iterations:
+            raise ConfigError("value_warmup_iterations", self.value_warmup_iterations,
+                              f"must be below iterations = {self.iterations} (the actor would never train)")
+        return self
+
+    def with_overrides(self, overrides: dict[str, Any], source: str) -> RLConfig:
+        data = self.model_dump()
+        for key, value in overrides.items():
+            if key not in data:
+                import difflib
+
+                raise ConfigError(key, value, "unknown rl-config field", source=source,
+                                  suggestions=difflib.get_close_matches(key, list(data), n=3))
+            data[key] = value
+        return validate_rl_config(data, source=f"{source} (with overrides)")
+
+
+def validate_rl_config(data: Any, source: str) -> RLConfig:
+    if not isinstance(data, dict):
+        raise ConfigError("(root)", data, "an RL config must be a YAML mapping", source=source)
+    try:
+        return RLConfig.model_validate(data)
+    except ValidationError as err:
+        raise from_pydantic(err, source=source) from None
+
+
+def load_rl_config(path: str | Path, overrides: dict[str, Any] | None = None) -> RLConfig:
+    from unified_vla.yaml_files import read_yaml_mapping
+
+    path = Path(path)
+    config = validate_rl_config(read_yaml_mapping(path, "an RL config"), source=str(path))
+    return config.with_overrides(overrides, source=str(path)) if overrides else config

@@ -1,0 +1,162 @@
+"""Chunk-level rollouts of the flow policy in a vector env, and the buffer PPO learns from.
+
+One PPO step is one executed chunk: the policy samples a chunk ``[H, K]`` with one stochastic
+denoising step (``flow_sde``), the env executes its first ``execute_steps`` actions (the receding
+horizon of ``uvla eval``) and returns the summed sparse reward. What the update needs per step:
+
+* the frozen backbone's share of the context (``model.frozen_context``), stored once, so no PPO
+  epoch re-runs the VLM; tokens right-padded to a common length (``frozen_layout``);
+* the stochastic transition ``(x_t, x_next, t)`` and its log-probability, over the entries the
+  env executed (``executed_mask``: the first ``execute_steps`` rows x the embodiment's channels);
+* value, reward, done.
+
+Every iteration resets all envs with fresh seeds (an episode never spans two iterations; an
+unfinished one is bootstrapped from the value of its last observation), so an iteration's data
+is a function of the weights and the iteration's seeds alone and ``--resume`` is exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from unified_vla.rl.flow_sde import sde_sample
+
+# Rollout episode seeds: disjoint from collection (0.., 100_000.., 200_000..) and evaluation
+# (EVAL_SEED_BASE = 1_000_000 + i): RL never trains on the layouts it is scored on.
+ROLLOUT_SEED_BASE = 10_000_000
+SEEDS_PER_RUN_SEED = 1_000_000
+
+
+def rollout_seed(config_seed: int, episode: int) -> int:
+    return ROLLOUT_SEED_BASE + config_seed * SEEDS_PER_RUN_SEED + episode
+
+
+def executed_mask(action_mask: torch.Tensor, execute_steps: int) -> torch.Tensor:
+    """``[B, H, K]``: the action mask restricted to the first ``execute_steps`` rows (what the env runs)."""
+    rows = torch.arange(action_mask.shape[1], device=action_mask.device) < execute_steps  # [H]
+    return action_mask.bool() & rows[None, :, None]
+
+
+def concat_frozen(parts: list[dict[str, torch.Tensor]], layout: dict[str, tuple[int, float]]) -> dict[str, torch.Tensor]:
+    """Concatenate frozen contexts over the batch, right-padding each token axis to the longest."""
+    out = {}
+    for key in parts[0]:
+        tensors = [part[key] for part in parts]
+        if key in layout:
+            dim, pad_value = layout[key]
+            length = max(t.shape[dim] for t in tensors)
+            padded = []
+            for t in tensors:
+                missing = length - t.shape[dim]
+                if missing:
+                    shape = list(t.shape)
+                    shape[dim] = missing
+                    t = torch.cat([t, torch.full(shape, pad_value, dtype=t.dtype, device=t.device)], dim=dim)
+                padded.append(t)
+            tensors = padded
+        out[key] = torch.cat(tensors, dim=0)
+    return out
+
+
+def select_rows(frozen: dict[str, torch.Tensor], index: torch.Tensor) -> dict[str, torch.Tensor]:
+    return {key: value[index] for key, value in frozen.items()}
+
+
+@dataclass
+class RolloutBuffer:
+    """``T`` chunk steps x ``N`` envs; tensors are ``[T, N, ...]`` until ``flatten``."""
+
+    frozen: list[dict[str, torch.Tensor]] = field(default_factory=list)  # per step, [N, ...]
+    action_mask: list[torch.Tensor] = field(default_factory=list)  # [N, H, K]
+    logprob_mask: list[torch.Tensor] = field(default_factory=list)  # [N, H, K]
+    x_t: list[torch.Tensor] = field(default_factory=list)  # [N, S, H, K]
+    x_next: list[torch.Tensor] = field(default_factory=list)
+    t: list[torch.Tensor] = field(default_factory=list)  # [N, S]
+    log_prob: list[torch.Tensor] = field(default_factory=list)  # [N]
+    values: list[torch.Tensor] = field(default_factory=list)  # [N]
+    rewards: list[torch.Tensor] = field(default_factory=list)  # [N]
+    dones: list[torch.Tensor] = field(default_factory=list)  # [N]
+    episodes: list[dict] = field(default_factory=list)  # finished episodes: seed, success, return, chunks
+
+    def stacked(self, name: str) -> torch.Tensor:
+        return torch.stack(getattr(self, name))  # [T, N, ...]
+
+    def flatten(self, layout: dict[str, tuple[int, float]]) -> dict[str, torch.Tensor | dict]:
+        """Everything as ``[T * N, ...]`` rows (step-major), the frozen contexts padded and joined."""
+        flat = {name: torch.cat(getattr(self, name)) for name in
+                ("action_mask", "logprob_mask", "x_t", "x_next", "t", "log_prob", "values")}
+        flat["frozen"] = concat_frozen(self.frozen, layout)
+        return flat
+
+
+def _observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:
+    return {"embodiment": embodiment, "dataset": dataset, "instruction": obs["instruction"][i],
+            "images": {view: batch[i] for view, batch in obs["images"].items()}, "state": obs["state"][i]}
+
+
+@torch.no_grad()
+def act(policy, value_head, observations: list[dict], execute_steps: int, noise_level: float, sde_steps: str,
+        num_steps: int, generator: torch.Generator) -> tuple[list[np.ndarray], dict]:
+    """One decision for a batch of observations: native chunks and what the buffer stores."""
+    model = policy.model
+    batch, samples = policy.model_batch(observations)
+    frozen = model.frozen_context(batch)
+    context = model.context_from_frozen(frozen)
+    value = value_head(model.pooled_context(context))  # [N]
+    mask = batch["action_mask"]
+    run_mask = executed_mask(mask, execute_steps)
+    shape = (mask.shape[0], model.preset.action.horizon, model.preset.action.action_dim)
+    noise = torch.randn(shape, generator=generator)
+    drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), noise, num_steps, noise_level,
+                       run_mask, mask, sde_steps=sde_steps, generator=generator)
+    native = policy.to_native(drawn.chunk, observations, samples)
+    record = {"frozen": frozen, "action_mask": mask, "logprob_mask": run_mask, "x_t": drawn.x_t,
+              "x_next": drawn.x_next, "t": drawn.t, "log_prob": drawn.log_prob, "values": value}
+    return native, record
+
+
+def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, chunks: int, execute_steps: int,
+                    noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
+                    first_episode: int, config_seed: int) -> tuple[RolloutBuffer, torch.Tensor, int]:
+    """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index."""
+    from unified_vla.envs.vector import reset_envs
+
+    n = envs.num_envs
+    low, high = envs.single_action_space.low[0], envs.single_action_space.high[0]
+    buffer = RolloutBuffer()
+    episode = first_episode
+    seeds = [rollout_seed(config_seed, episode + i) for i in range(n)]
+    running_seed, returns, lengths = list(seeds), np.zeros(n), np.zeros(n, dtype=int)
+    episode += n
+    obs, _ = reset_envs(envs, np.ones(n, dtype=bool), seeds)
+    for _ in range(chunks):
+        observations = [_observation(obs, i, embodiment, dataset) for i in range(n)]
+        native, record = act(policy, value_head, observations, execute_steps, noise_level, sde_steps, num_steps, generator)
+        actions = np.stack([np.clip(c[:execute_steps], low, high) for c in native]).astype(np.float32)  # [N, steps, c]
+        obs, reward, terminated, truncated, info = envs.step(actions)
+        done = np.logical_or(terminated, truncated)
+        for key, value in record.items():
+            getattr(buffer, key).append(value)
+        buffer.rewards.append(torch.as_tensor(reward, dtype=torch.float32))
+        buffer.dones.append(torch.as_tensor(done, dtype=torch.float32))
+        returns += reward
+        lengths += 1
+        if done.any():
+            new_seeds = []
+            for i in np.flatnonzero(done):
+                buffer.episodes.append({"seed": running_seed[i], "success": bool(info["success"][i]),
+                                        "return": float(returns[i]), "chunks": int(lengths[i])})
+                running_seed[i] = rollout_seed(config_seed, episode)
+                new_seeds.append(running_seed[i])
+                returns[i], lengths[i] = 0.0, 0
+                episode += 1
+            obs, _ = reset_envs(envs, done, new_seeds)
+    observations = [_observation(obs, i, embodiment, dataset) for i in range(n)]
+    with torch.no_grad():
+        batch, _ = policy.model_batch(observations)
+        context = policy.model.context_from_frozen(policy.model.frozen_context(batch))
+        last_value = value_head(policy.model.pooled_context(context))
+    return buffer, last_value, episode
