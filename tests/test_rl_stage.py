@@ -1,0 +1,237 @@
+"""The RL stage on a tiny SFT checkpoint: stored contexts, first-epoch ratio, stop-gradient critic,
+optimiser groups, lineage, eval of the result, resume after SIGKILL, and the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from typer.testing import CliRunner
+
+from unified_vla.cli.main import app
+from unified_vla.cli.stage import STAGES_DIR, load_stage_module
+from unified_vla.errors import ConfigError
+from unified_vla.rl.config import load_rl_config
+from unified_vla.training.checkpoint import list_checkpoints
+from unified_vla.training.config import default_config_path, load_stage_config, shipped_rl_configs
+
+runner = CliRunner()
+ENV = "uvla/MobileNav-v0"
+QUICK = {"env": ENV, "num_envs": 2, "iterations": 3, "rollout_chunks": 3, "epochs": 2, "minibatch_size": 4,
+         "eval_episodes": 2, "eval_every": 2, "save_every": 1, "value_warmup_iterations": 1}
+
+
+@pytest.fixture(scope="module")
+def sft_run(tmp_path_factory) -> Path:
+    """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (the RL parent)."""
+    from unified_vla.cli.collect import collect
+
+    root = tmp_path_factory.mktemp("rl")
+    collect(ENV, 3, root / "data" / "nav")
+    (root / "nav.yaml").write_text("name: nav\ndescription: test\ndatasets:\n"
+                                   f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [sft]}}\n")
+    config = load_stage_config(default_config_path("sft", "qwen-vla-tiny"), {
+        "batch_size": 4, "warmup_steps": 1, "steps": 2, "save_every": 2, "mixture": str(root / "nav.yaml"),
+        "branch": "teleop"})
+    load_stage_module("sft").main(config, root / "sft")
+    return root / "sft"
+
+
+def _rl_config(**changes):
+    return load_rl_config(default_config_path("rl", "qwen-vla-tiny"), {**QUICK, **changes})
+
+
+def _randomise(module: torch.nn.Module, seed: int = 0) -> None:
+    """A fresh adaLN-Zero expert outputs exactly 0: perturb every weight so equivalences can fail."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for param in module.parameters():
+            param.add_(0.05 * torch.randn(param.shape, generator=generator))
+
+
+def _policy(sft_run):
+    from unified_vla.evaluation.runner import load_policy
+
+    policy, _, _ = load_policy(sft_run)
+    policy.model.configure_stage(freeze_backbone=True, text_only=False)
+    _randomise(policy.model.expert)
+    return policy
+
+
+def _observations(count: int, seed: int = 0):
+    import numpy as np
+
+    from unified_vla.envs.vector import make_vector_env, reset_envs
+    from unified_vla.rl.rollout import _observation
+
+    envs = make_vector_env(ENV, count, mode="sync")
+    try:
+        obs, _ = reset_envs(envs, np.ones(count, dtype=bool), [seed + i for i in range(count)])
+    finally:
+        envs.close()
+    return [_observation(obs, i, "sim_base", "nav") for i in range(count)]
+
+
+def test_every_shipped_rl_config_validates_and_sits_where_it_says():
+    paths = shipped_rl_configs()
+    assert {p.parent.name for p in paths} == {p.parent.name for p in default_config_path("rl", "x").parent.parent.glob("*/sft.yaml")}
+    for path in paths:
+        config = load_rl_config(path)
+        assert config.preset == path.parent.name and config.stage == "rl"
+        assert config.critic_lr_mult == 20.0 and config.clip_eps == 0.2
+        assert (config.gamma, config.gae_lambda) == (0.99, 0.95)
+
+
+@pytest.mark.parametrize(("changes", "field", "value"), [
+    ({"noise_level": 0.0}, "noise_level", 0.0), ({"sde_steps": "some"}, "sde_steps", "some"),
+    ({"env": "uvla/Nowhere-v0"}, "env", "uvla/Nowhere-v0"), ({"iterations": 2, "value_warmup_iterations": 2},
+                                                              "value_warmup_iterations", 2),
+    ({"lr_actor": 1e-5}, "lr_actor", 1e-5)])
+def test_bad_rl_config_names_the_field_and_value(changes, field, value):
+    with pytest.raises(ConfigError) as err:
+        _rl_config(**changes)
+    assert err.value.field == field and err.value.value == value
+
+
+def test_a_frozen_context_padded_and_reused_gives_the_recomputed_velocity_and_value(sft_run):
+    """Stored once per observation, right-padded to a longer prompt's length: the same v and pooled state."""
+    from unified_vla.rl.rollout import concat_frozen, select_rows
+
+    policy = _policy(sft_run)
+    model = policy.model
+    observations = _observations(2)
+    observations[1]["instruction"] = "go to the red door, then wait there quietly for a while"  # a longer prompt
+    batches = [policy.model_batch([obs])[0] for obs in observations]
+    with torch.no_grad():
+        frozen = [model.frozen_context(b) for b in batches]
+        joined = concat_frozen(frozen, model.frozen_layout())
+        assert joined["hidden"].shape[1] == max(f["hidden"].shape[1] for f in frozen) > frozen[0]["hidden"].shape[1]
+        x = torch.randn(1, 16, 32)
+        tau = torch.tensor([0.7])
+        reference = model.velocity(model.prepare_context(batches[0]), x, tau)
+        assert float(reference.abs().max()) > 1e-3  # the randomised expert does not output 0
+        padded = model.context_from_frozen(select_rows(joined, torch.tensor([0])))
+        assert torch.allclose(model.velocity(padded, x, tau), reference, atol=1e-5)
+        assert torch.allclose(model.pooled_context(padded), model.pooled_context(model.prepare_context(batches[0])),
+                              atol=1e-6)
+
+
+def test_first_ppo_epoch_on_fresh_data_has_ratio_one_and_no_clipping(sft_run):
+    from unified_vla.envs.vector import make_vector_env
+    from unified_vla.rl.rollout import collect_rollout
+    from unified_vla.rl.update import new_log_prob_and_value
+    from unified_vla.rl.value import ValueHead
+
+    policy = _policy(sft_run)
+    value_head = ValueHead(policy.model.vlm.config.text_config.hidden_size)
+    envs = make_vector_env(ENV, 2, mode="async", chunk_size=4)
+    try:
+        buffer, last_value, _ = collect_rollout(
+            policy, value_head, envs, embodiment="sim_base", dataset="nav", chunks=3, execute_steps=4,
+            noise_level=0.5, sde_steps="one", num_steps=10, generator=torch.Generator().manual_seed(0),
+            first_episode=0, config_seed=0)
+    finally:
+        envs.close()
+    rows = buffer.flatten(policy.model.frozen_layout())
+    assert rows["log_prob"].shape == (6,) and last_value.shape == (2,)
+    executed = rows["logprob_mask"]
+    assert executed[:, :4, :3].all() and not executed[:, 4:].any() and not executed[:, :, 3:].any()
+    policy.model.train()
+    new_log_prob, new_value = new_log_prob_and_value(policy.model, value_head, rows, torch.arange(6), 10, 0.5)
+    ratio = (new_log_prob - rows["log_prob"]).exp()
+    assert torch.allclose(ratio, torch.ones(6), atol=1e-4), ratio
+    assert float(((ratio - 1).abs() > 0.2).float().mean()) == 0.0
+    assert torch.allclose(new_value, rows["values"], atol=1e-6)
+    assert new_log_prob.requires_grad  # the actor gets a gradient through the stored transition
+
+
+def test_the_value_loss_moves_neither_the_vlm_nor_the_actor(sft_run):
+    from unified_vla.rl.value import ValueHead
+
+    policy = _policy(sft_run)
+    model = policy.model
+    for param in model.parameters():  # even a VLM left trainable by mistake gets nothing through the critic
+        param.requires_grad_(True)
+    value_head = ValueHead(model.vlm.config.text_config.hidden_size)
+    _randomise(value_head)
+    batch, _ = policy.model_batch(_observations(2))
+    model.backbone_frozen = False  # let the backbone build a graph, so a missing stop-gradient would show
+    context = model.prepare_context(batch)
+    loss = (value_head(model.pooled_context(context)) - 1.0).pow(2).mean()
+    loss.backward()
+    assert all(p.grad is None or not p.grad.any() for p in model.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in value_head.parameters())
+
+
+def test_the_critic_learning_rate_is_the_multiplier_times_the_actors(sft_run):
+    from unified_vla.rl.value import ValueHead, build_rl_optimizer
+
+    policy = _policy(sft_run)
+    model = policy.model
+    value_head = ValueHead(model.vlm.config.text_config.hidden_size)
+    actor = [p for p in model.parameters() if p.requires_grad]
+    optimizer = build_rl_optimizer(actor, value_head, lr=3e-5, critic_lr_mult=20.0)
+    groups = {g["name"]: g for g in optimizer.param_groups}
+    assert groups["critic"]["lr"] == pytest.approx(20.0 * groups["actor"]["lr"]) and groups["actor"]["lr"] == 3e-5
+    in_groups = {id(p) for g in optimizer.param_groups for p in g["params"]}
+    assert not any(id(p) in in_groups for p in model.vlm.parameters())  # the VLM is frozen
+    assert {id(p) for p in model.expert.parameters()} <= in_groups
+    assert {id(p) for p in value_head.parameters()} == {id(p) for p in groups["critic"]["params"]}
+
+
+def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, tmp_path):
+    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.training.checkpoint import load_checkpoint
+
+    result = load_stage_module("rl").main(_rl_config(), tmp_path / "rl", init=str(sft_run), progress=False)
+    checkpoint = list_checkpoints(tmp_path / "rl")[-1]
+    meta, _ = load_checkpoint(checkpoint)
+    assert meta.lineage.stage == "rl" and meta.lineage.parent["stage"] == "sft" and meta.step == 3
+    parent = load_file(str(list_checkpoints(sft_run)[-1] / "model.safetensors"))
+    child = load_file(str(checkpoint / "model.safetensors"))
+    vlm_same = all(torch.equal(parent[k], child[k]) for k in parent if k.startswith("vlm."))
+    expert_moved = any(not torch.equal(parent[k], child[k]) for k in parent if k.startswith("expert."))
+    assert vlm_same and expert_moved
+    assert (checkpoint / "value_head.safetensors").exists()
+    assert [e["iteration"] for e in result.evaluations] == [0, 2, 3]
+    assert all(e["episodes"] == 2 and 0 <= e["ci95"][0] <= e["success_rate"] <= e["ci95"][1] for e in result.evaluations)
+    assert json.loads((tmp_path / "rl" / "evaluations.json").read_text()) == result.evaluations
+    first = result.history[0]
+    assert first["first_ratio_mean"] == pytest.approx(1.0, abs=1e-4) and first["first_clip_fraction"] == 0.0
+    policy, _, _ = load_policy(tmp_path / "rl")  # uvla eval loads it like any stage's checkpoint
+    assert policy.model.preset.name == "qwen-vla-tiny"
+    with pytest.raises(ConfigError, match="already holds a run"):
+        load_stage_module("rl").main(_rl_config(), tmp_path / "rl", init=str(sft_run), progress=False)
+
+
+def test_rl_resume_after_sigkill_is_bit_identical(sft_run, tmp_path):
+    sets = [f"--set={k}={v}" for k, v in {**QUICK, "eval_every": 10}.items() if k not in ("env", "num_envs")]
+    command = [sys.executable, str(STAGES_DIR / "rl.py"), "--env", ENV, "--num-envs", "2", "--init", str(sft_run), *sets]
+    env = {**os.environ, "UVLA_FAULT_KILL_AFTER_STEP": "2"}
+    killed = subprocess.run([*command, "--out", str(tmp_path / "a")], env=env, capture_output=True, text=True)
+    assert killed.returncode == -9, killed.stderr[-2000:]
+    assert [p.name for p in list_checkpoints(tmp_path / "a")] == ["step_00000001", "step_00000002"]
+    resumed = subprocess.run([*command, "--out", str(tmp_path / "a"), "--resume"], capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    straight = subprocess.run([*command, "--out", str(tmp_path / "b")], capture_output=True, text=True)
+    assert straight.returncode == 0, straight.stderr[-2000:]
+    for name in ("model.safetensors", "value_head.safetensors"):
+        a = load_file(str(list_checkpoints(tmp_path / "a")[-1] / name))
+        b = load_file(str(list_checkpoints(tmp_path / "b")[-1] / name))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
+
+
+def test_rl_cli_documents_every_option_and_refuses_a_missing_init(tmp_path):
+    help_text = runner.invoke(app, ["stage", "rl", "--help"], env={"COLUMNS": "200"}).output
+    for option in ("--out", "--init", "--env", "--preset", "--config", "--num-envs", "--resume", "--set"):
+        assert option in help_text, option
+    result = runner.invoke(app, ["stage", "rl", "--out", str(tmp_path / "rl"), "--env", ENV])
+    assert result.exit_code == 2 and "--init" in result.stderr
+    result = runner.invoke(app, ["stage", "rl", "--out", str(tmp_path / "rl"), "--env", "uvla/Nope-v0", "--init", "x"])
+    assert result.exit_code == 2 and "uvla/Nope-v0" in result.stderr
