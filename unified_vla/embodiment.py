@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -271,29 +272,119 @@ def load_embodiment_file(path: str | os.PathLike) -> Embodiment:
     return load_yaml_model(path, Embodiment, "an embodiment file")
 
 
-def embodiment_files() -> dict[str, Path]:
-    """Every embodiment name -> its file; earlier folders of ``prompt_dirs()`` win."""
+# ---- the parse cache -------------------------------------------------------------------------
+# The processor looks up every sample's embodiment; re-parsing its YAML each time cost 73 of the
+# 97 ms a batch of 32 took to convert. Each file is parsed once per content: the cache is keyed by
+# the resolved path (and the name it is read under, which must equal the file's ``name``) and
+# re-validated by a stat per call (mtime_ns, size, inode), so an edited or replaced prompt YAML
+# takes effect at the next call. Failures are never cached: a bad file raises the same
+# ``ConfigError`` on every call. Sharing one object is safe: ``Embodiment`` and its parts are
+# frozen pydantic models whose sequences are tuples, so no caller can change what another sees.
+_parsed: dict[tuple[str, str], tuple[tuple[int, int, int], Embodiment]] = {}
+
+
+class _Listing(NamedTuple):
+    """``embodiment_files()`` of one search path, valid while no searched folder's listing changes
+    (a folder's mtime moves when a file is added to, removed from or renamed in it)."""
+
+    folders: list[Path]
+    stamps: tuple  # per folder: (mtime_ns, inode), None where absent
+    files: dict[str, Path]
+    resolved: dict[str, str]  # name -> realpath of its file
+
+
+_listings: dict[tuple[str, str], _Listing] = {}  # keyed by ($UVLA_PROMPTS_PATH, working directory)
+_caching = True
+
+
+def _stamp(stat: os.stat_result) -> tuple[int, int, int]:
+    return stat.st_mtime_ns, stat.st_size, stat.st_ino
+
+
+def _cached_file(path: str | os.PathLike, resolved: str | None = None) -> Embodiment:
+    """``load_embodiment_file(path)``, parsed once per file content."""
+    if not _caching:
+        return load_embodiment_file(path)
+    resolved = os.path.realpath(path) if resolved is None else resolved
+    key = (resolved, Path(path).stem)
+    try:
+        stamp = _stamp(os.stat(resolved))
+    except OSError:  # gone or unreadable: the parser raises the usual error
+        _parsed.pop(key, None)
+        return load_embodiment_file(path)
+    hit = _parsed.get(key)
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    body = load_embodiment_file(path)  # stat first: a write racing the read is caught next call
+    _parsed[key] = (stamp, body)
+    return body
+
+
+def _folder_stamp(folder: Path) -> tuple[int, int] | None:
+    try:
+        stat = os.stat(folder)
+    except OSError:
+        return None
+    return stat.st_mtime_ns, stat.st_ino
+
+
+def _listing() -> _Listing:
+    """The prompt folders' listing, rescanned only when one of them changes."""
+    key = (os.environ.get(PROMPTS_PATH_ENV, ""), os.getcwd())
+    hit = _listings.get(key)
+    if _caching and hit is not None and hit.stamps == tuple(_folder_stamp(folder) for folder in hit.folders):
+        return hit
+    folders = prompt_dirs()
+    stamps = tuple(_folder_stamp(folder) for folder in folders)  # before the scan, as for files
     found: dict[str, Path] = {}
-    for folder in prompt_dirs():
+    for folder in folders:
         if folder.is_dir():
             for file in sorted(folder.glob("*.yaml")):
                 found.setdefault(file.stem, file)
-    return found
+    listing = _Listing(folders, stamps, found, {name: os.path.realpath(file) for name, file in found.items()})
+    if _caching:
+        _listings[key] = listing
+    return listing
+
+
+@contextmanager
+def embodiment_cache_disabled() -> Iterator[None]:
+    """Parse and scan on every call, as before the cache (``bench/data_path.py`` measures both)."""
+    global _caching
+    before, _caching = _caching, False
+    try:
+        yield
+    finally:
+        _caching = before
+
+
+def clear_embodiment_cache() -> None:
+    _parsed.clear()
+    _listings.clear()
+
+
+def embodiment_files() -> dict[str, Path]:
+    """Every embodiment name -> its file; earlier folders of ``prompt_dirs()`` win."""
+    return dict(_listing().files)  # a copy: the cached listing stays as scanned
 
 
 def load_embodiment(name_or_path: str | os.PathLike) -> Embodiment:
-    """An embodiment by name (searched in ``prompt_dirs()``) or by path to a YAML file."""
+    """An embodiment by name (searched in ``prompt_dirs()``) or by path to a YAML file.
+
+    Each file is parsed once and re-read when it changes (see ``_cached_file``).
+    """
     text = str(name_or_path)
     if text.endswith((".yaml", ".yml")) or os.sep in text:
-        return load_embodiment_file(text)
-    files = embodiment_files()
-    if text not in files:
-        raise unknown_name_error("embodiment", text, files)
-    return load_embodiment_file(files[text])
+        return _cached_file(text)
+    listing = _listing()
+    if text not in listing.files:
+        raise unknown_name_error("embodiment", text, dict(listing.files))
+    return _cached_file(listing.files[text], listing.resolved[text])
 
 
 def list_embodiments() -> list[Embodiment]:
-    return [load_embodiment_file(path) for path in embodiment_files().values()]
+    listing = _listing()
+    return [_cached_file(path, listing.resolved[name]) for name, path in listing.files.items()]
 
 
 def max_channels(embodiments: Iterable[Embodiment] | None = None) -> int:

@@ -4,13 +4,15 @@
 its own stats), their effective shares and the stats dict a checkpoint stores. ``MixtureLoader``
 wraps a ``torch.utils.data.DataLoader`` (worker processes, collation) around the mixture
 sampler; its ``state_dict()`` is the number of draws the *trainer consumed* (not what workers
-prefetched), so resuming from a checkpoint continues the exact sequence.
+prefetched), so resuming from a checkpoint continues the exact sequence. ``stream(convert)``
+also turns each batch into the model's batch inside the workers, off the trainer's process.
 """
 
 from __future__ import annotations
 
+import functools
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -123,12 +125,20 @@ class MixtureDataset:
         return self.sources[dataset].sample(frame, draw)
 
 
+def _collate_and_convert(samples: list[dict], convert: Callable[[dict], dict]) -> dict:
+    """The DataLoader's ``collate_fn`` when the loader converts: collate, then ``convert``."""
+    from unified_vla.data.collate import collate_samples
+
+    return convert(collate_samples(samples))
+
+
 @dataclass
 class MixtureLoader:
     """Batches from a mixture, forever; ``state_dict`` / ``load_state_dict`` for checkpoints.
 
     ``rank`` / ``world_size``: each data-parallel process gets a disjoint slice of the same
-    global sequence; ``batch_size`` is per process.
+    global sequence; ``batch_size`` is per process. Iterating gives collated data batches;
+    ``stream(convert)`` gives ``convert(batch)`` instead, computed where batches are collated.
     """
 
     mixture: OpenedMixture
@@ -147,14 +157,26 @@ class MixtureLoader:
             raise ConfigError("num_workers", self.num_workers, "must be >= 0")
 
     def __iter__(self) -> Iterator[dict]:
+        return self.stream()
+
+    def stream(self, convert: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+        """Batches from ``position`` on; with ``convert`` (data batch -> model batch) each is converted
+        as part of collation: inside the worker processes when ``num_workers > 0``, so the trainer's
+        process only runs the model.
+
+        ``convert`` must be picklable (``training.batches.batch_converter`` is) and a pure function
+        of its batch (the flow noise is seeded by each sample's global draw), so the batches are the
+        same bit for bit whichever process converts them, and resuming continues them exactly.
+        """
         import torch
 
         from unified_vla.data.collate import collate_samples
 
         sampler = self.mixture.sampler(self.seed, self.position, self.rank, self.world_size)
+        collate = collate_samples if convert is None else functools.partial(_collate_and_convert, convert=convert)
         loader = torch.utils.data.DataLoader(
             MixtureDataset(self.mixture.sources), batch_size=self.batch_size, sampler=sampler,
-            num_workers=self.num_workers, collate_fn=collate_samples,
+            num_workers=self.num_workers, collate_fn=collate,
             persistent_workers=False, prefetch_factor=2 if self.num_workers else None,
         )
         for batch in loader:

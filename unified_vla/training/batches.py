@@ -7,8 +7,6 @@ backbone expects. Keeping the hand-over here means neither package imports the o
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import torch
 
 from unified_vla.models.processing import VLAProcessor, VLASample
@@ -55,10 +53,25 @@ def draw_noise(draws: torch.Tensor, seed: int, processor: VLAProcessor) -> tuple
     return noise, tau
 
 
-def batch_converter(processor: VLAProcessor, seed: int) -> Callable[[dict], dict]:
-    def convert(batch: dict) -> dict:
-        model_batch = processor(data_to_samples(batch))
-        model_batch["noise"], model_batch["tau"] = draw_noise(batch["draw"], seed, processor)
+class BatchConverter:
+    """Data batch -> model batch: the processor's tensors plus the seeded flow noise and times.
+
+    A picklable object (not a closure) so that ``MixtureLoader.stream(convert=...)`` can run it
+    inside the DataLoader's worker processes, forked or spawned. It holds no state that changes
+    while training: the result is a pure function of the data batch (its ``draw`` indices give the
+    noise), whichever process computes it.
+    """
+
+    def __init__(self, processor: VLAProcessor, seed: int) -> None:
+        self.processor = processor
+        self.seed = seed
+
+    def __call__(self, batch: dict) -> dict:
+        model_batch = self.processor(data_to_samples(batch))
+        model_batch["noise"], model_batch["tau"] = draw_noise(batch["draw"], self.seed, self.processor)
         return model_batch
 
-    return convert
+
+def batch_converter(processor: VLAProcessor, seed: int) -> BatchConverter:
+    """The training loop's data batch -> model batch function; give it to ``MixtureLoader.stream``."""
+    return BatchConverter(processor, seed)

@@ -169,7 +169,8 @@ def train_supervised(
 
     ``model`` is the bare model (checkpoints, EMA), ``wrapped`` the DDP/FSDP view of it that runs
     forward; ``batches`` is a ``MixtureLoader`` (it has ``state_dict``) yielding collated data
-    batches; ``to_model_batch`` turns one into the model's input dict.
+    batches; ``to_model_batch`` turns one into the model's input dict, inside the loader's worker
+    processes when it has any (``MixtureLoader.stream``).
     """
     optimizer = build_optimizer(model, config.lr, config.weight_decay)
     scheduler = build_scheduler(optimizer, config.warmup_steps, config.steps, config.min_lr_ratio)
@@ -183,7 +184,7 @@ def train_supervised(
         start = meta.step
     logger = MetricsLogger(run_dir, enabled=ctx.is_main)
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
-    stream: Iterator[dict] = iter(batches)
+    stream: Iterator[dict] = batches.stream(convert=to_model_batch)  # converted in its workers, if any
     history: list[dict[str, Any]] = []
     loss_value = float("nan")
     kill_after = int(os.environ.get(FAULT_KILL_ENV, "-1"))
@@ -196,7 +197,7 @@ def train_supervised(
         optimizer.zero_grad(set_to_none=True)
         metrics_sum: dict[str, float] = {}
         for _ in range(config.grad_accum):
-            batch = to_model_batch(next(stream))
+            batch = next(stream)
             with autocast():
                 loss, metrics = _forward_loss(wrapped, batch)
             (loss / config.grad_accum).backward()
