@@ -1,0 +1,137 @@
+"""Where a PPO iteration of the RL stage spends its time. Prints JSON.
+
+Splits one iteration (``num_envs`` x ``rollout_chunks`` decisions, then ``epochs`` over
+minibatches) into: the rollout's policy time (VLM + SDE sampler) vs env time; rebuilding the
+expert's context from the stored frozen VLM states (what every PPO minibatch does) vs recomputing
+it from the raw batch (what it would cost without the stored contexts); the log-prob
+recomputation alone (forward); and the whole update (forward + backward + step). Ratios are
+measured in the same run. Random-init weights with the expert perturbed (a fresh adaLN-Zero
+expert outputs 0 and would understate nothing, but it is not a policy).
+
+    .venv/bin/python bench/rl.py                                  # qwen-vla-tiny, MobileNav, 4 envs
+    .venv/bin/python bench/rl.py --preset pi0-tiny --num-envs 2 --chunks 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="qwen-vla-tiny")
+    parser.add_argument("--env", default="uvla/MobileNav-v0")
+    parser.add_argument("--num-envs", type=int, default=4)
+    parser.add_argument("--chunks", type=int, default=8, help="rollout chunks per env")
+    parser.add_argument("--epochs", type=int, default=4)
+    parser.add_argument("--minibatch", type=int, default=32)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    import unified_vla.rl.rollout as rollout
+    from unified_vla.action_space import ChannelStats
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.envs.vector import make_vector_env
+    from unified_vla.models.modeling import build_model
+    from unified_vla.models.policy import Policy
+    from unified_vla.presets import get_preset
+    from unified_vla.rl.ppo import gae
+    from unified_vla.rl.update import new_log_prob_and_value, ppo_update
+    from unified_vla.rl.value import ValueHead, build_rl_optimizer
+
+    model = build_model(get_preset(args.preset))
+    model.configure_stage(freeze_backbone=True, text_only=False)
+    with torch.no_grad():
+        for param in model.expert.parameters():
+            param.add_(0.02 * torch.randn_like(param))
+    spec = suite_spec(args.env)
+    body = load_embodiment(spec.embodiment)
+    # stats of uniform [-1, 1] actions: the bench times the loop, not what the actions mean
+    stats = ChannelStats.from_array(np.random.default_rng(0).uniform(-1, 1, (1000, body.num_action_channels)))
+    policy = Policy(model, action_stats={"bench": stats})
+    value_head = ValueHead(model.vlm.config.text_config.hidden_size)
+    optimizer = build_rl_optimizer([p for p in model.parameters() if p.requires_grad], value_head, 3e-5, 20.0)
+    steps = spec.execute_steps(policy.processor.chunk_steps(body))
+    num_steps = model.preset.flow.num_inference_steps
+
+    # the rollout, with the policy's share timed inside it
+    policy_time, batches = [0.0], []
+    real_act = rollout.act
+
+    def timed_act(policy_, value_head_, observations, *rest):
+        tick = time.perf_counter()
+        out = real_act(policy_, value_head_, observations, *rest)
+        policy_time[0] += time.perf_counter() - tick
+        batches.append(policy_.model_batch(observations)[0])
+        return out
+
+    rollout.act = timed_act
+    envs = make_vector_env(args.env, args.num_envs, mode="async" if spec.vector_mode == "async" else "sync",
+                           chunk_size=steps)
+    try:
+        collect = dict(embodiment=body.name, dataset="bench", chunks=args.chunks, execute_steps=steps, noise_level=0.5,
+                       sde_steps="one", num_steps=num_steps, first_episode=0, config_seed=0)
+        rollout.collect_rollout(policy, value_head, envs, generator=torch.Generator().manual_seed(1), **collect)  # warm-up
+        policy_time[0], batches = 0.0, []
+        tick = time.perf_counter()
+        buffer, last_value, _ = rollout.collect_rollout(policy, value_head, envs, generator=torch.Generator().manual_seed(2),
+                                                        **collect)
+        rollout_s = time.perf_counter() - tick
+        policy_s = policy_time[0]
+    finally:
+        rollout.act = real_act
+        envs.close()
+
+    rows = buffer.flatten(model.frozen_layout())
+    total = rows["log_prob"].shape[0]
+    index = torch.arange(min(args.minibatch, total))
+    first = batches[0]
+    with torch.no_grad():  # one minibatch's context: rebuilt from the stored VLM states vs from the raw batch
+        reuse_s = _time(lambda: model.context_from_frozen(rollout.select_rows(rows["frozen"], torch.arange(args.num_envs))))
+        recompute_s = _time(lambda: model.prepare_context(first))
+        logprob_s = _time(lambda: new_log_prob_and_value(model, value_head, rows, index, num_steps, 0.5))
+    advantages, returns = gae(buffer.stacked("rewards"), buffer.stacked("values"), buffer.stacked("dones"), last_value,
+                              0.99, 0.95)
+    config = SimpleNamespace(epochs=args.epochs, minibatch_size=args.minibatch, noise_level=0.5, normalize_advantages=True,
+                             clip_eps=0.2, value_clip_eps=0.2, value_coef=0.5, grad_clip=1.0, target_kl=None)
+    model.train()
+    tick = time.perf_counter()
+    ppo_update(model, value_head, optimizer, rows, advantages.reshape(-1), returns.reshape(-1), config=config,
+               num_steps=num_steps, generator=torch.Generator().manual_seed(3))
+    update_s = time.perf_counter() - tick
+    print(json.dumps({
+        "bench": "rl", "preset": args.preset, "env": args.env, "num_envs": args.num_envs, "chunks_per_env": args.chunks,
+        "decisions": total, "epochs": args.epochs, "minibatch": args.minibatch, "threads": args.threads,
+        "cpu": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+        "iteration_s": round(rollout_s + update_s, 3),
+        "rollout_s": round(rollout_s, 3), "rollout_policy_s": round(policy_s, 3), "rollout_env_s": round(rollout_s - policy_s, 3),
+        "update_s": round(update_s, 3),
+        "context_per_decision_batch_ms": {"reuse_stored": round(reuse_s * 1e3, 2), "recompute_from_batch": round(recompute_s * 1e3, 2),
+                                          "recompute_over_reuse": round(recompute_s / reuse_s, 2)},
+        "logprob_recompute_forward_ms_per_minibatch": round(logprob_s * 1e3, 2),
+    }, indent=2))
+
+
+def _time(fn, repeats: int = 5) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        tick = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - tick)
+    return best
+
+
+if __name__ == "__main__":
+    main()
