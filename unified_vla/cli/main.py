@@ -10,6 +10,7 @@ from unified_vla.cli import data
 from unified_vla.cli import collect, view
 from unified_vla.cli import eval as eval_cli
 from unified_vla.cli import stage
+from unified_vla.cli import baseline
 
 app = typer.Typer(
     name="uvla",
@@ -22,6 +23,7 @@ app.add_typer(prompt.app, name="prompt")
 app.add_typer(presets.app, name="presets")
 app.add_typer(data.app, name="data")
 app.add_typer(stage.app, name="stage")
+app.add_typer(baseline.app, name="baseline")
 app.command("eval")(eval_cli.eval_command)
 app.command("demo")(demo.demo)
 app.command("collect")(collect.collect_command)
