@@ -84,6 +84,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     if execute_steps > chunk_steps:
         raise ConfigError("execute_steps", execute_steps, f"must be within 1..{chunk_steps} (the predicted chunk)")
     num_steps = config.num_inference_steps or model.preset.flow.num_inference_steps
+    chunks = config.rollout_chunks or -(-spec.max_episode_steps // execute_steps)  # default: one whole episode
 
     # 3. the critic and one optimiser with two groups (critic at critic_lr_mult x the actor's lr)
     hidden_width = model.pooled_context(model.context_from_frozen(model.frozen_context(
@@ -110,7 +111,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
         model.eval()
         summary = evaluate(policy, config.env, config.eval_episodes, dataset=dataset, split=config.split,
                            num_envs=config.eval_num_envs, execute_steps=execute_steps, progress=False)
-        row = {"iteration": iteration, "env_chunks": iteration * config.rollout_chunks * config.num_envs,
+        row = {"iteration": iteration, "env_chunks": iteration * chunks * config.num_envs,
                "wall_s": wall_offset + time.perf_counter() - started,
                **{k: summary[k] for k in ("episodes", "successes", "success_rate", "ci95")}}
         (run_dir / "evaluations").mkdir(exist_ok=True)
@@ -132,7 +133,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
             # 6. rollout: chunks x envs decisions with one stochastic denoising step each
             model.eval()
             buffer, last_value, episode = collect_rollout(
-                policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=config.rollout_chunks,
+                policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=chunks,
                 execute_steps=execute_steps, noise_level=config.noise_level, sde_steps=config.sde_steps,
                 num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed)
             rollout_s = time.perf_counter() - tick
@@ -147,7 +148,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
                                 train_actor=iteration >= config.value_warmup_iterations)
             done_iterations = iteration + 1
             finished = buffer.episodes
-            row = {"rollout_success": _mean([e["success"] for e in finished]),
+            row = {"rollout_success": _mean([e["success"] for e in finished if e["first"]]),  # unbiased: first episodes
                    "rollout_return": _mean([e["return"] for e in finished]), "episodes": len(finished),
                    "rollout_s": rollout_s, "update_s": time.perf_counter() - tick - rollout_s,
                    "wall_s": wall_offset + time.perf_counter() - started,

@@ -26,7 +26,9 @@ class RLConfig(BaseModel):
     dataset: str | None = None  # which of the parent's datasets' stats un-normalise (None: the env's embodiment)
     num_envs: int = Field(default=8, ge=1, strict=True)
     iterations: int = Field(ge=1, strict=True)  # PPO iterations (rollout + update)
-    rollout_chunks: int = Field(default=16, ge=1, strict=True)  # chunks per env per iteration
+    # Chunks per env per iteration; None: one whole episode's worth (max_episode_steps / execute_steps,
+    # rounded up), so every env's first episode ends inside the iteration, in success or at its time limit.
+    rollout_chunks: int | None = Field(default=None, ge=1, strict=True)
     execute_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the env's replan_every
     num_inference_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the preset's
     noise_level: float = Field(default=0.5, gt=0)  # a in sigma_t = a sqrt(t / (1 - t))

@@ -79,7 +79,9 @@ class RolloutBuffer:
     values: list[torch.Tensor] = field(default_factory=list)  # [N]
     rewards: list[torch.Tensor] = field(default_factory=list)  # [N]
     dones: list[torch.Tensor] = field(default_factory=list)  # [N]
-    episodes: list[dict] = field(default_factory=list)  # finished episodes: seed, success, return, chunks
+    # finished episodes: seed, success, return, chunks, and whether it was its env's first of the
+    # iteration (those are an unbiased sample of the policy; later ones that finished are the quick ones)
+    episodes: list[dict] = field(default_factory=list)
 
     def stacked(self, name: str) -> torch.Tensor:
         return torch.stack(getattr(self, name))  # [T, N, ...]
@@ -130,6 +132,7 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
     episode = first_episode
     seeds = [rollout_seed(config_seed, episode + i) for i in range(n)]
     running_seed, returns, lengths = list(seeds), np.zeros(n), np.zeros(n, dtype=int)
+    first = np.ones(n, dtype=bool)  # each env's first episode of the iteration (all end inside it by default)
     episode += n
     obs, _ = reset_envs(envs, np.ones(n, dtype=bool), seeds)
     for _ in range(chunks):
@@ -148,7 +151,8 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
             new_seeds = []
             for i in np.flatnonzero(done):
                 buffer.episodes.append({"seed": running_seed[i], "success": bool(info["success"][i]),
-                                        "return": float(returns[i]), "chunks": int(lengths[i])})
+                                        "return": float(returns[i]), "chunks": int(lengths[i]), "first": bool(first[i])})
+                first[i] = False
                 running_seed[i] = rollout_seed(config_seed, episode)
                 new_seeds.append(running_seed[i])
                 returns[i], lengths[i] = 0.0, 0

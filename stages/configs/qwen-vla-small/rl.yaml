@@ -6,7 +6,7 @@ split: train
 dataset: null
 num_envs: 8
 iterations: 40
-rollout_chunks: 8
+rollout_chunks: null
 execute_steps: null
 num_inference_steps: null
 noise_level: 0.5
