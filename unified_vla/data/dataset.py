@@ -210,7 +210,7 @@ class LeRobotSource:
     def _compute_stats(self) -> DatasetStats:
         return DatasetStats.from_arrays(
             self.name, self.embodiment.name, self.raw_column(ACTION_KEY),
-            self.raw_column(STATE_KEY) if self.has_state else None, self.num_episodes,
+            self.raw_column(STATE_KEY) if self.has_state else None, self.num_episodes, fps=self.fps,
         )
 
     # ---- samples --------------------------------------------------------------------------

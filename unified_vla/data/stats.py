@@ -7,6 +7,12 @@ and ``observation.state`` columns with ``ChannelStats.from_array`` (numpy's mean
 std and linear quantiles). Each dataset keeps its own stats; a mixture carries a dict of them,
 keyed by dataset name, and that dict is what a checkpoint stores for un-normalising at
 inference.
+
+Each record also keeps the dataset's control frequency (``fps``, from its ``meta/info.json``):
+the data pipeline states it in every prompt it renders (``The control frequency is {fps} Hz``),
+so the policy, which un-normalises with a dataset's stats, renders the same sentence from the
+same record (``Policy.from_stats``). Records written before the field existed read as ``None``
+(the embodiment's default rate).
 """
 
 from __future__ import annotations
@@ -31,10 +37,12 @@ class DatasetStats:
     state: ChannelStats | None
     frames: int
     episodes: int
+    fps: float | None = None  # the dataset's recorded control frequency (its prompts' FPS)
 
     @classmethod
     def from_arrays(
-        cls, dataset: str, embodiment: str, actions: np.ndarray, states: np.ndarray | None, episodes: int
+        cls, dataset: str, embodiment: str, actions: np.ndarray, states: np.ndarray | None, episodes: int,
+        fps: float | None = None,
     ) -> DatasetStats:
         """Stats over every frame's native action ``[N, c]`` and state ``[N, c_s]``."""
         return cls(
@@ -44,6 +52,7 @@ class DatasetStats:
             state=None if states is None else ChannelStats.from_array(states),
             frames=int(np.asarray(actions).shape[0]),
             episodes=int(episodes),
+            fps=None if fps is None else float(fps),
         )
 
     def action_normalizer(self, mode: str) -> Normalizer:
@@ -59,6 +68,7 @@ class DatasetStats:
             "embodiment": self.embodiment,
             "frames": self.frames,
             "episodes": self.episodes,
+            "fps": self.fps,
             "action": self.action.to_dict(),
             "state": None if self.state is None else self.state.to_dict(),
         }
@@ -75,6 +85,7 @@ class DatasetStats:
             state=None if data.get("state") is None else ChannelStats.from_dict(data["state"]),
             frames=int(data["frames"]),
             episodes=int(data["episodes"]),
+            fps=None if data.get("fps") is None else float(data["fps"]),
         )
 
 

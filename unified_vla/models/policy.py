@@ -11,6 +11,14 @@ embodiment name. The normaliser is the preset's (quantile for Qwen-VLA, z-score 
 ``predict`` inverts exactly what the data pipeline applied. Images a prompt's camera list does
 not name are refused; missing views are simply not fed (the prompt tags the ones present).
 
+The prompt states the control frequency of that same dataset: the data pipeline renders every
+training prompt with the dataset's recorded rate (``meta/info.json``'s fps), not the embodiment
+YAML's default, and a chunk un-normalised with a dataset's stats is a chunk at that dataset's
+rate. ``fps`` maps dataset -> Hz (``Policy.from_stats`` takes it from the checkpoint's stats
+records, which carry it); a dataset without a rate there gets the embodiment's default, which
+is what a dataset recorded by ``uvla collect`` has (tested: ``tests/test_policy_parity.py``
+feeds a recorded frame through both paths and compares the model inputs).
+
 Views are fed in the prompt's camera order, whatever order the observation dict has: the data
 pipeline feeds them that way, and the model tells views apart by their slot (token positions,
 the spatial readout's per-view gates). A gymnasium ``Dict`` space sorts its keys, so a vector
@@ -40,13 +48,24 @@ class Policy:
         state_stats: Mapping[str, ChannelStats] | None = None,
         num_steps: int | None = None,
         device: str | torch.device = "cpu",
+        fps: Mapping[str, float | None] | None = None,
     ) -> None:
         self.model = model.eval()
         self.processor = model.processor()
         self.action_stats = dict(action_stats)
         self.state_stats = dict(state_stats or {})
+        self.fps = {name: rate for name, rate in (fps or {}).items() if rate is not None}
         self.num_steps = num_steps
         self.device = torch.device(device)
+
+    @classmethod
+    def from_stats(cls, model: FlowVLA, stats: Mapping, num_steps: int | None = None,
+                   device: str | torch.device = "cpu") -> Policy:
+        """A policy from a checkpoint's per-dataset ``DatasetStats``: action / state stats and each
+        dataset's recorded control frequency (the FPS its training prompts stated)."""
+        return cls(model, action_stats={n: s.action for n, s in stats.items()},
+                   state_stats={n: s.state for n, s in stats.items() if s.state is not None},
+                   num_steps=num_steps, device=device, fps={n: s.fps for n, s in stats.items()})
 
     def sample(self, observation: Mapping) -> VLASample:
         body = load_embodiment(observation["embodiment"])
@@ -60,7 +79,10 @@ class Policy:
             if key in self.state_stats:
                 native = make_normalizer(self.model.preset.action.normalization, self.state_stats[key]).normalize(native)
             state, state_mask = pack_state(native, self.model.preset.action.action_dim)
-        return VLASample(body, observation["instruction"], views, state=state, state_mask=state_mask)
+        # the sentence the data pipeline rendered for this dataset's frames: its fps, the chunk the model predicts
+        prompt = body.render_prompt(observation["instruction"], fps=self.fps.get(key),
+                                    chunk_size=self.processor.chunk_steps(body))
+        return VLASample(body, observation["instruction"], views, state=state, state_mask=state_mask, prompt=prompt)
 
     @torch.no_grad()
     def predict(self, observation: Mapping, noise: torch.Tensor | None = None) -> np.ndarray:
