@@ -45,6 +45,9 @@ demo-quick: $(STAMP)  ## the same recipe on the CI budget (a few minutes)
 results: $(STAMP)  ## the longer run behind the README's results table
 	$(BIN)/uvla demo --results --out runs/results
 
+results-rl: $(STAMP)  ## the RL stage's learning result: early SFT -> RL (3 seeds) -> SB3 beside it
+	$(BIN)/uvla demo --results-rl --out runs/results-rl
+
 test: $(STAMP)  ## run the fast test suite (pytest exit 5, "no tests collected", is not a failure)
 	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest: no tests were collected (exit 5), treated as success"; exit 0; fi; \
@@ -63,4 +66,4 @@ bench: $(STAMP)  ## run the speed benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup demo demo-quick results test test-slow bench clean-venv
+.PHONY: help setup demo demo-quick results results-rl test test-slow bench clean-venv

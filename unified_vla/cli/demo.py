@@ -87,15 +87,23 @@ def demo(
     preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets)."),
     quick: bool = typer.Option(False, "--quick", help="CI budget: a few minutes, proves every step runs."),
     results: bool = typer.Option(False, "--results", help="The longer run behind the README's results table."),
+    results_rl: bool = typer.Option(False, "--results-rl", help="The RL stage's learning result: early SFT -> RL x 3 seeds -> SB3 beside it."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete --out first and start over."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
 ) -> None:
     """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
-    if quick and results:
-        raise ConfigError("--quick/--results", "both", "choose one budget")
+    if quick + results + results_rl > 1:
+        raise ConfigError("--quick/--results/--results-rl", "several", "choose one budget")
     if fresh and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
+    if results_rl:
+        from unified_vla.cli.results_rl import RL_RESULTS_BUDGET, rl_table, run_results_rl
+
+        summary = run_results_rl(RL_RESULTS_BUDGET, preset, out, num_envs)
+        console.print(rl_table(summary))
+        console.print(f"summary: {out / 'summary.json'}, curves: {out / 'rl_curve.png'}")
+        return
     if results:
         summary = run_results(RESULTS_BUDGET, preset, out, num_envs)
         console.print(summary_table(summary))
