@@ -46,6 +46,14 @@ class ConfigError(ValueError):
         )
 
 
+class TrainingDiverged(ConfigError):
+    """A run whose loss, gradient norm or weights stopped being finite (or exploded): it is stopped,
+    nothing non-finite is saved, and the CLI exits with its own code (``EXIT_DIVERGED``)."""
+
+    def with_source(self, source: str) -> TrainingDiverged:
+        return TrainingDiverged(self.field, self.value, self.allowed, source=source, suggestions=self.suggestions)
+
+
 def unknown_name_error(kind: str, name: str, known: Iterable[str], source: str | None = None) -> ConfigError:
     """Error for an unknown embodiment/preset/... name, with the closest known names suggested."""
     known = sorted(known)

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from unified_vla.errors import ConfigError
+from unified_vla.errors import ConfigError, TrainingDiverged
 
 # Piped or redirected output (a log, `| tee`) has no terminal width; rich would then fall back to 80 columns and cut
 # table cells to "tab_p…". A wide fixed width keeps every cell whole; COLUMNS, when set, still wins.
@@ -23,17 +23,20 @@ err_console = Console(stderr=True, width=_PIPED_WIDTH)
 F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_USER_ERROR = 2
+EXIT_DIVERGED = 3  # a training run stopped because its loss / gradients / weights were no longer finite
 
 
 def user_errors(func: F) -> F:
-    """Decorate a command so a ``ConfigError`` prints ``error: ...`` and exits with code 2."""
+    """Decorate a command so a ``ConfigError`` prints ``error: ...`` on one line and exits with code 2
+    (3 for a diverged run)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
         except ConfigError as err:
-            err_console.print(f"[bold red]error:[/] {escape(str(err))}")
-            raise typer.Exit(EXIT_USER_ERROR) from None
+            # soft_wrap: one line however long (a path-heavy message would otherwise wrap at the console width)
+            err_console.print(f"[bold red]error:[/] {escape(str(err))}", soft_wrap=True)
+            raise typer.Exit(EXIT_DIVERGED if isinstance(err, TrainingDiverged) else EXIT_USER_ERROR) from None
 
     return wrapper  # type: ignore[return-value]

@@ -183,6 +183,19 @@ class MixtureLoader:
             self.position += self.batch_size * self.world_size
             yield batch
 
+    def datasets_of(self, end: int) -> list[str]:
+        """The dataset of each sample of this rank's batch whose draws end at global ``end`` (the
+        ``position`` right after ``stream`` yielded it): what the trainer names when a loss diverges."""
+        span = self.batch_size * self.world_size
+        sampler = self.mixture.sampler(self.seed, 0, self.rank, self.world_size)
+        names = []
+        for dataset, _, draw in sampler.draws(max(end - span, 0)):
+            if draw >= end:
+                break
+            if (draw - self.rank) % self.world_size == 0:
+                names.append(self.mixture.sources[dataset].name)
+        return names
+
     def state_dict(self) -> dict:
         return {"seed": self.seed, "position": self.position, "world_size": self.world_size,
                 "sizes": self.mixture.sizes, "shares": self.mixture.shares.tolist()}

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from unified_vla.training.lineage import Lineage, check_layout, sha256_file
 CHECKPOINTS = "checkpoints"
 _PREFIX = "step_"
 _REQUIRED = ("model.safetensors", "training_state.pt", "trainer_state.json", "lineage.json")
+FINITE_KEY = "weights_finite"  # in trainer_state.json: save checked every weight tensor is finite
 
 
 @dataclass
@@ -66,6 +68,8 @@ class CheckpointManager:
     ) -> Path:
         """``extra``: further modules saved beside the model as ``NAME.safetensors`` (RL's value head),
         so ``model.safetensors`` stays loadable on its own by ``load_policy``."""
+        _refuse_non_finite(step, {"model": model, **({"ema": ema} if ema is not None else {}), **(extra or {})},
+                           self.latest_finite)
         self.folder.mkdir(parents=True, exist_ok=True)
         for stale in self.folder.glob(".tmp-*"):
             shutil.rmtree(stale, ignore_errors=True)
@@ -83,7 +87,8 @@ class CheckpointManager:
             {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {}},
             tmp / "training_state.pt",
         )
-        (tmp / "trainer_state.json").write_text(json.dumps({"step": step, **(trainer_state or {})}, indent=2))
+        state = {"step": step, **(trainer_state or {}), FINITE_KEY: True}  # checked above
+        (tmp / "trainer_state.json").write_text(json.dumps(state, indent=2))
         lineage.step = step
         (tmp / "lineage.json").write_text(lineage.to_json())
         _fsync_tree(tmp)
@@ -95,8 +100,16 @@ class CheckpointManager:
         return final
 
     def _prune(self) -> None:
-        for old in self.complete()[: -self.keep_last]:
-            shutil.rmtree(old, ignore_errors=True)
+        """Keep the last ``keep_last`` checkpoints, and never the newest one whose weights are all finite
+        (a checkpoint written before this check existed, or edited, may hold NaN / inf)."""
+        found = self.complete()
+        old, kept = found[: -self.keep_last], found[-self.keep_last:]
+        spare = None
+        if old and not any(weights_finite(p) for p in reversed(kept)):
+            spare = next((p for p in reversed(old) if weights_finite(p)), None)
+        for path in old:
+            if path != spare:
+                shutil.rmtree(path, ignore_errors=True)
 
     # ---- reading ------------------------------------------------------------------------------
     def complete(self) -> list[Path]:
@@ -106,6 +119,54 @@ class CheckpointManager:
     def latest(self) -> Path | None:
         found = self.complete()
         return found[-1] if found else None
+
+    def latest_finite(self) -> Path | None:
+        """The newest complete checkpoint whose weights are all finite."""
+        return next((p for p in reversed(self.complete()) if weights_finite(p)), None)
+
+
+def weights_finite(folder: str | Path) -> bool:
+    """Whether every tensor of the checkpoint's weight files is finite: the mark ``save`` writes after
+    checking, else (older checkpoints) a scan of the files. An unreadable file counts as not finite."""
+    folder = Path(folder)
+    try:
+        state = json.loads((folder / "trainer_state.json").read_text())
+    except (OSError, ValueError):
+        state = None
+    if isinstance(state, dict) and state.get(FINITE_KEY) is True:
+        return True
+    from safetensors import safe_open
+
+    try:
+        for file in sorted(folder.glob("*.safetensors")):
+            with safe_open(str(file), framework="pt") as handle:
+                for key in handle.keys():
+                    tensor = handle.get_tensor(key)
+                    if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                        return False
+    except Exception:  # noqa: BLE001 - a damaged file (safetensors raises its own error types)
+        return False
+    return True
+
+
+def non_finite_tensors(tensors: dict[str, torch.Tensor]) -> list[str]:
+    """Names of the floating-point tensors holding NaN or inf."""
+    return [name for name, t in tensors.items()
+            if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t.detach()).all())]
+
+
+def _refuse_non_finite(step: int, parts: dict[str, Any], last_finite: Callable[[], Path | None]) -> None:
+    from unified_vla.errors import TrainingDiverged
+
+    bad: list[str] = []
+    for part, module in parts.items():
+        tensors = unwrap(module).state_dict() if isinstance(module, nn.Module) else module.state_dict()
+        bad += [f"{part}:{name}" for name in non_finite_tensors(tensors)]
+    if bad:
+        last = last_finite()
+        kept = f"the last finite checkpoint {last} is kept" if last else "no finite checkpoint exists yet"
+        raise TrainingDiverged("weights", bad[:3], f"{len(bad)} tensors hold NaN/inf at step {step}: not saved "
+                               f"({kept}); start again with a lower lr or grad_clip")
 
 
 def list_checkpoints(run_dir: str | Path) -> list[Path]:

@@ -46,6 +46,9 @@ class StageConfig(BaseModel):
     log_every: int = Field(default=10, ge=1, strict=True)
     save_every: int = Field(default=100, ge=1, strict=True)
     keep_last: int = Field(default=2, ge=1, strict=True)
+    # The run stops (nothing saved) when a step's loss exceeds this many times the running median of the
+    # recent losses (a non-finite loss or gradient norm always stops it); null: only non-finite values stop it.
+    divergence_factor: float | None = Field(default=1e3, gt=1)
     num_workers: int = Field(default=0, ge=0, strict=True)
     # torch intra-op threads per process (None: torch's default). Tiny models on a shared 2-core
     # CPU ran up to 10x faster with 1 thread than with 2 (thread hand-off costs more than it saves).

@@ -7,9 +7,12 @@ loop (grad accumulation, bf16 autocast, clipping, EMA), metrics and checkpoints.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
+import statistics
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -20,7 +23,7 @@ import torch
 import yaml
 from torch import nn
 
-from unified_vla.errors import ConfigError
+from unified_vla.errors import ConfigError, TrainingDiverged
 from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, load_checkpoint, parent_record
 from unified_vla.training.config import StageConfig, validate_stage_config
 from unified_vla.training.distributed import DistContext, all_reduce_mean
@@ -187,6 +190,7 @@ def train_supervised(
     stream: Iterator[dict] = batches.stream(convert=to_model_batch)  # converted in its workers, if any
     history: list[dict[str, Any]] = []
     loss_value = float("nan")
+    guard = DivergenceGuard(stage, config.divergence_factor, checkpoints)
     kill_after = int(os.environ.get(FAULT_KILL_ENV, "-1"))
 
     bar = _progress(stage, start, config.steps) if (progress and ctx.is_main) else None
@@ -196,8 +200,10 @@ def train_supervised(
     for step in range(start, config.steps):
         optimizer.zero_grad(set_to_none=True)
         metrics_sum: dict[str, float] = {}
+        ends: list[int] = []  # where this step's batches end in the loader's sequence: names their datasets
         for _ in range(config.grad_accum):
             batch = next(stream)
+            ends.append(getattr(batches, "position", 0))
             with autocast():
                 loss, metrics = _forward_loss(wrapped, batch)
             (loss / config.grad_accum).backward()
@@ -207,12 +213,19 @@ def train_supervised(
             samples_total += batch["action_mask"].shape[0] * ctx.world_size
         grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], config.grad_clip)
         lr = optimizer.param_groups[0]["lr"]
+        loss_value = float(all_reduce_mean(torch.tensor(metrics_sum["loss"]), ctx))  # the same on every rank
+        diverged = guard.check(step + 1, loss_value, float(grad_norm), lambda: _batch_datasets(batches, ends))
+        if diverged is not None:  # before the step: the weights stay those of the last finite step
+            logger.log(step + 1, {"loss": loss_value, "grad_norm": float(grad_norm), "diverged": True})
+            logger.close()
+            if bar is not None:
+                bar[0].stop()
+            raise diverged
         optimizer.step()
         scheduler.step()
         if ema is not None:
             ema.update(model)
         done = step + 1
-        loss_value = float(all_reduce_mean(torch.tensor(metrics_sum["loss"]), ctx))
         if done % config.log_every == 0 or done == config.steps:
             elapsed = time.perf_counter() - tick
             row = {**metrics_sum, "loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
@@ -236,6 +249,51 @@ def train_supervised(
     latest = checkpoints.latest()
     return TrainResult(run_dir=run_dir, step=config.steps, final_loss=loss_value,
                        checkpoint=latest if latest is not None else run_dir, history=history)
+
+
+class DivergenceGuard:
+    """Stops a run whose loss or gradient norm is not finite, or whose loss exceeds ``factor`` x the
+    running median of the last ``WINDOW`` finite losses (``StageConfig.divergence_factor``).
+
+    ``check`` returns the error to raise (one line: stage, step, value, the datasets of the batch and
+    the checkpoint that is kept) or None. The median has a floor (``FLOOR``) so a run that reached a
+    tiny loss is not stopped by an ordinary bump, and needs ``MIN_HISTORY`` steps before it judges."""
+
+    WINDOW = 50
+    MIN_HISTORY = 3
+    FLOOR = 1e-2
+
+    def __init__(self, stage: str, factor: float | None, checkpoints: CheckpointManager) -> None:
+        self.stage, self.factor, self.checkpoints = stage, factor, checkpoints
+        self.recent: deque[float] = deque(maxlen=self.WINDOW)
+
+    def check(self, step: int, loss: float, grad_norm: float,
+              datasets: Callable[[], list[str]]) -> TrainingDiverged | None:
+        if not math.isfinite(loss):
+            field, value, what = "loss", loss, "is not finite"
+        elif not math.isfinite(grad_norm):
+            field, value, what = "grad_norm", grad_norm, "is not finite"
+        elif (self.factor is not None and len(self.recent) >= self.MIN_HISTORY
+              and loss > self.factor * max(statistics.median(self.recent), self.FLOOR)):
+            median = statistics.median(self.recent)
+            field, value = "loss", loss
+            what = (f"exceeds divergence_factor {self.factor:g} x the median {median:.4g} of the last "
+                    f"{len(self.recent)} steps")
+        else:
+            self.recent.append(loss)
+            return None
+        names = ", ".join(dict.fromkeys(datasets())) or "unknown datasets"
+        last = self.checkpoints.latest_finite()
+        kept = f"the last finite checkpoint {last} is kept" if last else "no checkpoint had been written yet"
+        return TrainingDiverged(field, value, f"{what} at step {step} (a batch of {names}); the run is stopped, "
+                                f"{kept}; start again with a lower lr or grad_clip", source=self.stage)
+
+
+def _batch_datasets(batches: Any, ends: list[int]) -> list[str]:
+    """The datasets of the batches that ended at ``ends`` (a ``MixtureLoader`` knows; others may not)."""
+    if not hasattr(batches, "datasets_of"):
+        return []
+    return [name for end in ends for name in batches.datasets_of(end)]
 
 
 def _forward_loss(wrapped: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:

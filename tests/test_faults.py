@@ -1,0 +1,223 @@
+"""Fault injection (issue 19): diverging runs, hostile YAML, interrupted and concurrent runs, damaged files.
+
+Each test reproduces one finding of the issue: it failed before the fix and passes after. The cases
+that train the real tiny model share one small checkpoint (``tiny_run``); the long ones are marked slow.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+from typer.testing import CliRunner
+
+from unified_vla.errors import ConfigError, TrainingDiverged
+from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, weights_finite
+from unified_vla.training.config import validate_stage_config
+from unified_vla.training.distributed import DistContext
+from unified_vla.training.lineage import Lineage
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+def _one_error_line(result) -> str:
+    """The CLI's error: exactly one line on stderr, no traceback."""
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.output and lines[0].startswith("error:"), result.stderr
+    return lines[0]
+
+
+# ---- toy training: train_supervised on a model and loader small enough to run in milliseconds ----------------
+
+
+class ToyModel(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        torch.manual_seed(0)
+        self.net = nn.Linear(4, 1)
+
+    def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        loss = (self.net(batch["x"]) - batch["y"]).pow(2).mean()
+        return loss, {"loss": float(loss)}
+
+
+class ToyBatches:
+    """A resumable loader of 4-sample batches; batch ``poison_at`` (0-based) holds a NaN or a huge target."""
+
+    def __init__(self, poison_at: int | None = None, kind: str = "nan") -> None:
+        self.position, self.poison_at, self.kind = 0, poison_at, kind
+
+    def stream(self, convert=None):
+        while True:
+            index = self.position // 4
+            generator = torch.Generator().manual_seed(index)
+            x = torch.randn(4, 4, generator=generator)
+            y = x.sum(dim=1, keepdim=True)
+            if index == self.poison_at:
+                if self.kind == "nan":
+                    x[0, 0] = float("nan")
+                else:
+                    y = y * 1e5
+            self.position += 4
+            yield {"x": x, "y": y, "action_mask": torch.ones(4, 1, 1)}
+
+    def datasets_of(self, end: int) -> list[str]:
+        return ["arm", "bad_nav", "arm", "arm"] if end // 4 - 1 == self.poison_at else ["arm"] * 4
+
+    def state_dict(self) -> dict:
+        return {"position": self.position}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.position = state["position"]
+
+
+def _toy_lineage() -> Lineage:
+    return Lineage(stage="t2a", preset="qwen-vla-tiny", family="qwen-vla", size="tiny", step=0, parent=None,
+                   config={}, mixture=None, normalization_stats={})
+
+
+def _toy_config(**changes):
+    data = {"stage": "t2a", "preset": "qwen-vla-tiny", "mixture": "unused.yaml", "steps": 10, "batch_size": 4,
+            "lr": 1e-2, "log_every": 1, "save_every": 2, "keep_last": 2, **changes}
+    return validate_stage_config(data, source="test")
+
+
+def _toy_train(run_dir: Path, batches: ToyBatches, **changes):
+    from unified_vla.training.run import train_supervised
+
+    model = ToyModel()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return train_supervised(stage="t2a", config=_toy_config(**changes), run_dir=run_dir, model=model, wrapped=model,
+                            batches=batches, to_model_batch=lambda b: b, lineage=_toy_lineage(), ctx=DistContext(),
+                            resume=False, progress=False)
+
+
+def test_a_non_finite_loss_stops_the_run_naming_step_and_datasets_and_keeps_the_finite_checkpoints(tmp_path):
+    """Finding 1: a NaN loss used to train on to step 10 and prune the good checkpoints (exit 0, loss nan)."""
+    with pytest.raises(TrainingDiverged) as err:
+        _toy_train(tmp_path, ToyBatches(poison_at=6))  # the 7th step's batch
+    message = str(err.value)
+    assert "\n" not in message and err.value.field == "loss" and math.isnan(err.value.value)
+    assert "step 7" in message and "bad_nav" in message and "arm" in message
+    kept = list_checkpoints(tmp_path)
+    assert [p.name for p in kept] == ["step_00000004", "step_00000006"]
+    assert all(weights_finite(p) for p in kept) and str(kept[-1]) in message
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] == 7 and rows[-1]["diverged"] is True
+
+
+def test_an_exploding_loss_stops_the_run_unless_the_factor_is_off(tmp_path):
+    with pytest.raises(TrainingDiverged) as err:
+        _toy_train(tmp_path / "a", ToyBatches(poison_at=6, kind="huge"))
+    assert "divergence_factor" in str(err.value) and "step 7" in str(err.value)
+    result = _toy_train(tmp_path / "b", ToyBatches(poison_at=6, kind="huge"), divergence_factor=None)
+    assert result.step == 10 and math.isfinite(result.final_loss)
+    with pytest.raises(ConfigError) as err:
+        _toy_config(divergence_factor=0.5)
+    assert err.value.field == "divergence_factor"
+
+
+def test_a_non_finite_checkpoint_is_never_written_and_pruning_keeps_the_last_finite_one(tmp_path):
+    from safetensors.torch import save_model
+
+    from unified_vla.training.optim import build_optimizer, build_scheduler
+
+    model = ToyModel()
+    optimizer = build_optimizer(model, lr=1e-3)
+    scheduler = build_scheduler(optimizer, 0, 10)
+    manager = CheckpointManager(tmp_path, keep_last=2)
+    good = manager.save(1, model, optimizer, scheduler, _toy_lineage())
+    with torch.no_grad():
+        model.net.weight[0, 0] = float("nan")
+    with pytest.raises(TrainingDiverged) as err:
+        manager.save(2, model, optimizer, scheduler, _toy_lineage())
+    assert "model:net.weight" in str(err.value) and str(good) in str(err.value)
+    assert [p.name for p in manager.complete()] == ["step_00000001"] and not list(manager.folder.glob(".tmp-*"))
+    # checkpoints written without the check (older versions) may hold NaN: pruning spares the last finite one
+    for step in (2, 3):
+        bad = manager.folder / f"step_{step:08d}"
+        bad.mkdir()
+        for name in ("training_state.pt", "lineage.json"):
+            (bad / name).write_bytes((good / name).read_bytes())
+        (bad / "trainer_state.json").write_text(json.dumps({"step": step}))
+        save_model(model, str(bad / "model.safetensors"))
+    assert not weights_finite(manager.folder / "step_00000003") and weights_finite(good)
+    manager._prune()
+    assert [p.name for p in manager.complete()] == ["step_00000001", "step_00000002", "step_00000003"]
+    assert manager.latest_finite() == good
+
+
+# ---- the real tiny model on two small fake datasets -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory) -> Path:
+    from unified_vla.data.fake import write_fake_dataset
+
+    root = tmp_path_factory.mktemp("faults")
+    write_fake_dataset(root / "arm", "widowx", [6, 7], image_size=8)
+    write_fake_dataset(root / "nav", "ground_robot", [8], image_size=8)
+    (root / "mix.yaml").write_text(textwrap.dedent(f"""\
+        name: mix
+        datasets:
+          - {{path: {root}/arm, weight: 1, stages: [t2a, cpt, sft]}}
+          - {{path: {root}/nav, weight: 1, stages: [t2a, cpt, sft]}}
+        """))
+    return root
+
+
+QUICK = {"batch_size": 4, "warmup_steps": 0, "log_every": 1, "save_every": 2, "num_workers": 0, "threads": 1}
+
+
+def _stage(stage: str, out: Path, workspace: Path, *extra: str, **sets):
+    args = [f"--set={k}={v}" for k, v in {**QUICK, "steps": 2, **sets}.items()]
+    from unified_vla.cli.main import app
+
+    return runner.invoke(app, ["stage", stage, "--out", str(out), "--mixture", str(workspace / "mix.yaml"),
+                               *args, *extra])
+
+
+@pytest.fixture(scope="module")
+def tiny_run(workspace, tmp_path_factory) -> Path:
+    """A 2-step T2A run of qwen-vla-tiny (one checkpoint at step 2)."""
+    out = tmp_path_factory.mktemp("tiny") / "t2a"
+    result = _stage("t2a", out, workspace)
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_the_loader_names_the_datasets_of_the_batch_it_yielded(workspace):
+    from unified_vla.data.loader import MixtureLoader, open_mixture
+
+    opened = open_mixture(workspace / "mix.yaml", with_images=False)
+    for rank in (0, 1):
+        loader = MixtureLoader(opened, batch_size=3, seed=2, rank=rank, world_size=2)
+        stream = loader.stream()
+        for _ in range(6):
+            batch = next(stream)
+            assert batch["dataset"] == loader.datasets_of(loader.position)
+    assert {"arm", "nav"} <= set(MixtureLoader(opened, batch_size=3).datasets_of(30))
+
+
+@pytest.mark.slow
+def test_a_diverging_stage_exits_non_zero_with_one_line(workspace, tmp_path):
+    """Finding 1 end to end: the issue's `--set lr=1.0 --set grad_clip=1e30` run (it exited 0 with loss nan)."""
+    result = _stage("t2a", tmp_path / "run", workspace, steps=40, lr=1.0, grad_clip=1e30, keep_last=1)
+    line = _one_error_line(result)
+    assert result.exit_code == 3, result.output
+    assert "t2a: field 'loss'" in line or "field 'grad_norm'" in line, line
+    assert "arm" in line or "nav" in line
+    kept = list_checkpoints(tmp_path / "run")
+    assert kept and all(weights_finite(p) for p in kept)
