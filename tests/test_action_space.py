@@ -70,7 +70,7 @@ def test_short_chunk_is_masked_not_repeated():
 
 
 def test_unpack_works_on_batched_torch_tensors():
-    torch = pytest.importorskip("torch")
+    import torch
     batch = torch.randn(5, DEFAULT_HORIZON, DEFAULT_ACTION_DIM)
     native = unpack_actions(batch, channels=7, steps=4)
     assert native.shape == (5, 4, 7)

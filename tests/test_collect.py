@@ -155,11 +155,21 @@ def test_chunk_labels_are_the_experts_plan_not_the_noisy_path(tmp_path):
     root = tmp_path / "noisy"
     collect("uvla/MobileNav-v0", episodes=1, out=root, noise=0.3, seed=3)
     raw, source = lerobot(root), LeRobotSource(root)
+    recorded = np.stack([raw.hf_dataset[i]["action"].numpy() for i in range(len(raw))])  # [N, 3]
+    # Replay the noisy path here: the executed action is the expert's plus 0.3 x the half-range x N(0, 1)
+    # (DART, ``uvla collect --noise``; MobileNav has no gripper channel), drawn from the episode seed's
+    # generator. At *every* frame the recorded plan is the expert's plan from the state reached.
     env = gym.make("uvla/MobileNav-v0")
     env.reset(seed=3)
-    np.testing.assert_allclose(raw[0]["action_plan"].numpy(), make_expert(env, chunk_size=8).act(), atol=1e-6)
+    expert = make_expert(env, chunk_size=8)
+    low, high = env.action_space.low, env.action_space.high
+    rng = np.random.default_rng([3, 1])
+    for i in range(len(raw)):
+        plan = expert.act()
+        np.testing.assert_allclose(raw[i]["action_plan"].numpy(), plan, atol=1e-5, err_msg=f"frame {i}")
+        executed = np.clip(plan[0] + 0.3 * (high - low) / 2 * rng.standard_normal(3), low, high)
+        env.step(executed.astype(np.float32))
     env.close()
-    recorded = np.stack([raw.hf_dataset[i]["action"].numpy() for i in range(len(raw))])  # [N, 3]
     differs = 0
     for i in range(len(raw)):
         plan = raw[i]["action_plan"].numpy()  # [8, 3]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from unified_vla.cli import collect
+
 
 @pytest.fixture(scope="module")
 def collected(tmp_path_factory):
-    collect = pytest.importorskip("unified_vla.cli.collect")
     root = tmp_path_factory.mktemp("collect") / "mobile_nav"
     collect.collect("uvla/MobileNav-v0", episodes=1, out=root, seed=0, resolution=64)
     return root

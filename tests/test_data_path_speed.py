@@ -12,6 +12,7 @@ import textwrap
 import pytest
 import torch
 import yaml
+from pydantic import ValidationError
 
 from unified_vla.embodiment import (
     SHIPPED_PROMPTS_DIR,
@@ -59,9 +60,9 @@ def test_cached_embodiments_equal_freshly_parsed_ones_and_are_shared_immutably()
     assert [b.name for b in list_embodiments()] == list(files)
     # one shared object, so nothing a caller can do may change it
     body = load_embodiment("widowx")
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError, match="frozen"):
         body.robot_tag = "changed"
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError, match="frozen"):
         body.action_channels[0].name = "changed"
     assert isinstance(body.cameras, tuple) and isinstance(body.action_channels, tuple)
     listing = embodiment_files()

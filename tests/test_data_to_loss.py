@@ -7,6 +7,9 @@ import textwrap
 import pytest
 import torch
 
+from unified_vla.models import modeling as models
+from unified_vla.training import batches
+
 
 @pytest.fixture(scope="module")
 def hands_mixture(tmp_path_factory):
@@ -26,8 +29,6 @@ def hands_mixture(tmp_path_factory):
 
 
 def test_human_hands_batch_reaches_the_masked_loss_with_gradients_on_all_32_channels(hands_mixture):
-    models = pytest.importorskip("unified_vla.models.modeling")
-    batches = pytest.importorskip("unified_vla.training.batches")
     from unified_vla.data.loader import MixtureLoader, open_mixture_for_preset
     from unified_vla.losses import masked_flow_matching_loss
     from unified_vla.presets import get_preset

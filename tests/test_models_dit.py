@@ -61,6 +61,24 @@ def test_context_padding_is_masked_out(context_cached):
     assert not torch.allclose(out[0], out[1])  # the test can fail: samples do differ
 
 
+def test_cached_path_ignores_garbage_in_the_context_padding():
+    """The context-cached variant's Euler steps attend to cached keys / values: padded positions
+    hold keys too (computed from whatever the padding holds), so only the mask keeps them out."""
+    expert = make_expert(context_cached=True)
+    hidden, mask = context_inputs()
+    tau = torch.tensor([0.3, 0.6, 0.9])
+    context = expert.encode_context(hidden, mask, build_cache=True)
+    assert context.kv is not None  # the cached path runs, not the joint one
+    out = expert(context, chunk(), tau)
+    garbage = torch.where(mask[..., None], hidden, torch.randn_like(hidden) * 100)
+    out2 = expert(expert.encode_context(garbage, mask, build_cache=True), chunk(), tau)
+    torch.testing.assert_close(out, out2, rtol=0, atol=1e-5)
+    # the test can fail: the same change at valid positions moves the velocity of every sample
+    moved = expert(expert.encode_context(hidden + 0.5 * torch.randn_like(hidden), mask, build_cache=True), chunk(), tau)
+    assert all((moved[i] - out[i]).abs().max() > 1e-3 for i in range(B))
+    assert out.abs().max() > 1e-2  # a randomised expert: a fresh adaLN-Zero one outputs exactly 0
+
+
 def capture_context_rows(expert, hidden, mask, noisy, tau):
     """Every block's input rows of the context tokens, from the joint (uncached) forward."""
     rows = []

@@ -81,7 +81,8 @@ def test_kv_cached_sampling_equals_uncached_recomputation(pi0):
     cached = model.sample_actions(batch, noise=noise, use_cache=True)
     uncached = model.sample_actions(batch, noise=noise, use_cache=False)
     assert torch.allclose(cached, uncached, atol=1e-5)
-    assert cached.abs().max() > 0.1  # not trivially zero
+    # the expert moved the chunk: noise alone (a zero velocity) would also pass "not zero"
+    assert (cached - noise * batch["action_mask"]).abs().max() > 0.1
 
 
 def test_beta_time_distribution_matches_openpi():

@@ -138,6 +138,9 @@ def test_bad_inputs_name_the_field():
 def test_a_sample_encodes_the_same_alone_or_padded_in_a_mixed_batch(name):
     torch.manual_seed(0)
     model = build_model(get_preset(name)).eval()
+    for param_name, param in model.named_parameters():  # leave adaLN-Zero: a fresh DiT samples noise * mask
+        if not param_name.startswith("vlm."):
+            param.add_(torch.randn_like(param) * 0.05)
     processor = model.processor()
     samples = fake_samples(model.preset, 5, seed=1)
     batch = processor(samples)
@@ -153,8 +156,10 @@ def test_a_sample_encodes_the_same_alone_or_padded_in_a_mixed_batch(name):
     noise = torch.randn(1, *batch["actions"].shape[1:])
     full_noise = torch.randn(batch["actions"].shape)
     full_noise[i] = noise[0]
-    assert torch.allclose(model.sample_actions(batch, noise=full_noise)[i],
-                          model.sample_actions(alone, noise=noise)[0], atol=1e-4)
+    single_chunk = model.sample_actions(alone, noise=noise)[0]
+    assert torch.allclose(model.sample_actions(batch, noise=full_noise)[i], single_chunk, atol=1e-4)
+    # the test can fail: the expert moved the chunk away from its noise, and by the context
+    assert (single_chunk - noise[0] * alone["action_mask"][0]).abs().max() > 0.1
 
 
 @pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny", False)])

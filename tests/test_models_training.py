@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from unified_vla.action_space import ChannelStats, make_normalizer, unpack_actions
+from unified_vla.action_space import ChannelStats
 from unified_vla.embodiment import load_embodiment
 from unified_vla.errors import ConfigError
 from unified_vla.models.fake import fake_samples
@@ -183,11 +183,14 @@ def test_policy_predicts_a_native_chunk_unnormalised_with_the_stats(name):
     steps = min(body.chunk_size, model.preset.action.horizon)
     assert chunk.shape == (steps, body.num_action_channels)
     batch = model.processor()([policy.sample(obs)])
-    normalised = model.sample_actions(batch, noise=noise[None])[0].numpy()
-    expected = make_normalizer(model.preset.action.normalization, stats).unnormalize(
-        unpack_actions(normalised, body.num_action_channels, steps))
-    assert np.allclose(chunk, expected, atol=1e-6)
-    assert np.abs(chunk - unpack_actions(normalised, body.num_action_channels, steps)).max() > 0.1
+    normalised = model.sample_actions(batch, noise=noise[None])[0].numpy()[:steps, : body.num_action_channels]
+    # the inverse of DESIGN.md section 3's formulas, written out (not the normaliser under test)
+    if model.preset.action.normalization == "quantile":  # a = (x + 1) / 2 (q99 - q01) + q01
+        expected = (normalised + 1) / 2 * (stats.q99 - stats.q01) + stats.q01
+    else:  # z-score: a = x std + mean
+        expected = normalised * stats.std + stats.mean
+    assert np.allclose(chunk, expected, atol=1e-5)
+    assert np.abs(chunk - normalised).max() > 0.1
     with pytest.raises(ConfigError, match="no action stats"):
         policy.predict({**obs, "dataset": "bridge"})
 
@@ -294,7 +297,8 @@ def test_context_cached_qwen_vla_sampling_equals_uncached_recomputation():
     cached = model.sample_actions(batch, noise=first_draw(batch), use_cache=True)
     uncached = model.sample_actions(batch, noise=first_draw(batch), use_cache=False)
     assert torch.allclose(cached, uncached, atol=1e-5)
-    assert cached.abs().max() > 0.1
+    # the expert moved the chunk away from its noise (noise alone would pass a "not zero" guard)
+    assert (cached - first_draw(batch) * batch["action_mask"]).abs().max() > 0.1
     # and the cached variant trains through the same code path
     loss, _ = model.compute_loss(batch)
     loss.backward()

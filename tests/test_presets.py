@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from pydantic import ValidationError
 
 from unified_vla.embodiment import max_channels
 from unified_vla.errors import ConfigError
@@ -33,8 +34,10 @@ def test_the_two_designs_differ_where_the_papers_do():
 
 def test_presets_are_frozen():
     preset = get_preset("qwen-vla-tiny")
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError, match="frozen"):
         preset.expert.depth = 99  # type: ignore[misc]
+    with pytest.raises(ValidationError, match="frozen"):
+        preset.name = "other"  # type: ignore[misc]
 
 
 def test_overrides_revalidate():

@@ -95,6 +95,12 @@ def test_t2a_freezes_the_vlm_and_never_sees_an_image(workspace, tmp_path, monkey
     vlm = [k for k in initial if k.startswith("vlm.")]
     expert = [k for k in initial if not k.startswith("vlm.")]
     assert vlm and expert
+    # every weight is in the checkpoint (safetensors would store a tied tensor once: a key may be absent
+    # only as an alias of a stored one; qwen-vla-tiny has none), so no VLM weight escapes the comparison
+    current = model.state_dict()
+    stored = {current[k].data_ptr() for k in final}
+    absent = [k for k in initial if k not in final]
+    assert all(current[k].data_ptr() in stored for k in absent), f"not saved and not tied: {absent}"
     assert all(torch.equal(final[k], initial[k]) for k in vlm if k in final), "every VLM parameter is bit-identical"
     assert all(not p.requires_grad for n, p in model.named_parameters() if n.startswith("vlm."))
     unchanged = [k for k in expert if torch.equal(final[k], initial[k])]
