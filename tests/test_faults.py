@@ -221,3 +221,86 @@ def test_a_diverging_stage_exits_non_zero_with_one_line(workspace, tmp_path):
     assert "arm" in line or "nav" in line
     kept = list_checkpoints(tmp_path / "run")
     assert kept and all(weights_finite(p) for p in kept)
+
+
+def _copy_run(run: Path, dest: Path) -> Path:
+    import shutil
+
+    shutil.copytree(run, dest)
+    return dest
+
+
+def test_eval_refuses_non_finite_weights_with_one_line(tiny_run, tmp_path):
+    """Finding 1: `uvla eval` of a diverged checkpoint reported 0% success without a word."""
+    from safetensors.torch import load_file, save_file
+
+    from unified_vla.cli.main import app
+
+    run = _copy_run(tiny_run, tmp_path / "run")
+    weights_path = list_checkpoints(run)[-1] / "model.safetensors"
+    weights = load_file(str(weights_path))
+    name = next(k for k in weights if not k.startswith("vlm."))  # an expert tensor
+    weights[name][...] = float("nan")
+    save_file(weights, str(weights_path))
+    result = runner.invoke(app, ["eval", str(run), "--env", "uvla/MobileNav-v0", "--episodes", "1"])
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and "NaN/inf" in line and "earlier" in line
+
+
+class _NaNPolicy:
+    """A policy whose chunks are NaN (what NaN normalisation stats produce)."""
+
+    def __init__(self, chunk: int, channels: int) -> None:
+        from types import SimpleNamespace
+
+        self.processor = SimpleNamespace(chunk_steps=lambda body: chunk)
+        self.shape = (chunk, channels)
+
+    def predict_batch(self, observations):
+        return [np.full(self.shape, np.nan, np.float32) for _ in observations]
+
+
+def test_nan_actions_are_never_sent_to_the_env(monkeypatch):
+    """Finding 7: NaN actions went to the simulator and were counted as ordinary failures."""
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.evaluation import runner as eval_runner
+
+    spec = suite_spec("uvla/MobileNav-v0")
+    body = load_embodiment(spec.embodiment)
+    sent = []
+    import unified_vla.envs.vector as vector  # evaluate imports make_vector_env from here when it runs
+
+    make = vector.make_vector_env
+
+    def spying_make(*args, **kwargs):
+        envs = make(*args, **kwargs)
+        step = envs.step
+
+        def spy(actions):
+            sent.append(np.asarray(actions).copy())
+            return step(actions)
+
+        envs.step = spy
+        return envs
+
+    monkeypatch.setattr(vector, "make_vector_env", spying_make)
+    with pytest.raises(ConfigError) as err:
+        eval_runner.evaluate(_NaNPolicy(8, body.num_action_channels), "uvla/MobileNav-v0", 2, dataset="nav",
+                             progress=False)
+    assert err.value.field == "policy actions" and "not sent" in str(err.value) and "\n" not in str(err.value)
+    assert sent == []
+
+
+def test_eval_refuses_nan_normalisation_stats_naming_the_dataset(tiny_run, tmp_path):
+    """Finding 7: NaN stats in a lineage gave NaN actions sent to MuJoCo, counted as failures."""
+    from unified_vla.cli.main import app
+
+    run = _copy_run(tiny_run, tmp_path / "run")
+    lineage_path = list_checkpoints(run)[-1] / "lineage.json"
+    lineage = json.loads(lineage_path.read_text())
+    lineage["normalization_stats"]["nav"]["action"]["q99"][0] = float("nan")
+    lineage_path.write_text(json.dumps(lineage))
+    result = runner.invoke(app, ["eval", str(run), "--env", "uvla/MobileNav-v0", "--episodes", "1"])
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and "nav" in line and "NaN" in line

@@ -41,10 +41,27 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
         params = dict(model.named_parameters())
         for name, value in ema.items():
             params[name].data.copy_(value.to(params[name].dtype))
+    _refuse_non_finite_weights(model, folder)
     stats = {name: DatasetStats.from_dict(d) for name, d in meta.lineage.normalization_stats.items()}
+    for name, record in stats.items():
+        for part, channel_stats in (("action", record.action), ("state", record.state)):
+            if channel_stats is not None and not all(np.isfinite(getattr(channel_stats, k)).all()
+                                                     for k in ("mean", "std", "q01", "q99", "min", "max")):
+                raise ConfigError("normalization_stats", name, f"the {part} stats of this dataset in "
+                                  f"{folder / 'lineage.json'} hold NaN/inf: its actions would be NaN; "
+                                  "recompute them from finite data (uvla data stats) and retrain")
     policy = Policy(model, action_stats={n: s.action for n, s in stats.items()},
                     state_stats={n: s.state for n, s in stats.items() if s.state is not None}, num_steps=num_steps)
     return policy, meta, stats
+
+
+def _refuse_non_finite_weights(model, folder: Path) -> None:
+    from unified_vla.training.checkpoint import non_finite_tensors
+
+    bad = non_finite_tensors(model.state_dict())
+    if bad:
+        raise ConfigError("checkpoint", str(folder), f"{len(bad)} weight tensors hold NaN/inf (e.g. {bad[0]}): "
+                          "the run diverged before this checkpoint; evaluate an earlier one")
 
 
 def stats_key(stats) -> str:
@@ -129,6 +146,11 @@ def evaluate(
             while any(r is not None for r in running):
                 observations = [_observation(obs, i, body.name, dataset) for i in range(num_envs)]
                 chunks = policy.predict_batch(observations)
+                for i, chunk in enumerate(chunks):  # NaN actions never reach a simulator (they read as failures)
+                    if running[i] is not None and not np.isfinite(np.asarray(chunk)[:steps]).all():
+                        raise ConfigError("policy actions", "NaN/inf", f"predicted at decision {decisions[i] + 1} of "
+                                          f"episode {running[i]} (seed {seed + running[i]}); not sent to {env_id}: "
+                                          "the checkpoint's weights or normalisation stats are broken")
                 actions = np.stack([np.clip(c[:steps], low, high) for c in chunks]).astype(np.float32)  # [N, steps, c]
                 if recorder is not None and running[0] is not None:
                     recorder.log_decision(running[0], decisions[0], observations[0], actions[0])
