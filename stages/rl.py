@@ -87,9 +87,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     chunks = config.rollout_chunks or -(-spec.max_episode_steps // execute_steps)  # default: one whole episode
 
     # 3. the critic and one optimiser with two groups (critic at critic_lr_mult x the actor's lr)
-    hidden_width = model.pooled_context(model.context_from_frozen(model.frozen_context(
-        policy.model_batch([_probe_observation(body, dataset)])[0]))).shape[-1]
-    value_head = ValueHead(hidden_width, config.value_hidden)
+    value_head = ValueHead(model.vlm.config.text_config.hidden_size, config.value_hidden)  # d_vlm, pooled_context's width
     actor_params = [p for p in model.parameters() if p.requires_grad]
     optimizer = build_rl_optimizer(actor_params, value_head, config.lr, config.critic_lr_mult, config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)  # constant (PPO's usual)
@@ -181,14 +179,6 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     return RLResult(run_dir=run_dir, step=config.iterations,
                     final_loss=history[-1].get("value_loss", float("nan")) if history else float("nan"),
                     checkpoint=latest if latest is not None else run_dir, history=history, evaluations=evaluations)
-
-
-def _probe_observation(body, dataset: str) -> dict:
-    """A blank observation of the embodiment: sizes the value head from the VLM's width."""
-    import numpy as np
-
-    return {"embodiment": body.name, "dataset": dataset, "instruction": "probe",
-            "images": {view: np.zeros((32, 32, 3), np.uint8) for view in body.cameras}}
 
 
 def _mean(values: list) -> float:

@@ -235,3 +235,29 @@ def test_rl_cli_documents_every_option_and_refuses_a_missing_init(tmp_path):
     assert result.exit_code == 2 and "--init" in result.stderr
     result = runner.invoke(app, ["stage", "rl", "--out", str(tmp_path / "rl"), "--env", "uvla/Nope-v0", "--init", "x"])
     assert result.exit_code == 2 and "uvla/Nope-v0" in result.stderr
+
+
+@pytest.mark.parametrize("preset_name", ["qwen-vla-tiny", "pi0-tiny"])
+def test_both_presets_rebuild_the_context_from_the_stored_frozen_one_exactly(preset_name):
+    """pi0 stores its whole cached prefix (keys / values included); Qwen-VLA its VLM states, the DiT's part rebuilt."""
+    from unified_vla.models.fake import fake_samples
+    from unified_vla.models.modeling import build_model
+    from unified_vla.presets import get_preset
+    from unified_vla.rl.rollout import concat_frozen, select_rows
+
+    torch.manual_seed(0)
+    model = build_model(get_preset(preset_name))
+    model.configure_stage(freeze_backbone=True, text_only=False)
+    _randomise(model, seed=1)
+    samples = fake_samples(model.preset, batch_size=3, seed=2)
+    processor = model.processor()
+    alone = [processor([s]) for s in samples]  # prompts of different lengths: padding on concatenation
+    h, k = model.preset.action.horizon, model.preset.action.action_dim
+    x, tau = torch.randn(1, h, k), torch.tensor([0.6])
+    with torch.no_grad():
+        joined = concat_frozen([model.frozen_context(b) for b in alone], model.frozen_layout())
+        for i, batch in enumerate(alone):
+            reference = model.velocity(model.prepare_context(batch), x * batch["action_mask"], tau)
+            assert float(reference.abs().max()) > 1e-3
+            rebuilt = model.context_from_frozen(select_rows(joined, torch.tensor([i])))
+            assert torch.allclose(model.velocity(rebuilt, x * batch["action_mask"], tau), reference, atol=1e-5), i
