@@ -304,3 +304,89 @@ def test_eval_refuses_nan_normalisation_stats_naming_the_dataset(tiny_run, tmp_p
     result = runner.invoke(app, ["eval", str(run), "--env", "uvla/MobileNav-v0", "--episodes", "1"])
     line = _one_error_line(result)
     assert result.exit_code == 2 and "nav" in line and "NaN" in line
+
+
+# ---- finding 3: a YAML alias bomb; finding 8: non-UTF-8 YAML ----------------------------------------------------
+
+
+def _billion_laughs(levels: int = 9) -> str:
+    lines = ['  l0: &l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for i in range(1, levels):
+        lines.append(f"  l{i}: &l{i} [{', '.join([f'*l{i - 1}'] * 9)}]")
+    return "bomb:\n" + "\n".join(lines) + "\n"
+
+
+def _bomb_files(tmp_path: Path) -> dict[str, Path]:
+    from unified_vla.training.config import default_config_path
+
+    stage = tmp_path / "cpt.yaml"
+    stage.write_text(default_config_path("cpt", "qwen-vla-tiny").read_text() + _billion_laughs())
+    prompt = tmp_path / "widowx.yaml"
+    prompt.write_text((ROOT / "prompts" / "widowx.yaml").read_text() + _billion_laughs())
+    mixture = tmp_path / "bombmix.yaml"
+    mixture.write_text("name: bombmix\ndatasets:\n  - {path: x, weight: 1, stages: [cpt]}\n" + _billion_laughs())
+    return {"stage": stage, "prompt": prompt, "mixture": mixture}
+
+
+_LOAD_BOMB = """
+import resource, sys, time
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))  # a hang must not take the machine's memory with it
+kind, path = sys.argv[1], sys.argv[2]
+from unified_vla.errors import ConfigError
+if kind == "stage":
+    from unified_vla.training.config import load_stage_config as load
+elif kind == "prompt":
+    from unified_vla.embodiment import load_embodiment_file as load
+else:
+    from unified_vla.data.mixture import load_mixture as load
+start = time.perf_counter()
+try:
+    load(path)
+except ConfigError as err:
+    print(f"{time.perf_counter() - start:.3f}")
+    print(err)
+"""
+
+
+@pytest.mark.parametrize("kind", ["stage", "prompt", "mixture"])
+def test_a_yaml_alias_bomb_fails_fast_with_one_line(tmp_path, kind):
+    """Finding 3: the error formatter repr()-ed the whole expanded value (9^9 strings) and hung."""
+    path = _bomb_files(tmp_path)[kind]
+    try:
+        done = subprocess.run([sys.executable, "-c", _LOAD_BOMB, kind, str(path)], capture_output=True, text=True,
+                              timeout=60, cwd=tmp_path)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"loading the {kind} file hung")
+    lines = done.stdout.strip().splitlines()
+    assert done.returncode == 0 and len(lines) == 2, done.stdout + done.stderr[-2000:]
+    assert float(lines[0]) < 2.0
+    assert str(path) in lines[1] and "alias bomb" in lines[1]
+
+
+def test_short_repr_of_a_huge_shared_value_is_bounded():
+    from unified_vla.errors import _short_repr
+
+    value: list = ["lol"] * 10
+    for _ in range(12):  # 10^13 leaves when expanded
+        value = [value] * 10
+    start = time.perf_counter()
+    text = _short_repr(value)
+    assert time.perf_counter() - start < 0.1 and len(text) == 120 and text.endswith("...")
+    recursive: list = [1]
+    recursive.append(recursive)
+    assert _short_repr(recursive) == repr(recursive)
+    for plain in ({"a": [1, (2,)], "b": {3}}, "it's", 1.5, None, (), frozenset()):
+        assert _short_repr(plain) == repr(plain)
+    error = ConfigError("bomb", value, "unknown field")
+    assert len(str(error)) < 200
+
+
+def test_a_non_utf8_yaml_is_one_line_naming_the_file(tmp_path):
+    """Finding 8: one stray binary file in ./prompts gave a UnicodeDecodeError traceback."""
+    from unified_vla.embodiment import load_embodiment_file
+
+    path = tmp_path / "stray.yaml"
+    path.write_bytes(b"name: stray\n\xff\xfe\x00binary")
+    with pytest.raises(ConfigError) as err:
+        load_embodiment_file(path)
+    assert str(path) in str(err.value) and "UTF-8" in str(err.value) and "offset 12" in str(err.value)

@@ -67,8 +67,64 @@ def unknown_name_error(kind: str, name: str, known: Iterable[str], source: str |
     )
 
 
+class _Enough(Exception):
+    """Raised inside ``_short_repr`` once the text is longer than it will show."""
+
+
 def _short_repr(value: Any, limit: int = 120) -> str:
-    text = repr(value)
+    """``repr(value)`` cut to ``limit`` characters, computed only as far as it is shown.
+
+    A YAML alias bomb expands to a value whose full repr would take hours and all memory: the plain
+    containers are walked here with a character budget (shared and recursive parts included), so the
+    work is bounded by ``limit`` whatever the value's expanded size. The text equals ``repr`` when it fits.
+    """
+    parts: list[str] = []
+    budget = [limit + 1]
+
+    def emit(text: str) -> None:
+        parts.append(text)
+        budget[0] -= len(text)
+        if budget[0] <= 0:
+            raise _Enough
+
+    def walk(item: Any, active: set[int]) -> None:
+        kind = type(item)
+        if kind in (str, bytes):
+            emit(repr(item if len(item) <= limit else item[:limit]))
+            return
+        if kind not in (dict, list, tuple, set, frozenset):
+            text = repr(item)
+            emit(text if len(text) <= limit else text[:limit])
+            return
+        if id(item) in active:  # a recursive value: what repr prints for it
+            emit("{...}" if kind is dict else "[...]" if kind is list else "(...)")
+            return
+        if kind in (set, frozenset) and not item:
+            emit("set()" if kind is set else "frozenset()")
+            return
+        active = active | {id(item)}
+        opening, closing = {dict: "{}", list: "[]", tuple: "()", set: "{}", frozenset: ("frozenset({", "})")}[kind]
+        emit(opening)
+        for i, element in enumerate(item.items() if kind is dict else item):
+            if i:
+                emit(", ")
+            if kind is dict:
+                walk(element[0], active)
+                emit(": ")
+                walk(element[1], active)
+            else:
+                walk(element, active)
+        if kind is tuple and len(item) == 1:
+            emit(",")
+        emit(closing)
+
+    try:
+        walk(value, set())
+    except _Enough:
+        pass
+    except RecursionError:  # deeper than Python's stack: what was written so far
+        parts.append("...")
+    text = "".join(parts)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
