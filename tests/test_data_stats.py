@@ -81,6 +81,41 @@ def test_stats_are_per_dataset_never_merged(tmp_path):
     np.testing.assert_allclose(last_b, 1.0, atol=0.2)
 
 
+def test_a_mixture_keeps_each_datasets_stats_never_merged(tmp_path):
+    """At mixture level too: the checkpoint's stats dict holds each dataset's own numpy stats, not the
+    pooled ones, and every drawn sample is normalised with its own dataset's quantiles (worked here)."""
+    from unified_vla.data.loader import MixtureDataset, open_mixture
+
+    lengths = {"a": [4, 4], "b": [4, 4, 4, 4, 4, 4]}
+    raw = {}
+    for name, seed in (("a", 1), ("b", 2)):
+        write_fake_dataset(tmp_path / name, "ground_robot", lengths[name], image_size=8, noise=0.5, seed=seed)
+        episodes = fake_episodes("ground_robot", lengths[name], image_size=8, seed=seed, noise=0.5)
+        raw[name] = np.concatenate([e["action"] for e in episodes]).astype(np.float32).astype(np.float64)
+    (tmp_path / "m.yaml").write_text("name: m\ndatasets:\n  - {path: a, weight: 1, stages: [sft]}\n"
+                                     "  - {path: b, weight: 1, stages: [sft]}\n")
+    opened = open_mixture(tmp_path / "m.yaml", data_root=tmp_path, with_images=False)
+    stats = opened.stats_dict()
+    assert set(stats) == {"a", "b"}
+    pooled = np.concatenate([raw["a"], raw["b"]])
+    for name in ("a", "b"):
+        for key, q in (("q01", 0.01), ("q99", 0.99)):
+            np.testing.assert_array_equal(stats[name]["action"][key], np.quantile(raw[name], q, axis=0))
+            assert not np.allclose(stats[name]["action"][key], np.quantile(pooled, q, axis=0)), (name, key)
+        assert stats[name]["frames"] == len(raw[name])
+    dataset = MixtureDataset(opened.sources)
+    seen = set()
+    for source_index, frame, draw in opened.sampler(seed=0).take(12):
+        name = opened.sources[source_index].name
+        seen.add(name)
+        sample = dataset[(source_index, frame, draw)]
+        q01, q99 = np.quantile(raw[name], 0.01, axis=0), np.quantile(raw[name], 0.99, axis=0)
+        expected = np.clip(2 * (raw[name][frame] - q01) / (q99 - q01) - 1, -1, 1)  # DESIGN.md section 3
+        np.testing.assert_allclose(sample["actions"][0, :3], expected, atol=1e-6)
+        assert sample["dataset"] == name
+    assert seen == {"a", "b"}
+
+
 def test_stats_dict_round_trip_and_bad_format():
     actions = np.random.default_rng(0).normal(size=(50, 3))
     stats = DatasetStats.from_arrays("nav", "ground_robot", actions, None, episodes=2)

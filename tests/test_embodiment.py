@@ -58,6 +58,51 @@ def test_navigation_prompt_states_convention_and_horizon():
     assert " arm" not in sentence
 
 
+NAV_PROMPT = (
+    "The robot is sim_base navigating on the ground with a mobile base. The waypoints are (dx, dy, dtheta) "
+    "relative to the current pose in the robot's ground frame, x forward, y left, in metres and radians. "
+    "The control frequency is 4 Hz. Please predict the next 8 waypoints, a horizon of 2 s, to execute the "
+    "following task: go to the red door."
+)
+DUAL_PROMPT = (
+    "The robot is sim_dual_arm with dual arms. The control frequency is 10 Hz. Please predict the next 16 "
+    "control actions to execute the following task: lift the blue bar."
+)
+VIEW = "<|vision_start|>" + "<|image_pad|>" * 16 + "<|vision_end|>"  # 16 visual tokens per tiny view
+
+
+def test_navigation_and_dual_arm_prompts_are_these_literal_sentences():
+    assert load_embodiment("sim_base").render_prompt("go to the red door.") == NAV_PROMPT
+    assert load_embodiment("sim_dual_arm").render_prompt("lift the blue bar") == DUAL_PROMPT
+
+
+@pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny", False)])
+def test_navigation_and_dual_arm_token_streams_are_these_literal_strings(name, prompt_first):
+    """The processor's text for each body: the prompt, then (Qwen) or before (PaliGemma) each tagged view."""
+    import numpy as np
+
+    from unified_vla.models.processing import VLAProcessor, VLASample
+    from unified_vla.models.tokenizer import load_tokenizer
+    from unified_vla.presets import get_preset
+
+    processor = VLAProcessor(get_preset(name), load_tokenizer())
+    image = np.zeros((64, 64, 3), np.uint8)
+    nav = load_embodiment("sim_base")
+    views = "<|tag_start|>ego<|tag_end|>" + VIEW
+    text = processor.prompt_text(VLASample(nav, "go to the red door", [("ego", image)]), nav)
+    assert text == (NAV_PROMPT + views if prompt_first else views + NAV_PROMPT)
+    dual = load_embodiment("sim_dual_arm")
+    cameras = ["ego", "cam_left_wrist", "cam_right_wrist"]
+    views = "".join(f"<|tag_start|>{view}<|tag_end|>{VIEW}" for view in cameras)
+    text = processor.prompt_text(VLASample(dual, "lift the blue bar", [(v, image) for v in cameras]), dual)
+    assert text == (DUAL_PROMPT + views if prompt_first else views + DUAL_PROMPT)
+    # and the ids the model gets decode back to that string: 3 view tags, 3 x 16 image placeholders
+    ids = processor([VLASample(dual, "lift the blue bar", [(v, image) for v in cameras])])["input_ids"][0]
+    assert processor.tokenizer.decode(ids) == text
+    assert int((ids == processor.image_token_id).sum()) == 3 * 16
+    assert int((ids == processor.tokenizer.convert_tokens_to_ids("<|tag_start|>")).sum()) == 3
+
+
 def test_overrides_and_instruction_normalisation():
     body = load_embodiment("widowx")
     sentence = body.render_prompt("  Put the spoon\n on the towel.  ", fps=12.5, chunk_size=8)

@@ -267,3 +267,52 @@ def test_a_checkpoint_of_another_model_layout_is_refused(workspace, tmp_path):
                                  "--mixture", str(workspace / "mix.yaml"), *args])
     assert result.exit_code == 2 and "model layout 1" in result.stderr
     assert not (tmp_path / "cpt" / "checkpoints").exists()
+
+
+def _weights(run: Path, index: int = -1) -> dict:
+    return load_file(str(list_checkpoints(run)[index] / "model.safetensors"))
+
+
+def test_grad_accum_and_bf16_in_the_real_loop(workspace, tmp_path):
+    """grad_accum = 2 at batch 2 is batch 4 (the same draws, mean of the two halves' losses), up to
+    float rounding; a batch of 2 without accumulation is another run; bf16 autocast is really on."""
+    module = load_stage_module("t2a")
+    module.main(_config("t2a", workspace, steps=2, batch_size=4), tmp_path / "one")
+    module.main(_config("t2a", workspace, steps=2, batch_size=2, grad_accum=2), tmp_path / "accum")
+    module.main(_config("t2a", workspace, steps=2, batch_size=2), tmp_path / "half")
+    module.main(_config("t2a", workspace, steps=2, batch_size=4, bf16=True), tmp_path / "bf16")
+    one, accum, half, bf16 = (_weights(tmp_path / n) for n in ("one", "accum", "half", "bf16"))
+    assert one.keys() == accum.keys() and len(one) > 10
+    for key in one:
+        torch.testing.assert_close(accum[key], one[key], rtol=1e-4, atol=1e-6, msg=key)
+    assert any(not torch.allclose(half[k], one[k], atol=1e-5) for k in one)  # the test can fail
+    losses = {n: [m["loss"] for m in read_metrics(tmp_path / n)] for n in ("one", "accum", "bf16")}
+    assert all(abs(a - b) <= 1e-5 for a, b in zip(losses["one"], losses["accum"], strict=True)), losses
+    # bf16: the same run within bf16 rounding, but not bit for bit the fp32 one; weights stay fp32
+    assert losses["bf16"] != losses["one"] and abs(losses["bf16"][0] - losses["one"][0]) < 0.05 * losses["one"][0]
+    assert all(v.dtype == torch.float32 for v in bf16.values())
+
+
+def test_ema_in_the_loop_follows_its_formula_and_is_what_eval_loads(workspace, tmp_path, monkeypatch):
+    """decay 0.5 over two steps: ema = 0.25 w0 + 0.25 w1 + 0.5 w2 (w_i the weights after step i);
+    ``load_policy`` evaluates those averaged weights, not the last ones."""
+    from unified_vla.evaluation.runner import load_policy
+
+    config = _config("t2a", workspace, steps=2, save_every=1, keep_last=3, ema_decay=0.5)
+    result, seen = _run_with_spy("t2a", config, tmp_path / "ema", monkeypatch)
+    w0, w1, w2 = seen["initial"], _weights(tmp_path / "ema", 0), _weights(tmp_path / "ema", 1)
+    ema = load_file(str(result.checkpoint / "ema.safetensors"))
+    trainable = [n for n, p in seen["model"].named_parameters() if p.requires_grad]
+    assert sorted(ema) == sorted(trainable) and trainable
+    moved = 0
+    for name in trainable:
+        expected = 0.25 * w0[name].float() + 0.25 * w1[name].float() + 0.5 * w2[name].float()
+        torch.testing.assert_close(ema[name], expected, rtol=1e-5, atol=1e-6, msg=name)
+        moved += not torch.allclose(ema[name], w2[name], atol=1e-6)
+    assert moved > 0  # the average is not the last weights
+    policy, _, _ = load_policy(tmp_path / "ema")
+    params = dict(policy.model.named_parameters())
+    for name in trainable:
+        assert torch.equal(params[name].detach(), ema[name].to(params[name].dtype)), name
+    plain, _, _ = load_policy(tmp_path / "ema", use_ema=False)
+    assert all(torch.equal(dict(plain.model.named_parameters())[n].detach(), w2[n]) for n in trainable)
