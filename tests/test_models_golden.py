@@ -1,11 +1,19 @@
 """Golden values per preset (tiny, fixed seeds): the loss and the first sampled values.
 
-A change of initialisation, tokenizer, prompt layout, masking or sampling moves these numbers.
-If the change is intended, regenerate them with
+Why goldens here: nothing independent gives these exact numbers (a random-init network's output
+has no closed form). They only say *that* something moved -- initialisation, tokenizer, prompt
+layout, masking or sampling -- never whether it is right. The properties that say what is right
+are elsewhere and do not depend on goldens: the flow maths in closed form
+(``test_flow_closed_form.py``), padding invariance with randomised experts (``test_models_dit.py``,
+``test_models_training.py``), train/inference parity (``test_policy_parity.py``).
+
+A failure here is a question, not a chore: first find which change moved the numbers and check the
+property tests agree it is intended. Regenerating is never the first response to a failure. Only
+after that, regenerate with
 
     .venv/bin/python tests/test_models_golden.py
 
-and paste the printed dictionary over ``GOLDEN`` below.
+and paste the printed dictionary over ``GOLDEN`` below, saying in the commit what moved them.
 """
 
 from __future__ import annotations
