@@ -50,7 +50,7 @@ class ToyModel(nn.Module):
 
     def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         loss = (self.net(batch["x"]) - batch["y"]).pow(2).mean()
-        return loss, {"loss": float(loss)}
+        return loss, {"loss": float(loss.detach())}
 
 
 class ToyBatches:
@@ -390,3 +390,65 @@ def test_a_non_utf8_yaml_is_one_line_naming_the_file(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_embodiment_file(path)
     assert str(path) in str(err.value) and "UTF-8" in str(err.value) and "offset 12" in str(err.value)
+
+
+# ---- finding 4: a run killed before its first checkpoint ---------------------------------------------------------
+
+
+def test_a_start_that_died_before_its_first_checkpoint_is_reused_and_resume_says_what_to_do(tmp_path):
+    """Finding 4: `--resume` said "no complete checkpoint" and a fresh start "already holds a run"."""
+    from unified_vla.training.run import ABORTED_DIR, prepare_run_dir
+
+    run = tmp_path / "run"
+    config = _toy_config(save_every=100)
+    prepare_run_dir(run, config, False, DistContext())
+    with pytest.raises(TrainingDiverged):  # the start dies at step 1, before any checkpoint
+        _toy_train(run, ToyBatches(poison_at=0), save_every=100)
+    first_metrics = (run / "metrics.jsonl").read_text()
+    assert first_metrics and not list_checkpoints(run)
+    with pytest.raises(ConfigError) as err:
+        prepare_run_dir(run, config, True, DistContext())
+    assert "without --resume" in str(err.value) and "\n" not in str(err.value)
+    prepare_run_dir(run, config, False, DistContext())  # a fresh start reuses the folder
+    aside = list((run / ABORTED_DIR).iterdir())
+    assert len(aside) == 1 and (aside[0] / "metrics.jsonl").read_text() == first_metrics
+    assert (aside[0] / "config.yaml").exists() and (aside[0] / "tb").is_dir()
+    assert (run / "config.yaml").exists() and not (run / "metrics.jsonl").exists() and not (run / "tb").exists()
+    result = _toy_train(run, ToyBatches(), steps=2, save_every=100)
+    assert [p.name for p in list_checkpoints(run)] == ["step_00000002"] and result.step == 2
+    with pytest.raises(ConfigError, match="already holds a run"):
+        prepare_run_dir(run, config, False, DistContext())
+
+
+def _start_stage(out: Path, workspace: Path, *extra: str, **sets) -> subprocess.Popen:
+    args = [f"--set={k}={v}" for k, v in {**QUICK, **sets}.items()]
+    return subprocess.Popen([sys.executable, str(ROOT / "stages" / "t2a.py"), "--out", str(out),
+                             "--mixture", str(workspace / "mix.yaml"), *args, *extra],
+                            cwd=workspace, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(predicate, timeout: float = 300.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_sigkill_before_the_first_checkpoint_then_start_again(workspace, tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    process = _start_stage(out, workspace, steps=500, save_every=400)
+    try:
+        _wait_for(lambda: (out / "metrics.jsonl").exists() and (out / "metrics.jsonl").read_text().count("\n") >= 2)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.communicate()
+    assert not list_checkpoints(out)
+    resumed = _stage("t2a", out, workspace, "--resume", steps=500, save_every=400)
+    assert resumed.exit_code == 2 and "without --resume" in _one_error_line(resumed)
+    again = _stage("t2a", out, workspace)
+    assert again.exit_code == 0, again.output
+    assert [p.name for p in list_checkpoints(out)] == ["step_00000002"]
+    assert len(list((out / "aborted_starts").glob("*/metrics.jsonl"))) == 1

@@ -39,30 +39,62 @@ SUMMARY_FILE = "summary.json"
 FAULT_KILL_ENV = "UVLA_FAULT_KILL_AFTER_STEP"
 
 
+# What a start writes before its first checkpoint (the RL stage evaluates its starting policy first).
+START_FILES = (CONFIG_FILE, "metrics.jsonl", "tb", "evaluations", "evaluations.json")
+ABORTED_DIR = "aborted_starts"
+
+
 def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext,
                     validate: Callable[[Any, str], Any] = validate_stage_config) -> Path:
     """Create ``out`` (or check it for ``--resume``); never overwrite a previous run's checkpoints.
 
-    ``config`` is a stage config (``StageConfig``, or ``RLConfig`` with its own ``validate``)."""
+    ``config`` is a stage config (``StageConfig``, or ``RLConfig`` with its own ``validate``). A folder
+    holding no complete checkpoint (a start killed before its first save) is reused by a fresh start:
+    that start's files are moved aside into ``ABORTED_DIR/`` first, so nothing is lost or mixed in."""
+    from unified_vla.yaml_files import read_yaml_mapping
+
     out = Path(out)
     saved = out / CONFIG_FILE
     if not ctx.is_main:  # rank 0 alone checks and writes; the others would race its first metrics line
         return out
+    leftovers = [out / name for name in START_FILES if (out / name).exists()]
     if resume:
         if not list_checkpoints(out):
-            raise ConfigError("--resume", str(out), "no complete checkpoint to resume from there")
-        previous = validate(yaml.safe_load(saved.read_text()), str(saved))
-        changed = {k for k, v in config.model_dump().items() if previous.model_dump()[k] != v}
+            what = ("its start stopped before the first checkpoint: run it again without --resume (the folder "
+                    "is reused, the dead start's files are kept aside)" if leftovers else
+                    "start a run there without --resume")
+            raise ConfigError("--resume", str(out), f"no complete checkpoint to resume from there; {what}")
+        previous = validate(read_yaml_mapping(saved, "a run's saved config"), str(saved))
+        changed = {k for k, v in config.model_dump().items() if previous.model_dump().get(k) != v}
         if changed:
             raise ConfigError("--resume", sorted(changed),
                               f"differ from the run's saved {saved}; resume with the same config")
         return out
-    if list_checkpoints(out) or (out / "metrics.jsonl").exists():  # a start that failed early holds neither
+    if list_checkpoints(out):
         raise ConfigError("--out", str(out), "already holds a run; pass --resume to continue it or choose another folder")
-    if ctx.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-        saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
+    if leftovers:
+        _set_aside(out, leftovers)
+    out.mkdir(parents=True, exist_ok=True)
+    saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
     return out
+
+
+def _set_aside(out: Path, leftovers: list[Path]) -> Path:
+    """Move a dead start's files into ``out/ABORTED_DIR/<utc time>/`` and say so on stderr."""
+    import sys
+    from datetime import UTC, datetime
+
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+    aside = out / ABORTED_DIR / stamp
+    suffix = 1
+    while aside.exists():
+        aside, suffix = out / ABORTED_DIR / f"{stamp}-{suffix}", suffix + 1
+    aside.mkdir(parents=True)
+    for path in leftovers:
+        os.rename(path, aside / path.name)
+    print(f"note: {out} held a start that stopped before its first checkpoint; its files "
+          f"({', '.join(p.name for p in leftovers)}) are now in {aside}", file=sys.stderr)
+    return aside
 
 
 def init_from(model: nn.Module, init: str | None, stage: str, preset: str) -> dict[str, Any] | None:
