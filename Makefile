@@ -48,13 +48,20 @@ results: $(STAMP)  ## the longer run behind the README's results table
 results-rl: $(STAMP)  ## the RL stage's learning result: early SFT -> RL (3 seeds) -> SB3 beside it
 	$(BIN)/uvla demo --results-rl --out runs/results-rl
 
-test: $(STAMP)  ## run the fast test suite (pytest exit 5, "no tests collected", is not a failure)
+test: $(STAMP)  ## run the fast test suite (fails when pytest collects no test)
 	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "pytest: no tests were collected (exit 5), treated as success"; exit 0; fi; \
+	if [ $$rc -eq 5 ]; then echo "make test: FAILED: pytest collected no tests (exit 5); check PYTEST_ARGS (-m / -k) and tests/" >&2; exit 5; fi; \
 	exit $$rc
 
 test-slow: $(STAMP)  ## run the slow tests too
 	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m 'slow or not slow' $(PYTEST_ARGS)"
+
+# The mutation harness (tests/mutation/run_mutants.py): each planted bug in a copy of the tree, the tests that
+# should catch it, a caught / survived table; fails if one survives. MUTANTS_ARGS="--only ID,ID" runs a few.
+MUTANTS_ARGS ?=
+
+mutants: $(STAMP)  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~15 min)
+	$(BIN)/python tests/mutation/run_mutants.py $(MUTANTS_ARGS)
 
 # The speed benchmarks. The three learning diagnostics are run by hand with their arguments (each
 # file's docstring gives the command): grounding.py needs a checkpoint, the two probes train for minutes.
@@ -66,4 +73,4 @@ bench: $(STAMP)  ## run the speed benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup demo demo-quick results results-rl test test-slow bench clean-venv
+.PHONY: help setup demo demo-quick results results-rl test test-slow mutants bench clean-venv

@@ -7,6 +7,9 @@ import os
 import pytest
 from hypothesis import HealthCheck, settings
 
+# The mutation harness (``make mutants``) plants bugs and runs tests itself; the suite never collects it.
+collect_ignore = ["mutation"]
+
 settings.register_profile(
     "default", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]
 )
