@@ -452,3 +452,82 @@ def test_sigkill_before_the_first_checkpoint_then_start_again(workspace, tmp_pat
     assert again.exit_code == 0, again.output
     assert [p.name for p in list_checkpoints(out)] == ["step_00000002"]
     assert len(list((out / "aborted_starts").glob("*/metrics.jsonl"))) == 1
+
+
+# ---- finding 5: two writers on one run folder ---------------------------------------------------------------------
+
+_HOLD_LOCK = """
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from test_faults import _toy_config
+from unified_vla.training.distributed import DistContext
+from unified_vla.training.run import prepare_run_dir
+prepare_run_dir(sys.argv[1], _toy_config(), False, DistContext())
+print("locked", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_second_writer_on_one_run_folder_is_refused_naming_the_holder(tmp_path):
+    """Finding 5: two processes on one --out both trained and deleted each other's checkpoints in progress."""
+    import socket
+
+    from unified_vla.training.run import LOCK_FILE, lock_run_dir, prepare_run_dir, release_run_dir
+
+    run = tmp_path / "run"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD_LOCK, str(run), str(Path(__file__).parent)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked", holder.stderr.read()
+        for resume in (False, True):
+            with pytest.raises(ConfigError) as err:
+                prepare_run_dir(run, _toy_config(), resume, DistContext())
+            message = str(err.value)
+            assert f"PID {holder.pid} on host {socket.gethostname()}" in message and "\n" not in message
+        assert json.loads((run / LOCK_FILE).read_text())["pid"] == holder.pid
+        assert not (run / "aborted_starts").exists(), "the running start's files were left alone"
+    finally:
+        holder.kill()
+        holder.wait()
+    prepare_run_dir(run, _toy_config(), False, DistContext())  # the kernel dropped the dead holder's lock
+    assert json.loads((run / LOCK_FILE).read_text())["pid"] == os.getpid()
+    lock_run_dir(run)  # the holder may take it again
+    child = subprocess.run([sys.executable, "-c", "import sys; from unified_vla.training.run import lock_run_dir; "
+                            "lock_run_dir(sys.argv[1])", str(run)], capture_output=True, text=True)
+    assert child.returncode != 0 and f"PID {os.getpid()}" in child.stderr
+    release_run_dir(run)
+
+
+def test_forked_children_do_not_keep_the_lock(tmp_path):
+    """A DataLoader worker or env process forked by the trainer must not hold its run's lock."""
+    from unified_vla.training.run import lock_run_dir, release_run_dir
+
+    run = tmp_path / "run"
+    lock_run_dir(run)
+    pid = os.fork()
+    if pid == 0:  # the child outlives the parent's hold
+        time.sleep(3)
+        os._exit(0)
+    try:
+        release_run_dir(run)
+        child = subprocess.run([sys.executable, "-c", "import sys; from unified_vla.training.run import lock_run_dir; "
+                                "lock_run_dir(sys.argv[1])", str(run)], capture_output=True, text=True)
+        assert child.returncode == 0, child.stderr
+    finally:
+        os.waitpid(pid, 0)
+
+
+@pytest.mark.slow
+def test_two_stage_processes_on_one_out(workspace, tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    first = _start_stage(out, workspace, steps=500, save_every=400)
+    try:
+        _wait_for(lambda: (out / "metrics.jsonl").exists())
+        second = _stage("t2a", out, workspace)
+        assert second.exit_code == 2 and f"PID {first.pid}" in _one_error_line(second)
+        assert first.poll() is None, "the first writer goes on"
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.communicate()

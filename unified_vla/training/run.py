@@ -50,13 +50,28 @@ def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext
 
     ``config`` is a stage config (``StageConfig``, or ``RLConfig`` with its own ``validate``). A folder
     holding no complete checkpoint (a start killed before its first save) is reused by a fresh start:
-    that start's files are moved aside into ``ABORTED_DIR/`` first, so nothing is lost or mixed in."""
-    from unified_vla.yaml_files import read_yaml_mapping
+    that start's files are moved aside into ``ABORTED_DIR/`` first, so nothing is lost or mixed in.
 
+    The folder is locked (``lock_run_dir``) for the life of this process, or until ``release_run_dir``:
+    a second process writing the same run is refused, naming the holder."""
     out = Path(out)
     saved = out / CONFIG_FILE
     if not ctx.is_main:  # rank 0 alone checks and writes; the others would race its first metrics line
         return out
+    if resume and not out.is_dir():
+        raise ConfigError("--resume", str(out), "no complete checkpoint to resume from there (no such folder); "
+                          "start a run there without --resume")
+    lock_run_dir(out)  # before looking inside: another writer's files are never judged or moved
+    try:
+        return _prepare_locked(out, saved, config, resume, validate)
+    except BaseException:
+        release_run_dir(out)
+        raise
+
+
+def _prepare_locked(out: Path, saved: Path, config: Any, resume: bool, validate: Callable[[Any, str], Any]) -> Path:
+    from unified_vla.yaml_files import read_yaml_mapping
+
     leftovers = [out / name for name in START_FILES if (out / name).exists()]
     if resume:
         if not list_checkpoints(out):
@@ -77,6 +92,86 @@ def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext
     out.mkdir(parents=True, exist_ok=True)
     saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
     return out
+
+
+LOCK_FILE = "run.lock"
+_held_locks: dict[str, int] = {}  # resolved run folder -> the open lock file this process holds
+
+
+def lock_run_dir(out: str | Path) -> None:
+    """Take the run folder's advisory lock (``fcntl.flock`` on ``out/run.lock``, holding this process's PID
+    and host) or refuse with one line naming its holder. The kernel drops it when the process ends, however
+    it ends (SIGKILL included); taking it again in the holding process is a no-op."""
+    import fcntl
+    import json
+    import socket
+    from datetime import UTC, datetime
+
+    out = Path(out)
+    key = str(out.resolve())
+    if key in _held_locks:
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)  # close-on-exec: exec'd children never hold it
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _lock_holder(fd)
+        os.close(fd)
+        raise ConfigError("--out", str(out), f"is in use by {holder}, which is writing this run; wait for it "
+                          "to end (or stop it) or choose another folder") from None
+    except OSError:  # a file system without flock (some network mounts): go on unlocked
+        os.close(fd)
+        return
+    os.ftruncate(fd, 0)
+    record = {"pid": os.getpid(), "host": socket.gethostname(),
+              "since_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+    os.write(fd, (json.dumps(record) + "\n").encode())
+    _held_locks[key] = fd
+
+
+def _drop_locks_in_child() -> None:
+    """A forked child (DataLoader worker, env process) closes its copies of the lock files: the lock stays
+    the trainer's alone, so it ends with the trainer even if such a child outlives it."""
+    for fd in _held_locks.values():
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _held_locks.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_drop_locks_in_child)
+
+
+def release_run_dir(out: str | Path) -> None:
+    """Give up this process's lock of ``out`` (when its run has ended)."""
+    fd = _held_locks.pop(str(Path(out).resolve()), None)
+    if fd is not None:
+        os.close(fd)
+
+
+def _lock_holder(fd: int) -> str:
+    import json
+    import socket
+
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        record = json.loads(os.read(fd, 4096).decode() or "{}")
+        pid, host = int(record["pid"]), str(record["host"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process (it has not written its PID yet)"
+    since = f" since {record['since_utc']}" if record.get("since_utc") else ""
+    gone = ""
+    if host == socket.gethostname():
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            gone = " (that process has ended: one of its child processes still holds the lock)"
+        except PermissionError:
+            pass
+    return f"PID {pid} on host {host}{since}{gone}"
 
 
 def _set_aside(out: Path, leftovers: list[Path]) -> Path:
@@ -167,12 +262,15 @@ class StageRun:
         from unified_vla.training.distributed import shutdown, wrap_model
 
         lineage = Lineage.for_run(self.stage, self.preset, self.parent, self.config, mixture)
-        result = train_supervised(
-            stage=self.stage, config=self.config, run_dir=self.run_dir, model=model,
-            wrapped=wrap_model(model, self.ctx, self.config.distributed), batches=batches,
-            to_model_batch=batch_converter(model.processor(), self.config.seed), lineage=lineage,
-            ctx=self.ctx, resume=self.resume,
-        )
+        try:
+            result = train_supervised(
+                stage=self.stage, config=self.config, run_dir=self.run_dir, model=model,
+                wrapped=wrap_model(model, self.ctx, self.config.distributed), batches=batches,
+                to_model_batch=batch_converter(model.processor(), self.config.seed), lineage=lineage,
+                ctx=self.ctx, resume=self.resume,
+            )
+        finally:
+            release_run_dir(self.run_dir)
         shutdown(self.ctx)
         return result
 
