@@ -531,3 +531,61 @@ def test_two_stage_processes_on_one_out(workspace, tmp_path):
     finally:
         first.send_signal(signal.SIGKILL)
         first.communicate()
+
+
+# ---- finding 7: lineage and stats validated on load; NaN actions named ------------------------------------------
+
+
+def test_a_lineage_edited_from_sft_to_cpt_is_refused_as_a_parent(tiny_run, workspace, tmp_path):
+    """Finding 7: a lineage.json edited from sft to cpt was accepted as an --init parent of SFT."""
+    run = _copy_run(tiny_run, tmp_path / "run")
+    lineage_path = list_checkpoints(run)[-1] / "lineage.json"
+    lineage = json.loads(lineage_path.read_text())
+    assert lineage["stage"] == "t2a"
+    lineage["stage"] = "sft"  # pretend an SFT checkpoint ...
+    lineage_path.write_text(json.dumps(lineage, indent=2))
+    result = _stage("sft", tmp_path / "sft", workspace, "--branch", "multitask", "--init", str(run))
+    assert result.exit_code == 2 and "'sft' checkpoint" in _one_error_line(result)  # the stage rule still speaks first
+    lineage["stage"] = "cpt"  # ... edited to pass as a CPT one
+    lineage_path.write_text(json.dumps(lineage))
+    result = _stage("sft", tmp_path / "sft", workspace, "--branch", "multitask", "--init", str(run))
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and "was edited" in line and str(lineage_path) in line
+    assert not list_checkpoints(tmp_path / "sft")
+    from unified_vla.evaluation.runner import load_policy
+
+    with pytest.raises(ConfigError, match="was edited"):
+        load_policy(run)
+    lineage["stage"] = "t2a"  # restored (whatever its layout): accepted again
+    lineage_path.write_text(json.dumps(lineage, indent=4))
+    load_policy(run)
+
+
+def test_a_lineage_with_an_unknown_stage_or_nan_stats_is_refused_on_load(tmp_path):
+    lineage = _toy_lineage()
+    lineage.normalization_stats = {"nav": {"action": {"mean": [0.0, 1.0]}}}
+    path = tmp_path / "lineage.json"
+    path.write_text(lineage.to_json())
+    Lineage.from_file(path)
+    for change, field, words in (({"stage": "pretrain"}, "lineage.stage", "t2a, cpt, sft, rl"),
+                                 ({"normalization_stats": {"nav": {"action": {"mean": [0.0, float("nan")]}}}},
+                                  "lineage.normalization_stats", "action.mean[1]")):
+        path.write_text(json.dumps({**json.loads(lineage.to_json()), **change}))
+        with pytest.raises(ConfigError) as err:
+            Lineage.from_file(path)
+        assert err.value.field == field and words in str(err.value) and str(path) in str(err.value)
+
+
+def test_data_stats_refuses_nan_actions_naming_the_dataset(tmp_path):
+    """Finding 7: `uvla data stats` printed NaN stats for a dataset with NaN actions without a word."""
+    from unified_vla.cli.main import app
+    from unified_vla.data.fake import fake_episodes
+    from unified_vla.data.writer import write_lerobot_dataset
+
+    episodes = list(fake_episodes("ground_robot", [5, 6], image_size=8))
+    episodes[1]["action"][2, 1] = np.nan
+    write_lerobot_dataset(tmp_path / "broken", "ground_robot", episodes, fps=5, image_shape=(8, 8))
+    (tmp_path / "m.yaml").write_text("name: m\ndatasets:\n  - {path: broken, weight: 1, stages: [cpt]}\n")
+    result = runner.invoke(app, ["data", "stats", str(tmp_path / "m.yaml"), "--data-root", str(tmp_path)])
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and "'broken'" in line and "action" in line and "frames: 7" in line

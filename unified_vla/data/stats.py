@@ -44,7 +44,11 @@ class DatasetStats:
         cls, dataset: str, embodiment: str, actions: np.ndarray, states: np.ndarray | None, episodes: int,
         fps: float | None = None,
     ) -> DatasetStats:
-        """Stats over every frame's native action ``[N, c]`` and state ``[N, c_s]``."""
+        """Stats over every frame's native action ``[N, c]`` and state ``[N, c_s]``; a NaN/inf value is
+        refused naming the dataset, column, frames and channels (its stats and every chunk would be NaN)."""
+        _refuse_non_finite(dataset, "action", actions)
+        if states is not None:
+            _refuse_non_finite(dataset, "observation.state", states)
         return cls(
             dataset=dataset,
             embodiment=embodiment,
@@ -87,6 +91,19 @@ class DatasetStats:
             episodes=int(data["episodes"]),
             fps=None if data.get("fps") is None else float(data["fps"]),
         )
+
+
+def _refuse_non_finite(dataset: str, column: str, values: np.ndarray) -> None:
+    values = np.asarray(values, dtype=np.float64)
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return
+    bad = bad.reshape(len(values), -1)
+    frames, channels = np.flatnonzero(bad.any(axis=1)), np.flatnonzero(bad.any(axis=0))
+    shown = ", ".join(map(str, frames[:5])) + (", ..." if len(frames) > 5 else "")
+    raise ConfigError("dataset", dataset, f"its {column} column holds {int(bad.sum())} NaN/inf values "
+                      f"({len(frames)} frames: {shown}; channels {channels.tolist()}): its stats and "
+                      "normalised chunks would be NaN; fix or drop those frames")
 
 
 def unnormalize_chunk(actions: np.ndarray, stats: DatasetStats, mode: str, steps: int | None = None) -> np.ndarray:

@@ -30,12 +30,13 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
     from unified_vla.models.modeling import build_model
     from unified_vla.models.policy import Policy
     from unified_vla.presets import get_preset
-    from unified_vla.training.checkpoint import load_checkpoint, resolve_checkpoint
+    from unified_vla.training.checkpoint import load_checkpoint, resolve_checkpoint, verify_lineage
 
     folder = resolve_checkpoint(checkpoint)
     meta, _ = load_checkpoint(folder)
     model = build_model(get_preset(meta.lineage.preset))
     load_checkpoint(folder, model=model)
+    verify_lineage(folder)  # after the layout check: its message says more about an old checkpoint
     if use_ema and (folder / "ema.safetensors").exists():
         ema = load_file(str(folder / "ema.safetensors"))
         params = dict(model.named_parameters())

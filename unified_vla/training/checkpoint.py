@@ -29,12 +29,13 @@ from safetensors.torch import load_model, save_model
 from torch import nn
 
 from unified_vla.errors import ConfigError
-from unified_vla.training.lineage import Lineage, check_layout, sha256_file
+from unified_vla.training.lineage import Lineage, check_layout, lineage_digest, sha256_file
 
 CHECKPOINTS = "checkpoints"
 _PREFIX = "step_"
 _REQUIRED = ("model.safetensors", "training_state.pt", "trainer_state.json", "lineage.json")
 FINITE_KEY = "weights_finite"  # in trainer_state.json: save checked every weight tensor is finite
+LINEAGE_KEY = "lineage_sha256"  # in trainer_state.json: the digest of lineage.json as written (lineage_digest)
 
 
 @dataclass
@@ -87,10 +88,12 @@ class CheckpointManager:
             {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {}},
             tmp / "training_state.pt",
         )
-        state = {"step": step, **(trainer_state or {}), FINITE_KEY: True}  # checked above
-        (tmp / "trainer_state.json").write_text(json.dumps(state, indent=2))
         lineage.step = step
-        (tmp / "lineage.json").write_text(lineage.to_json())
+        lineage_text = lineage.to_json()
+        state = {"step": step, **(trainer_state or {}), FINITE_KEY: True,  # checked above
+                 LINEAGE_KEY: lineage_digest(lineage_text)}
+        (tmp / "trainer_state.json").write_text(json.dumps(state, indent=2))
+        (tmp / "lineage.json").write_text(lineage_text)
         _fsync_tree(tmp)
         if final.exists():  # re-saving the same step (e.g. after a resume): replace it whole
             shutil.rmtree(final)
@@ -232,16 +235,43 @@ def load_checkpoint(
 
 
 def parent_record(path: str | Path) -> dict[str, Any]:
-    """What a child's lineage stores about its parent: path, weights hash, stage, preset."""
+    """What a child's lineage stores about its parent: path, weights and lineage hashes, stage, preset."""
     folder = resolve_checkpoint(path)
     lineage = Lineage.from_file(folder / "lineage.json")
     return {
         "path": str(folder.resolve()),
         "sha256": sha256_file(folder / "model.safetensors"),
+        "lineage_sha256": lineage_digest((folder / "lineage.json").read_text()),
         "stage": lineage.stage,
         "preset": lineage.preset,
         "step": lineage.step,
     }
+
+
+def verify_lineage(path: str | Path) -> None:
+    """Refuse a checkpoint whose ``lineage.json`` was edited after it was written (e.g. its stage changed
+    from sft to cpt so that it passes as an ``--init`` parent). Checkpoints written before the digest
+    existed have none and pass."""
+    folder = resolve_checkpoint(path)
+    lineage_path = folder / "lineage.json"
+    state = _read_json(folder / "trainer_state.json")
+    expected = state.get(LINEAGE_KEY) if isinstance(state, dict) else None
+    if expected is None:
+        return
+    text = lineage_path.read_text()
+    if lineage_digest(text) != expected:
+        now = json.loads(text)
+        raise ConfigError("lineage", str(lineage_path),
+                          f"was edited after its checkpoint was written (it now says stage '{now.get('stage')}', "
+                          f"preset '{now.get('preset')}'; its sha256 differs from {LINEAGE_KEY} in trainer_state.json): "
+                          "restore the original; a checkpoint's lineage is what its weights were trained as")
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError("checkpoint", str(path), f"cannot read this JSON file ({err})") from None
 
 
 def unwrap(model: nn.Module) -> nn.Module:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import subprocess
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -72,7 +73,48 @@ class Lineage:
         if missing:
             raise ConfigError("lineage", str(path), f"missing fields: {', '.join(sorted(missing))}")
         data = {"model_layout": 1, **data}  # written before the field existed: the first layout
+        _validate(data, str(path))
         return cls(**{k: v for k, v in data.items() if k in known})
+
+
+def _validate(data: dict, path: str) -> None:
+    """What the fields must be for anything to trust them: a known stage, a preset name, finite stats."""
+    if data["stage"] not in STAGE_ORDER:
+        raise ConfigError("lineage.stage", data["stage"], f"in {path}: must be one of {', '.join(STAGE_ORDER)}")
+    if not isinstance(data["preset"], str):
+        raise ConfigError("lineage.preset", data["preset"], f"in {path}: must be a preset name")
+    stats = data["normalization_stats"]
+    if not isinstance(stats, dict):
+        raise ConfigError("lineage.normalization_stats", type(stats).__name__, f"in {path}: must map dataset -> stats")
+    for name, record in stats.items():
+        where = _non_finite_at(record)
+        if where is not None:
+            raise ConfigError("lineage.normalization_stats", name, f"in {path}: {where} is NaN/inf; un-normalised "
+                              "actions would be NaN (retrain on finite data)")
+
+
+def _non_finite_at(value: Any, at: str = "") -> str | None:
+    """The path of the first NaN/inf number inside ``value`` (JSON data), or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return at or "the value"
+    if isinstance(value, dict):
+        for key, item in value.items():
+            found = _non_finite_at(item, f"{at}.{key}" if at else str(key))
+            if found is not None:
+                return found
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            found = _non_finite_at(item, f"{at}[{i}]")
+            if found is not None:
+                return found
+    return None
+
+
+def lineage_digest(text: str) -> str:
+    """sha256 of a lineage's content (its JSON parsed and re-serialised canonically: layout changes do
+    not count, any edit of a value does). A checkpoint stores it in ``trainer_state.json``."""
+    canonical = json.dumps(json.loads(text), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 def check_layout(lineage: Lineage, path: str) -> None:

@@ -24,11 +24,17 @@ import yaml
 from torch import nn
 
 from unified_vla.errors import ConfigError, TrainingDiverged
-from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, load_checkpoint, parent_record
+from unified_vla.training.checkpoint import (
+    CheckpointManager,
+    list_checkpoints,
+    load_checkpoint,
+    parent_record,
+    verify_lineage,
+)
 from unified_vla.training.config import StageConfig, validate_stage_config
 from unified_vla.training.distributed import DistContext, all_reduce_mean
 from unified_vla.training.ema import EMA
-from unified_vla.training.lineage import Lineage, check_init
+from unified_vla.training.lineage import Lineage, check_init, check_layout
 from unified_vla.training.metrics import MetricsLogger
 from unified_vla.training.optim import build_optimizer, build_scheduler
 from unified_vla.training.seeding import rng_state, set_rng_state
@@ -87,7 +93,7 @@ def _prepare_locked(out: Path, saved: Path, config: Any, resume: bool, validate:
         return out
     if list_checkpoints(out):
         raise ConfigError("--out", str(out), "already holds a run; pass --resume to continue it or choose another folder")
-    if leftovers:
+    if any(path.name != CONFIG_FILE for path in leftovers):  # a lone config: a start that never trained
         _set_aside(out, leftovers)
     out.mkdir(parents=True, exist_ok=True)
     saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
@@ -199,6 +205,8 @@ def init_from(model: nn.Module, init: str | None, stage: str, preset: str) -> di
     record = parent_record(init)
     parent = Lineage.from_file(Path(record["path"]) / "lineage.json")
     check_init(parent, str(init), stage, preset)
+    check_layout(parent, record["path"])  # an old layout is the likelier story than an edit: say that first
+    verify_lineage(record["path"])
     load_checkpoint(record["path"], model=model)
     return record
 
