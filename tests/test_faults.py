@@ -191,9 +191,9 @@ def _stage(stage: str, out: Path, workspace: Path, *extra: str, **sets):
 
 @pytest.fixture(scope="module")
 def tiny_run(workspace, tmp_path_factory) -> Path:
-    """A 2-step T2A run of qwen-vla-tiny (one checkpoint at step 2)."""
+    """A 4-step T2A run of qwen-vla-tiny (checkpoints at steps 2 and 4)."""
     out = tmp_path_factory.mktemp("tiny") / "t2a"
-    result = _stage("t2a", out, workspace)
+    result = _stage("t2a", out, workspace, steps=4)
     assert result.exit_code == 0, result.output
     return out
 
@@ -589,3 +589,87 @@ def test_data_stats_refuses_nan_actions_naming_the_dataset(tmp_path):
     result = runner.invoke(app, ["data", "stats", str(tmp_path / "m.yaml"), "--data-root", str(tmp_path)])
     line = _one_error_line(result)
     assert result.exit_code == 2 and "'broken'" in line and "action" in line and "frames: 7" in line
+
+
+# ---- finding 8: damaged files are one line naming the file; --resume falls back -----------------------------------
+
+
+def _damage(file: Path, how: str) -> None:
+    data = file.read_bytes()
+    file.write_bytes({"truncated": data[: len(data) // 2], "empty": b"", "garbage": b"\x00\xffnot json"}[how])
+
+
+@pytest.mark.parametrize("how", ["truncated", "empty"])
+def test_damaged_weights_are_one_line_on_eval_and_init(tiny_run, workspace, tmp_path, how):
+    """Finding 8: a truncated or empty model.safetensors gave a SafetensorError traceback."""
+    from unified_vla.cli.main import app
+
+    run = _copy_run(tiny_run, tmp_path / "run")
+    weights = list_checkpoints(run)[-1] / "model.safetensors"
+    _damage(weights, how)
+    result = runner.invoke(app, ["eval", str(run), "--env", "uvla/MobileNav-v0", "--episodes", "1"])
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and str(weights) in line and ("empty" in line if how == "empty" else "truncated" in line)
+    result = _stage("cpt", tmp_path / "cpt", workspace, "--init", str(run))
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and str(weights) in line
+
+
+def test_a_garbage_trainer_state_is_one_line_and_eval_never_opens_the_optimiser_file(tiny_run, tmp_path):
+    from unified_vla.evaluation.runner import load_policy
+
+    run = _copy_run(tiny_run, tmp_path / "run")
+    newest = list_checkpoints(run)[-1]
+    _damage(newest / "training_state.pt", "truncated")
+    policy, meta, _ = load_policy(run)  # eval needs the weights and the lineage only
+    assert meta.step == 4
+    _damage(newest / "trainer_state.json", "garbage")
+    with pytest.raises(ConfigError) as err:
+        load_policy(run)
+    assert str(newest / "trainer_state.json") in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("part", ["model.safetensors", "training_state.pt", "trainer_state.json"])
+def test_resume_falls_back_to_the_newest_intact_checkpoint_and_says_so(tiny_run, workspace, tmp_path, part):
+    """Finding 8: --resume did not fall back to the older intact checkpoint (a traceback instead)."""
+    from safetensors.torch import load_file
+
+    run = _copy_run(tiny_run, tmp_path / "run")
+    newest = list_checkpoints(run)[-1]
+    original = {k: v.clone() for k, v in load_file(str(newest / "model.safetensors")).items()}  # not the mapped file
+    _damage(newest / part, "truncated")
+    result = _stage("t2a", run, workspace, "--resume", steps=4)
+    assert result.exit_code == 0, result.output
+    assert "damaged checkpoint(s) skipped: step_00000004" in result.stderr and part in result.stderr
+    assert f"resuming from {list_checkpoints(run)[0]}" in result.stderr
+    again = load_file(str(list_checkpoints(run)[-1] / "model.safetensors"))  # step 4 again, trained from step 2
+    assert again.keys() == original.keys() and all(torch.equal(again[k], original[k]) for k in original)
+
+
+def test_resume_with_every_checkpoint_damaged_is_one_line(tiny_run, workspace, tmp_path):
+    run = _copy_run(tiny_run, tmp_path / "run")
+    for checkpoint in list_checkpoints(run):
+        _damage(checkpoint / "model.safetensors", "empty")
+    result = _stage("t2a", run, workspace, "--resume", steps=4)
+    line = _one_error_line(result)
+    assert result.exit_code == 2 and "no older intact checkpoint" in line
+
+
+def test_a_refused_pickle_is_one_line_that_does_not_suggest_unpickling_it(tmp_path):
+    """Finding 8: a raw UnpicklingError whose text suggests weights_only=False."""
+    import pickle
+
+    from unified_vla.training.checkpoint import load_checkpoint
+    from unified_vla.training.optim import build_optimizer, build_scheduler
+
+    model = ToyModel()
+    optimizer = build_optimizer(model, lr=1e-3)
+    scheduler = build_scheduler(optimizer, 0, 10)
+    path = CheckpointManager(tmp_path).save(1, model, optimizer, scheduler, _toy_lineage())
+    torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": {"x": ToyModel()}},
+               path / "training_state.pt")
+    with pytest.raises(pickle.UnpicklingError) as err:
+        load_checkpoint(path)
+    message = str(err.value)
+    assert isinstance(err.value, ConfigError) and "\n" not in message and "weights_only" not in message
+    assert str(path / "training_state.pt") in message and "ToyModel" in message and "refused" in message

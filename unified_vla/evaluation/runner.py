@@ -24,21 +24,19 @@ EVAL_SEED_BASE = 1_000_000
 
 def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | None = None):
     """A ``Policy`` from a stage checkpoint: preset and per-dataset stats come from its lineage."""
-    from safetensors.torch import load_file
-
     from unified_vla.data.stats import DatasetStats
     from unified_vla.models.modeling import build_model
     from unified_vla.models.policy import Policy
     from unified_vla.presets import get_preset
-    from unified_vla.training.checkpoint import load_checkpoint, resolve_checkpoint, verify_lineage
+    from unified_vla.training.checkpoint import load_checkpoint, read_safetensors, resolve_checkpoint, verify_lineage
 
     folder = resolve_checkpoint(checkpoint)
-    meta, _ = load_checkpoint(folder)
+    meta, _ = load_checkpoint(folder, training_state=False)  # eval needs the weights and lineage only
     model = build_model(get_preset(meta.lineage.preset))
-    load_checkpoint(folder, model=model)
+    load_checkpoint(folder, model=model, training_state=False)
     verify_lineage(folder)  # after the layout check: its message says more about an old checkpoint
     if use_ema and (folder / "ema.safetensors").exists():
-        ema = load_file(str(folder / "ema.safetensors"))
+        ema = read_safetensors(folder / "ema.safetensors")
         params = dict(model.named_parameters())
         for name, value in ema.items():
             params[name].data.copy_(value.to(params[name].dtype))

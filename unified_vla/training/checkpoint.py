@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
+import re
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -191,6 +193,15 @@ def resolve_checkpoint(path: str | Path) -> Path:
     return found[-1]
 
 
+class DamagedCheckpoint(ConfigError):
+    """A checkpoint file that cannot be read (truncated, empty, garbage): one line naming the file."""
+
+
+class RefusedPickle(DamagedCheckpoint, pickle.UnpicklingError):
+    """``training_state.pt`` holds objects other than tensors and plain containers: refused, never unpickled
+    (loading it with ``weights_only=False`` would run whatever code it carries)."""
+
+
 def load_checkpoint(
     path: str | Path,
     model: nn.Module | None = None,
@@ -199,39 +210,106 @@ def load_checkpoint(
     ema: Any | None = None,
     strict: bool = True,
     extra: dict[str, nn.Module] | None = None,
+    training_state: bool = True,
 ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
     """Load whatever parts are given; returns the metadata and the RNG state dict.
 
     Weights are refused when the checkpoint's model layout is not this version's (``check_layout``):
-    they would load without a shape error and compute something else.
+    they would load without a shape error and compute something else. ``training_state=False`` (what
+    eval and ``--init`` need) leaves ``training_state.pt`` unopened, so it needs no optimizer/scheduler.
+
+    A damaged file is a ``DamagedCheckpoint`` naming it. Resuming (an optimizer given and ``path`` a run
+    folder) falls back to the newest intact checkpoint, saying so on stderr.
     """
-    folder = resolve_checkpoint(path)
-    lineage = Lineage.from_file(folder / "lineage.json")
+    path = Path(path)
+    resuming = optimizer is not None and not all((path / f).exists() for f in _REQUIRED)
+    if not resuming:
+        return _load_one(resolve_checkpoint(path), model, optimizer, scheduler, ema, strict, extra, training_state)
+    candidates = list(reversed(list_checkpoints(path))) or [resolve_checkpoint(path)]
+    damaged: list[str] = []
+    for folder in candidates:
+        try:
+            loaded = _load_one(folder, model, optimizer, scheduler, ema, strict, extra, True)
+        except DamagedCheckpoint as err:
+            damaged.append(f"{folder.name} ({Path(str(err.value)).name} {err.allowed})")
+            if folder == candidates[-1]:
+                raise DamagedCheckpoint(err.field, err.value, f"{err.allowed}; no older intact checkpoint in {path}") from None
+            continue
+        if damaged and int(os.environ.get("RANK", "0")) == 0:
+            import sys
+
+            print(f"warning: damaged checkpoint(s) skipped: {'; '.join(damaged)}; resuming from {folder}", file=sys.stderr)
+        return loaded
+    raise AssertionError("unreachable")
+
+
+def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extra, training_state: bool
+              ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
+    # Everything is read and checked before anything is loaded into the caller's objects.
+    try:
+        lineage = Lineage.from_file(folder / "lineage.json")
+    except ConfigError as err:  # unreadable or invalid: this checkpoint cannot be used
+        raise DamagedCheckpoint(err.field, err.value, err.allowed) from None
+    trainer_state = _read_json(folder / "trainer_state.json")
+    if not isinstance(trainer_state, dict) or not isinstance(trainer_state.get("step"), int):
+        raise DamagedCheckpoint("checkpoint", str(folder / "trainer_state.json"), "is not a trainer state (no integer step)")
+    state: dict[str, Any] = {}
+    if training_state or optimizer is not None or scheduler is not None:
+        state = _torch_load(folder / "training_state.pt")
     if model is not None:
         check_layout(lineage, str(folder))
-        missing, unexpected = load_model(unwrap(model), str(folder / "model.safetensors"), strict=strict)
+        missing, unexpected = _safetensors(load_model, unwrap(model), folder / "model.safetensors", strict=strict)
         if strict and (missing or unexpected):
             raise ConfigError("checkpoint", str(folder), f"weights do not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
     for name, module in (extra or {}).items():
         file = folder / f"{name}.safetensors"
         if not file.exists():
             raise ConfigError("checkpoint", str(folder), f"has no {file.name} (saved by another stage?)")
-        load_model(unwrap(module), str(file), strict=True)
-    state = torch.load(folder / "training_state.pt", weights_only=True, map_location="cpu")
+        _safetensors(load_model, unwrap(module), file, strict=True)
+    if ema is not None and (folder / "ema.safetensors").exists():
+        ema.load_state_dict(read_safetensors(folder / "ema.safetensors"))
     if optimizer is not None:
         optimizer.load_state_dict(state["optimizer"])
     if scheduler is not None:
         scheduler.load_state_dict(state["scheduler"])
-    if ema is not None and (folder / "ema.safetensors").exists():
-        from safetensors.torch import load_file
-
-        ema.load_state_dict(load_file(str(folder / "ema.safetensors")))
-    trainer_state = json.loads((folder / "trainer_state.json").read_text())
-    meta = LoadedCheckpoint(
-        path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state,
-        lineage=lineage,
-    )
+    meta = LoadedCheckpoint(path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state, lineage=lineage)
     return meta, state.get("rng", {})
+
+
+def _safetensors(load, module: nn.Module | None, file: Path, **kwargs):
+    """``load(module, file)`` (or ``load(file)``) with a damaged file as one line naming it."""
+    from safetensors import SafetensorError
+
+    try:
+        return load(str(file), **kwargs) if module is None else load(module, str(file), **kwargs)
+    except (SafetensorError, OSError) as err:
+        size = file.stat().st_size if file.exists() else 0
+        what = "is empty" if size == 0 else f"is damaged or truncated ({size} bytes)"
+        raise DamagedCheckpoint("checkpoint", str(file), f"{what}: {' '.join(str(err).split())}") from None
+
+
+def read_safetensors(file: str | Path) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file; a damaged one is a ``DamagedCheckpoint`` naming it."""
+    from safetensors.torch import load_file
+
+    return _safetensors(load_file, None, Path(file))
+
+
+def _torch_load(file: Path) -> dict[str, Any]:
+    try:
+        state = torch.load(file, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as err:
+        found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(err))
+        what = f" (a {found.group(1)})" if found else ""
+        raise RefusedPickle("checkpoint", str(file), f"holds a Python object{what}, not only tensors: refused, never "
+                            "unpickled (it could run any code); this is not a training state this program wrote") from None
+    except (RuntimeError, EOFError, OSError, ValueError) as err:
+        size = file.stat().st_size if file.exists() else 0
+        what = "is empty" if size == 0 else f"is damaged or truncated ({size} bytes)"
+        raise DamagedCheckpoint("checkpoint", str(file), f"{what}: {str(err).split('. ')[0]}") from None
+    if not isinstance(state, dict) or not {"optimizer", "scheduler"} <= set(state):
+        raise DamagedCheckpoint("checkpoint", str(file), "is not a training state (optimizer, scheduler, rng)")
+    return state
 
 
 def parent_record(path: str | Path) -> dict[str, Any]:
@@ -270,8 +348,8 @@ def verify_lineage(path: str | Path) -> None:
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise ConfigError("checkpoint", str(path), f"cannot read this JSON file ({err})") from None
+    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise DamagedCheckpoint("checkpoint", str(path), f"is not readable JSON ({err})") from None
 
 
 def unwrap(model: nn.Module) -> nn.Module:

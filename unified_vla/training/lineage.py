@@ -66,8 +66,10 @@ class Lineage:
         path = Path(path)
         try:
             data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
+        except (OSError, ValueError) as err:  # ValueError: JSONDecodeError, UnicodeDecodeError (a binary file)
             raise ConfigError("lineage", str(path), f"cannot read a lineage JSON ({err})") from None
+        if not isinstance(data, dict):
+            raise ConfigError("lineage", str(path), f"must be a JSON object, not {type(data).__name__}")
         known = set(cls.__dataclass_fields__)
         missing = known - set(data) - {"package_version", "git_commit", "created_utc", "model_layout"}
         if missing:

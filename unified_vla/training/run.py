@@ -207,7 +207,7 @@ def init_from(model: nn.Module, init: str | None, stage: str, preset: str) -> di
     check_init(parent, str(init), stage, preset)
     check_layout(parent, record["path"])  # an old layout is the likelier story than an edit: say that first
     verify_lineage(record["path"])
-    load_checkpoint(record["path"], model=model)
+    load_checkpoint(record["path"], model=model, training_state=False)  # the weights only
     return record
 
 
