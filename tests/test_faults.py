@@ -673,3 +673,61 @@ def test_a_refused_pickle_is_one_line_that_does_not_suggest_unpickling_it(tmp_pa
     message = str(err.value)
     assert isinstance(err.value, ConfigError) and "\n" not in message and "weights_only" not in message
     assert str(path / "training_state.pt") in message and "ToyModel" in message and "refused" in message
+
+
+# ---- finding 6: DataLoader workers die with their trainer -------------------------------------------------------
+
+_BUSY_WORKERS = """
+import sys, time
+from unified_vla.data.loader import MixtureLoader, open_mixture
+from unified_vla.data.dataset import LeRobotSource
+
+real = LeRobotSource.sample
+def slow(self, index, draw=-1):
+    if draw >= 4:  # the workers stay busy after the first batch: torch's watchdog cannot look
+        time.sleep(120)
+    return real(self, index, draw)
+LeRobotSource.sample = slow
+stream = MixtureLoader(open_mixture(sys.argv[1], with_images=False), batch_size=4, num_workers=2).stream()
+next(stream)
+print("ready", flush=True)
+time.sleep(300)
+"""
+
+
+def _children(pid: int) -> set[int]:
+    found: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found |= {int(c) for c in (task / "children").read_text().split()}
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG")
+def test_dataloader_workers_die_with_a_sigkilled_trainer(workspace):
+    """Finding 6: workers (~530 MB each) survived a SIGKILL of the trainer, some for minutes."""
+    import signal
+
+    trainer = subprocess.Popen([sys.executable, "-c", _BUSY_WORKERS, str(workspace / "mix.yaml")],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=workspace)
+    try:
+        assert trainer.stdout.readline().strip() == "ready", trainer.stderr.read()[-2000:]
+        workers = _children(trainer.pid)
+        assert len(workers) >= 2
+    finally:
+        trainer.send_signal(signal.SIGKILL)
+        trainer.wait()
+    deadline = time.monotonic() + 3.0  # torch's watchdog alone would wait for the 120 s sample
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    survivors = [w for w in workers if _alive(w)]
+    for pid in survivors:
+        os.kill(pid, signal.SIGKILL)
+    assert not survivors, f"orphaned workers: {survivors}"

@@ -132,6 +132,29 @@ def _collate_and_convert(samples: list[dict], convert: Callable[[dict], dict]) -
     return convert(collate_samples(samples))
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(parent: int, worker_id: int | None = None) -> None:
+    """A DataLoader worker's ``worker_init_fn``: the kernel SIGKILLs the worker when its parent dies
+    (``prctl(PR_SET_PDEATHSIG)``, Linux), so a SIGKILLed trainer leaves no orphaned workers (~500 MB
+    each) behind; torch's own watchdog only notices between batches. A worker whose parent died
+    before the signal was armed exits at once. Workers must be started from the trainer's main
+    thread (the signal follows the thread that forked them), as ``MixtureLoader.stream`` is."""
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: torch's watchdog remains
+            pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 @dataclass
 class MixtureLoader:
     """Batches from a mixture, forever; ``state_dict`` / ``load_state_dict`` for checkpoints.
@@ -178,6 +201,7 @@ class MixtureLoader:
             MixtureDataset(self.mixture.sources), batch_size=self.batch_size, sampler=sampler,
             num_workers=self.num_workers, collate_fn=collate,
             persistent_workers=False, prefetch_factor=2 if self.num_workers else None,
+            worker_init_fn=functools.partial(die_with_parent, os.getpid()) if self.num_workers else None,
         )
         for batch in loader:
             self.position += self.batch_size * self.world_size
