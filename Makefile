@@ -60,7 +60,7 @@ test-slow: $(STAMP)  ## run the slow tests too
 # should catch it, a caught / survived table; fails if one survives. MUTANTS_ARGS="--only ID,ID" runs a few.
 MUTANTS_ARGS ?=
 
-mutants: $(STAMP)  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~15 min)
+mutants: $(STAMP)  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~7 min)
 	$(BIN)/python tests/mutation/run_mutants.py $(MUTANTS_ARGS)
 
 # The speed benchmarks. The three learning diagnostics are run by hand with their arguments (each
