@@ -731,3 +731,73 @@ def test_dataloader_workers_die_with_a_sigkilled_trainer(workspace):
     for pid in survivors:
         os.kill(pid, signal.SIGKILL)
     assert not survivors, f"orphaned workers: {survivors}"
+
+
+# ---- finding 2: collect --append is transactional -----------------------------------------------------------------
+
+
+def _dataset_state(root: Path) -> tuple[int | None, int]:
+    """(episodes of the finished collection, frames LeRobot reads back) of a dataset."""
+    from unified_vla.cli.collect import collected_episodes
+    from unified_vla.data.dataset import LeRobotSource
+
+    return collected_episodes(root), len(LeRobotSource(root, with_images=False))
+
+
+@pytest.mark.parametrize("delay", [0.0, 1.5])
+def test_sigkill_during_collect_append_loses_nothing(tmp_path, delay):
+    """Finding 2: SIGKILL during `collect --append` left a complete-looking dataset with a footer-less parquet."""
+    import signal
+
+    from unified_vla.cli.collect import collect
+
+    root = tmp_path / "nav"
+    collect("uvla/MobileNav-v0", 2, root)
+    before = _dataset_state(root)
+    files = {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    appending = subprocess.Popen([str(Path(sys.executable).parent / "uvla"), "collect", "--env", "uvla/MobileNav-v0",
+                                  "-n", "40", "--out", str(root), "--append"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    def stamps() -> dict:
+        return {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()}
+
+    untouched = stamps()
+    try:  # kill once the append is writing, wherever it writes (the dataset itself, or a copy beside it)
+        _wait_for(lambda: any(tmp_path.glob(".nav.uvla-append-*")) or stamps() != untouched, timeout=120)
+        time.sleep(delay)
+        assert appending.poll() is None, "killed while it runs"
+    finally:
+        appending.send_signal(signal.SIGKILL)
+        appending.communicate()
+    assert {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()} == files, "not one byte changed"
+    assert _dataset_state(root) == before
+    summary = collect("uvla/MobileNav-v0", 1, root, append=True)  # rolls the dead append back, then appends
+    assert not list(tmp_path.glob(".nav.uvla-*"))
+    episodes, frames = _dataset_state(root)
+    assert episodes == before[0] + 1 and frames == before[1] + summary.frames_written
+
+
+def test_an_append_interrupted_between_its_renames_is_rolled_back(tmp_path):
+    from unified_vla.cli.collect import roll_back_interrupted_appends
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    root = tmp_path / "data"
+    (tmp_path / f".data.uvla-replaced-{pid}").mkdir()  # the old dataset, moved aside; the copy not yet in place
+    (tmp_path / f".data.uvla-replaced-{pid}" / "marker").write_text("old")
+    (tmp_path / f".data.uvla-append-{pid}").mkdir()
+    running = tmp_path / f".data.uvla-append-{os.getppid()}"  # a live process's copy is left alone
+    running.mkdir()
+    roll_back_interrupted_appends(root)
+    assert (root / "marker").read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["data", running.name])
+
+
+def test_collect_out_pointing_at_a_file_is_one_line(tmp_path):
+    """Finding 8: `collect --out` naming a regular file gave a NotADirectoryError traceback."""
+    from unified_vla.cli.main import app
+
+    target = tmp_path / "notes.txt"
+    target.write_text("mine")
+    result = runner.invoke(app, ["collect", "--env", "uvla/MobileNav-v0", "-n", "1", "--out", str(target)])
+    assert result.exit_code == 2 and "is a file" in _one_error_line(result) and target.read_text() == "mine"

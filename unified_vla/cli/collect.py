@@ -20,6 +20,7 @@ same for any ``--num-envs``.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import warnings
 from dataclasses import dataclass, field
@@ -82,16 +83,19 @@ def collect(
     repo_id: str | None = None,
     show_progress: bool = False,
 ) -> CollectSummary:
-    """Run the env's expert for ``episodes`` kept episodes and write them to ``out``."""
-    import numpy as np
+    """Run the env's expert for ``episodes`` kept episodes and write them to ``out``.
+
+    ``append`` is transactional: the episodes are added to a copy of the dataset beside it, which replaces
+    it in one atomic rename once complete (info, seeds and stats written). Killed at any point, the
+    dataset is the one before; the next collect on it removes the copy (``roll_back_interrupted_appends``).
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, image_key, update_info
+    from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, STATE_KEY, image_key
     from unified_vla.embodiment import load_embodiment
     from unified_vla.envs import suite_spec
     from unified_vla.envs.base import check_split
     from unified_vla.envs.rendering import check_resolution
-    from unified_vla.envs.vector import make_vector_env, reset_envs
 
     spec = suite_spec(env_id)
     body = load_embodiment(spec.embodiment)
@@ -115,23 +119,126 @@ def collect(
 
     previous_seeds: list[int] = []
     dataset = None
+    target = root  # where the dataset ends up; an append writes a copy (root) and swaps it in at the end
+    if root.exists() and not root.is_dir():
+        raise ConfigError("--out", str(root), "is a file, not a dataset folder; choose a folder path")
+    roll_back_interrupted_appends(root)
     if root.exists() and any(root.iterdir()):
         if overwrite and append:
             raise ConfigError("--overwrite/--append", "both", "choose one")
         info_path = root / "meta" / "info.json"
         if not info_path.is_file():
             raise ConfigError("--out", str(root), "exists and is not a LeRobot dataset; refusing to touch it")
-        info = json.loads(info_path.read_text())
+        try:
+            info = json.loads(info_path.read_text())
+        except (OSError, ValueError) as err:
+            raise ConfigError("--out", str(info_path), f"is not readable JSON ({err}); refusing to touch the dataset") from None
         if overwrite:
             shutil.rmtree(root)
         elif append:
             _check_appendable(info, root, env_id, body.name, features)
+            if collected_episodes(root) is None:
+                raise ConfigError("--append", str(root), f"the dataset is an interrupted collection (no {SEEDS_INFO_KEY} "
+                                  "in meta/info.json): collect it again with --overwrite")
             previous_seeds = list(info.get(SEEDS_INFO_KEY, []))
+            root = _staging_copy(target)
             dataset = LeRobotDataset(repo_id, root=root)
         else:
             raise ConfigError("--out", str(root), "the dataset exists already; pass --overwrite or --append")
     elif root.exists():
         root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
+    try:
+        summary = _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs,
+                                keep_failures, rerun, repo_id, show_progress, features, previous_seeds, body)
+    except BaseException:
+        if root != target:  # the append's copy: the dataset at target was never touched
+            shutil.rmtree(root, ignore_errors=True)
+        raise
+    if root != target:
+        _swap_in(root, target)
+        summary.root = target
+    return summary
+
+
+_STAGING = ".uvla-append-"  # .<name>.uvla-append-<pid>: the copy an append writes, beside the dataset
+_REPLACED = ".uvla-replaced-"  # .<name>.uvla-replaced-<pid>: the old dataset while the copy is renamed in
+
+
+def _staging_copy(root: Path) -> Path:
+    """A full copy of ``root`` beside it (same file system, so it can be renamed into place); LeRobot
+    rewrites its last data file in place when appending, so the original is never opened for writing."""
+    staging = root.parent / f".{root.name}{_STAGING}{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    shutil.copytree(root, staging, symlinks=True)
+    return staging
+
+
+def _swap_in(staging: Path, target: Path) -> None:
+    """Make the finished copy the dataset in one atomic exchange (``renameat2(RENAME_EXCHANGE)``), then
+    delete the old version; without it, two renames that ``roll_back_interrupted_appends`` can undo."""
+    if _exchange(staging, target):
+        shutil.rmtree(staging, ignore_errors=True)  # now the old version
+        return
+    replaced = target.parent / f".{target.name}{_REPLACED}{os.getpid()}"
+    os.rename(target, replaced)
+    os.rename(staging, target)
+    shutil.rmtree(replaced, ignore_errors=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def roll_back_interrupted_appends(root: str | Path) -> list[Path]:
+    """Undo what an append killed midway left beside ``root`` (its copy; or, killed between the two
+    renames of ``_swap_in``'s fallback, the old dataset moved aside): the dataset is then the one
+    before that append. Copies of a running append (its process alive) are left alone."""
+    root = Path(root)
+    undone: list[Path] = []
+    if not root.parent.is_dir():
+        return undone
+    for path in sorted(root.parent.glob(f".{root.name}.uvla-*-*")):
+        kind, _, pid = path.name[len(root.name) + 1:].rpartition("-")
+        if kind not in (_STAGING.strip("-"), _REPLACED.strip("-")) or not pid.isdigit() or _pid_alive(int(pid)):
+            continue
+        if kind == _REPLACED.strip("-") and not root.exists():
+            os.rename(path, root)  # the old dataset back in place; the copy goes below
+        else:
+            shutil.rmtree(path, ignore_errors=True)
+        undone.append(path)
+    return undone
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # this process is not (yet) appending: anything of its PID is a leftover
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs, keep_failures,
+                  rerun, repo_id, show_progress, features, previous_seeds, body) -> CollectSummary:
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, update_info
+    from unified_vla.envs.vector import make_vector_env, reset_envs
+
     if dataset is None:
         dataset = LeRobotDataset.create(
             repo_id, fps=int(round(body.control_frequency_hz)), features=features, root=root,
