@@ -801,3 +801,72 @@ def test_collect_out_pointing_at_a_file_is_one_line(tmp_path):
     target.write_text("mine")
     result = runner.invoke(app, ["collect", "--env", "uvla/MobileNav-v0", "-n", "1", "--out", str(target)])
     assert result.exit_code == 2 and "is a file" in _one_error_line(result) and target.read_text() == "mine"
+
+
+# ---- fuzz: every bad --set value or YAML edit is a one-line ConfigError, never a traceback or a hang ---------------
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_SCALARS = st.one_of(
+    st.integers(-10**12, 10**12).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.sampled_from(["", "~", "null", "true", "no", "[]", "{}", "[1, 2]", "{a: 1}", "'x'", "&a [*a]", "!!binary AAAA",
+                     "[", "}", ": :", "1e400", "-.inf", ".nan", "2026-01-01", "0x1F", "0o17", "&a [1]", "*b",
+                     "!!python/object:os.system ls", "\x00", "\U0001f600"]),
+    st.text(max_size=20),
+)
+_FIELDS = st.sampled_from(["steps", "lr", "batch_size", "preset", "mixture", "branch", "grad_clip", "ema_decay",
+                           "keep_last", "divergence_factor", "distributed", "threads", "bogus", "stage", "", "a.b"])
+
+
+@given(key=_FIELDS, raw=_SCALARS)
+def test_fuzz_set_overrides_fail_only_as_one_line_errors(key, raw):
+    """What `uvla stage cpt --set KEY=VALUE` does with the value: accept it or exit 2 with one line."""
+    import click
+    import typer
+
+    from unified_vla.cli._common import user_errors
+    from unified_vla.cli.stage import resolve_config
+
+    start = time.perf_counter()
+    try:
+        with pytest.MonkeyPatch.context() as patch:
+            lines: list[str] = []
+            patch.setattr("unified_vla.cli._common.err_console.print", lambda text, **_: lines.append(str(text)))
+            user_errors(resolve_config)("cpt", "qwen-vla-tiny", None, None, None, [f"{key}={raw}"])
+    except (typer.Exit, click.exceptions.Exit) as done:
+        assert done.exit_code == 2 and len(lines) == 1 and lines[0].count("\n") <= raw.count("\n"), lines
+    assert time.perf_counter() - start < 2.0
+
+
+def _loaders():
+    from unified_vla.data.mixture import load_mixture
+    from unified_vla.embodiment import load_embodiment_file
+    from unified_vla.training.config import default_config_path, load_stage_config
+
+    return {"franka.yaml": (ROOT / "prompts" / "franka.yaml", load_embodiment_file),
+            "cpt.yaml": (default_config_path("cpt", "qwen-vla-tiny"), load_stage_config),
+            "cpt_mixture.yaml": (ROOT / "data_mixtures" / "cpt.yaml", load_mixture)}
+
+
+@given(which=st.sampled_from(["franka.yaml", "cpt.yaml", "cpt_mixture.yaml"]), line=st.integers(0, 80), raw=_SCALARS,
+       drop=st.booleans())
+def test_fuzz_yaml_file_edits_fail_only_as_config_errors(tmp_path_factory, which, line, raw, drop):
+    """A prompt, a stage config or a mixture with one line dropped or one value replaced: valid, or a ConfigError
+    naming the file, within 2 s."""
+    shipped, load = _loaders()[which]
+    lines = shipped.read_text().splitlines()
+    index = line % len(lines)
+    if drop:
+        del lines[index]
+    elif ":" in lines[index]:
+        head = lines[index].split(":", 1)[0]
+        lines[index] = f"{head}: {raw}"
+    path = tmp_path_factory.mktemp("fuzz") / shipped.name
+    path.write_text("\n".join(lines) + "\n")
+    start = time.perf_counter()
+    try:
+        load(path)
+    except ConfigError as err:
+        assert str(path) in str(err) or err.source == str(path), str(err)
+    assert time.perf_counter() - start < 2.0

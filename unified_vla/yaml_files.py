@@ -50,23 +50,27 @@ def read_yaml_mapping(path: str | os.PathLike, kind: str) -> dict:
 def safe_load_yaml(text: str, source: str, max_nodes: int = MAX_YAML_NODES):
     """``yaml.safe_load`` that refuses, with a ``ConfigError`` naming ``source``, a document whose aliases
     expand to more than ``max_nodes`` nodes or refer to themselves, and one nested deeper than Python's stack."""
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)  # its reader refuses control characters right here
         node = loader.get_single_node()
         if node is None:
             return None
         _check_expanded_size(node, source, max_nodes)
         return loader.construct_document(node)
     except yaml.YAMLError as err:
-        raise ConfigError("(yaml)", source, f"not valid YAML: {_yaml_problem(err)}") from None
+        raise ConfigError("(yaml)", source, f"not valid YAML: {yaml_problem(err)}") from None
     except RecursionError:
         raise ConfigError("(yaml)", source, "nested too deeply to be a project file") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
-def _yaml_problem(err: yaml.YAMLError) -> str:
+def yaml_problem(err: yaml.YAMLError) -> str:
     """PyYAML's message on one line: what is wrong and where (its own text spans several lines)."""
+    if isinstance(err, yaml.reader.ReaderError):
+        return f"character #x{err.character:04x} at position {err.position} is not allowed"
     if isinstance(err, yaml.MarkedYAMLError) and err.problem:
         mark = err.problem_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""

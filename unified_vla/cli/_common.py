@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 import typer
+import yaml
 from rich.console import Console
 from rich.markup import escape
 
@@ -38,5 +39,10 @@ def user_errors(func: F) -> F:
             # soft_wrap: one line however long (a path-heavy message would otherwise wrap at the console width)
             err_console.print(f"[bold red]error:[/] {escape(str(err))}", soft_wrap=True)
             raise typer.Exit(EXIT_DIVERGED if isinstance(err, TrainingDiverged) else EXIT_USER_ERROR) from None
+        except yaml.YAMLError as err:  # a command-line value parsed as YAML (--set KEY=VALUE) outside the file path
+            from unified_vla.yaml_files import yaml_problem
+
+            err_console.print(f"[bold red]error:[/] a value is not valid YAML: {escape(yaml_problem(err))}", soft_wrap=True)
+            raise typer.Exit(EXIT_USER_ERROR) from None
 
     return wrapper  # type: ignore[return-value]
