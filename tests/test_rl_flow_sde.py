@@ -114,3 +114,16 @@ def test_stored_log_prob_is_recomputed_exactly_from_the_transition():
         again = transition_log_prob(_velocity, drawn.x_t, drawn.x_next, drawn.t, 4, 0.5, mask, mask)
         assert torch.allclose(again, drawn.log_prob, atol=1e-4, rtol=1e-6), mode
     assert drawn.x_t.shape[1] == 4  # "all": every step stored
+
+
+def test_first_mode_makes_the_first_step_the_stochastic_one_and_is_deterministic_after():
+    torch.manual_seed(7)
+    mask = torch.ones(64, H, K, dtype=torch.bool)
+    noise = torch.randn(64, H, K)
+    drawn = sde_sample(_velocity, noise, 4, 1.0, mask, mask, sde_steps="first")
+    assert torch.equal(drawn.step_index, torch.zeros(64, 1, dtype=torch.long)) and torch.equal(drawn.t, torch.ones(64, 1))
+    assert torch.equal(drawn.x_t[:, 0], noise)  # the transition starts from the initial noise
+    x = drawn.x_next[:, 0]
+    for i in range(1, 4):
+        x = x - _velocity(x, torch.full((64,), 1 - i / 4)) / 4
+    assert torch.allclose(drawn.chunk, x, atol=1e-5)

@@ -32,7 +32,7 @@ class RLConfig(BaseModel):
     execute_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the env's replan_every
     num_inference_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the preset's
     noise_level: float = Field(default=0.5, gt=0)  # a in sigma_t = a sqrt(t / (1 - t))
-    sde_steps: Literal["one", "all"] = "one"
+    sde_steps: Literal["one", "first", "all"] = "one"  # which denoising steps are stochastic (flow_sde)
     epochs: int = Field(default=4, ge=1, strict=True)
     minibatch_size: int = Field(default=32, ge=1, strict=True)
     lr: float = Field(gt=0, le=1.0)  # the actor's; the critic's is critic_lr_mult x this

@@ -16,8 +16,11 @@ uniform grid has ``sigma = a * sqrt(1 / dt)``. Log-densities are computed in flo
 surrounding autocast: a bf16 ``(x - mean)^2 / std^2`` loses the small ratios PPO depends on.
 
 During a rollout one uniformly chosen denoising step per sample is stochastic and the others are
-deterministic (``sde_steps="one"``), as RLinf's default; ``"all"`` makes every step stochastic,
-and the log-probability of a chunk is then the sum over its steps.
+deterministic (``sde_steps="one"``), as RLinf's default; ``"first"`` always makes the first step
+(t = 1) the stochastic one: what the chunk's mode is (which landmark, which cube) is decided there,
+by the initial noise that the log-probability does not see, so exploration injected there is
+exploration the update can credit (an "SDE window" at the start, as in MixGRPO / Flow-GRPO-Fast);
+``"all"`` makes every step stochastic, and the log-probability of a chunk is then the sum over its steps.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import torch
 
 from unified_vla.errors import ConfigError
 
-SDE_STEP_MODES = ("one", "all")
+SDE_STEP_MODES = ("one", "first", "all")
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
@@ -108,6 +111,8 @@ def sde_sample(
     fmask = action_mask.float()
     dt = 1.0 / num_steps
     chosen = torch.randint(num_steps, (b,), generator=generator)  # [B] the stochastic step ("one")
+    if sde_steps == "first":
+        chosen = torch.zeros_like(chosen)
     x = noise.float() * fmask
     xs, nexts, times, indices = [], [], [], []
     total = torch.zeros(b, device=x.device)
@@ -125,7 +130,7 @@ def sde_sample(
         x = torch.where(stochastic[:, None, None], drawn, (x - dt * v) * fmask)
     x_t, x_next = torch.stack(xs, 1), torch.stack(nexts, 1)  # [B, steps, H, K]
     t_all, step_index = torch.stack(times, 1), torch.stack(indices, 1)  # [B, steps]
-    if sde_steps == "one":  # keep, per sample, only the step that was stochastic for it
+    if sde_steps != "all":  # keep, per sample, only the step that was stochastic for it
         rows, cols = torch.arange(b), chosen
         x_t, x_next = x_t[rows, cols][:, None], x_next[rows, cols][:, None]
         t_all, step_index = t_all[rows, cols][:, None], step_index[rows, cols][:, None]
