@@ -49,8 +49,7 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
                 raise ConfigError("normalization_stats", name, f"the {part} stats of this dataset in "
                                   f"{folder / 'lineage.json'} hold NaN/inf: its actions would be NaN; "
                                   "recompute them from finite data (uvla data stats) and retrain")
-    policy = Policy(model, action_stats={n: s.action for n, s in stats.items()},
-                    state_stats={n: s.state for n, s in stats.items() if s.state is not None}, num_steps=num_steps)
+    policy = Policy.from_stats(model, stats, num_steps=num_steps)  # stats, state stats and each dataset's fps
     return policy, meta, stats
 
 
