@@ -10,7 +10,7 @@ rollout_chunks: null
 execute_steps: null
 num_inference_steps: null
 noise_level: 0.5
-sde_steps: one
+sde_steps: first
 epochs: 4
 minibatch_size: 64
 lr: 5.0e-06

@@ -1,19 +1,20 @@
 # qwen-vla-tiny RL: PPO on the flow policy (VLM frozen; DiT actor + stop-gradient value head). Sized for 2 CPU cores.
+# sde_steps first, lr 1e-4, noise 0.5: the one setting of ten tuning runs that moved MobileNav success (docs/results.md, RL).
 stage: rl
 preset: qwen-vla-tiny
 env: uvla/MobileNav-v0
 split: train
 dataset: null
-num_envs: 8
+num_envs: 16
 iterations: 40
 rollout_chunks: null
 execute_steps: null
 num_inference_steps: null
 noise_level: 0.5
-sde_steps: one
+sde_steps: first
 epochs: 4
 minibatch_size: 32
-lr: 3.0e-05
+lr: 1.0e-04
 critic_lr_mult: 20.0
 weight_decay: 0.0
 gamma: 0.99
@@ -26,10 +27,10 @@ target_kl: null
 normalize_advantages: true
 value_warmup_iterations: 2
 value_hidden: 256
-eval_every: 5
+eval_every: 10
 eval_episodes: 50
 eval_num_envs: 2
 seed: 0
-save_every: 5
+save_every: 10
 keep_last: 2
 threads: 1
