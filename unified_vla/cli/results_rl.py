@@ -177,7 +177,7 @@ def plot_rl_curves(summary: dict, path: Path, sb3_curve: dict | None = None) -> 
     for ax in (by_iteration, by_time):
         ax.axhline(summary["sft"]["success_rate"], color="grey", linestyle="--", label="SFT start")
         ax.axhline(summary["sb3"]["success_rate"], color="black", linestyle=":", label="SB3 PPO (state), final")
-        ax.set_ylim(0, 1)
+        ax.set_ylim(0, 1.05)  # SB3 on privileged state sits at 1.0
         ax.grid(alpha=0.3)
     points = (sb3_curve or {}).get("points") if isinstance(sb3_curve, dict) else None
     if points:
