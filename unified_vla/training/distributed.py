@@ -71,5 +71,8 @@ def all_reduce_mean(value: torch.Tensor, ctx: DistContext) -> torch.Tensor:
 
 
 def shutdown(ctx: DistContext) -> None:
+    """Leave together: a rank that tears its gloo pairs down while a peer still talks to it aborts
+    that peer ("terminate called without an active exception", SIGABRT; seen in the 2-process test)."""
     if ctx.enabled and dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
