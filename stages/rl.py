@@ -54,7 +54,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     from unified_vla.rl.value import ValueHead, build_rl_optimizer
     from unified_vla.training.checkpoint import CheckpointManager, load_checkpoint, parent_record
     from unified_vla.training.distributed import DistContext
-    from unified_vla.training.lineage import Lineage
+    from unified_vla.training.lineage import Lineage, check_init
     from unified_vla.training.metrics import MetricsLogger
     from unified_vla.training.run import prepare_run_dir
     from unified_vla.training.seeding import rng_state, seed_everything, set_rng_state
@@ -71,8 +71,6 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
         raise ConfigError("--init", None, "the RL stage starts from an SFT (or earlier) checkpoint: pass --init RUN")
     parent = parent_record(init)
     policy, parent_meta, stats = load_policy(parent["path"])
-    from unified_vla.training.lineage import check_init
-
     check_init(parent_meta.lineage, str(init), STAGE, config.preset)
     model = policy.model
     model.configure_stage(freeze_backbone=True, text_only=False)
