@@ -117,3 +117,14 @@ def reset_envs(envs: gym.vector.VectorEnv, mask: np.ndarray, seeds: list[int | N
     for index, seed in zip(np.flatnonzero(mask), seeds, strict=True):
         full[index] = seed
     return envs.reset(seed=full, options={"reset_mask": mask})
+
+
+def policy_observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:
+    """Env ``i``'s observation from a vector env's batched one, as ``Policy`` takes it (evaluation and RL)."""
+    return {
+        "embodiment": embodiment,
+        "dataset": dataset,
+        "instruction": obs["instruction"][i],
+        "images": {view: batch[i] for view, batch in obs["images"].items()},
+        "state": obs["state"][i],
+    }

@@ -99,7 +99,7 @@ def evaluate(
     """Run ``episodes`` closed-loop episodes; returns the summary with one record per episode."""
     from unified_vla.embodiment import load_embodiment
     from unified_vla.envs.registration import suite_spec
-    from unified_vla.envs.vector import make_vector_env, reset_envs
+    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
 
     if episodes < 1:
         raise ConfigError("--episodes", episodes, "at least 1")
@@ -142,7 +142,7 @@ def evaluate(
         try:
             obs, _ = launch(np.ones(num_envs, dtype=bool))
             while any(r is not None for r in running):
-                observations = [_observation(obs, i, body.name, dataset) for i in range(num_envs)]
+                observations = [policy_observation(obs, i, body.name, dataset) for i in range(num_envs)]
                 chunks = policy.predict_batch(observations)
                 for i, chunk in enumerate(chunks):  # NaN actions never reach a simulator (they read as failures)
                     if running[i] is not None and not np.isfinite(np.asarray(chunk)[:steps]).all():
@@ -196,16 +196,6 @@ def _final_info(info: dict, i: int) -> dict[str, Any]:
         if isinstance(value, (bool, int, float, str)):
             out[key] = round(value, 4) if isinstance(value, float) else value
     return out
-
-
-def _observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:
-    return {
-        "embodiment": embodiment,
-        "dataset": dataset,
-        "instruction": obs["instruction"][i],
-        "images": {view: batch[i] for view, batch in obs["images"].items()},
-        "state": obs["state"][i],
-    }
 
 
 class RerunRecorder:

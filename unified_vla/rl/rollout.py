@@ -94,11 +94,6 @@ class RolloutBuffer:
         return flat
 
 
-def _observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:
-    return {"embodiment": embodiment, "dataset": dataset, "instruction": obs["instruction"][i],
-            "images": {view: batch[i] for view, batch in obs["images"].items()}, "state": obs["state"][i]}
-
-
 @torch.no_grad()
 def act(policy, value_head, observations: list[dict], execute_steps: int, noise_level: float, sde_steps: str,
         num_steps: int, generator: torch.Generator) -> tuple[list[np.ndarray], dict]:
@@ -124,7 +119,7 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
                     noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
                     first_episode: int, config_seed: int) -> tuple[RolloutBuffer, torch.Tensor, int]:
     """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index."""
-    from unified_vla.envs.vector import reset_envs
+    from unified_vla.envs.vector import policy_observation, reset_envs
 
     n = envs.num_envs
     low, high = envs.single_action_space.low[0], envs.single_action_space.high[0]
@@ -136,7 +131,7 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
     episode += n
     obs, _ = reset_envs(envs, np.ones(n, dtype=bool), seeds)
     for _ in range(chunks):
-        observations = [_observation(obs, i, embodiment, dataset) for i in range(n)]
+        observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
         native, record = act(policy, value_head, observations, execute_steps, noise_level, sde_steps, num_steps, generator)
         actions = np.stack([np.clip(c[:execute_steps], low, high) for c in native]).astype(np.float32)  # [N, steps, c]
         obs, reward, terminated, truncated, info = envs.step(actions)
@@ -158,7 +153,7 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
                 returns[i], lengths[i] = 0.0, 0
                 episode += 1
             obs, _ = reset_envs(envs, done, new_seeds)
-    observations = [_observation(obs, i, embodiment, dataset) for i in range(n)]
+    observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
     with torch.no_grad():
         batch, _ = policy.model_batch(observations)
         context = policy.model.context_from_frozen(policy.model.frozen_context(batch))
