@@ -48,8 +48,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy
-    from unified_vla.rl.ppo import gae
-    from unified_vla.rl.rollout import collect_rollout
+    from unified_vla.rl.ppo import gae, group_advantages
+    from unified_vla.rl.rollout import collect_rollout, select_rows
     from unified_vla.rl.update import ppo_update
     from unified_vla.rl.value import ValueHead, build_rl_optimizer
     from unified_vla.training.checkpoint import CheckpointManager, load_checkpoint, parent_record
@@ -131,15 +131,23 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
             buffer, last_value, episode = collect_rollout(
                 policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=chunks,
                 execute_steps=execute_steps, noise_level=config.noise_level, sde_steps=config.sde_steps,
-                num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed)
+                num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed,
+                group_size=config.group_size)
             rollout_s = time.perf_counter() - tick
             # 7. advantages: chunk-level GAE over [T, N], bootstrapped from the last observation's value
+            #    (group_size > 1: each first episode's return minus its layout group's mean, no critic)
             rewards, values, dones = buffer.stacked("rewards"), buffer.stacked("values"), buffer.stacked("dones")
             advantages, returns = gae(rewards, values, dones, last_value, config.gamma, config.gae_lambda)
+            rows = buffer.flatten(model.frozen_layout())
+            advantages, returns = advantages.reshape(-1), returns.reshape(-1)  # [T * N] step-major, as rows
+            if config.group_size > 1:
+                keep = buffer.stacked("in_first").reshape(-1)  # only first episodes are grouped
+                advantages = group_advantages(buffer.first_returns, config.group_size).repeat(len(buffer.rewards))[keep]
+                returns = returns[keep]
+                rows = {k: (select_rows(v, keep) if k == "frozen" else v[keep]) for k, v in rows.items()}
             # 8. the PPO update (the actor waits while the critic warms up)
             model.train()
-            rows = buffer.flatten(model.frozen_layout())
-            update = ppo_update(model, value_head, optimizer, rows, advantages.reshape(-1), returns.reshape(-1),
+            update = ppo_update(model, value_head, optimizer, rows, advantages, returns,
                                 config=config, num_steps=num_steps, generator=generator,
                                 train_actor=iteration >= config.value_warmup_iterations)
             done_iterations = iteration + 1

@@ -71,3 +71,12 @@ def test_explained_variance_and_advantage_normalisation():
     assert abs(explained_variance(torch.full((100,), float(target.mean())), target)) < 1e-6
     normal = normalize_advantages(target * 3 + 2)
     assert abs(float(normal.mean())) < 1e-5 and abs(float(normal.std()) - 1) < 1e-4
+
+
+def test_group_advantages_are_each_return_minus_its_layout_groups_mean():
+    from unified_vla.rl.ppo import group_advantages
+
+    returns = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 1.0])  # groups of 3: (1, 0, 0), (0, 1, 1)
+    expected = torch.tensor([2 / 3, -1 / 3, -1 / 3, -2 / 3, 1 / 3, 1 / 3])
+    assert torch.allclose(group_advantages(returns, 3), expected)
+    assert torch.equal(group_advantages(torch.ones(4), 2), torch.zeros(4))  # all succeeded: nothing to learn

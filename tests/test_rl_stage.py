@@ -308,3 +308,14 @@ def test_ppo_through_the_real_sampler_and_update_learns_a_bandit(sft_run):
         ppo_update(model, value_head, optimizer, buffer.flatten(model.frozen_layout()), advantages.reshape(-1),
                    returns.reshape(-1), config=config, num_steps=10, generator=generator)
     assert rewards[0] <= 0.6 and min(rewards[-3:]) >= 0.85, rewards
+
+
+def test_grouped_rollouts_share_layout_seeds_and_train_on_first_episodes_only(sft_run, tmp_path):
+    with pytest.raises(ConfigError) as err:
+        _rl_config(group_size=3)  # 2 envs
+    assert err.value.field == "group_size"
+    result = load_stage_module("rl").main(_rl_config(group_size=2, iterations=1, value_warmup_iterations=0,
+                                                     rollout_chunks=None, eval_every=5),
+                                          tmp_path / "rl", init=str(sft_run), progress=False)
+    row = result.history[0]
+    assert row["first_ratio_mean"] == pytest.approx(1.0, abs=1e-4) and row["updates"] >= 1

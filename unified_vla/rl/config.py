@@ -46,6 +46,10 @@ class RLConfig(BaseModel):
     grad_clip: float = Field(default=1.0, gt=0)
     target_kl: float | None = Field(default=None, gt=0)  # stop an iteration's epochs past this KL
     normalize_advantages: bool = Field(default=True, strict=True)
+    # > 1: group-relative advantages (GRPO): envs in groups of this size share each iteration's layout
+    # seed; every chunk of an env's first episode gets (its return - the group's mean); later
+    # episodes of the iteration are not trained on. 1: GAE with the critic.
+    group_size: int = Field(default=1, ge=1, strict=True)
     value_warmup_iterations: int = Field(default=0, ge=0, strict=True)  # actor frozen while the critic fits
     value_hidden: int = Field(default=256, ge=1, strict=True)
     eval_every: int = Field(default=5, ge=1, strict=True)  # iterations between closed-loop evaluations
@@ -75,6 +79,8 @@ class RLConfig(BaseModel):
 
     @model_validator(mode="after")
     def _rules(self) -> RLConfig:
+        if self.num_envs % self.group_size:
+            raise ConfigError("group_size", self.group_size, f"must divide num_envs = {self.num_envs}")
         if self.value_warmup_iterations >= self.iterations:
             raise ConfigError("value_warmup_iterations", self.value_warmup_iterations,
                               f"must be below iterations = {self.iterations} (the actor would never train)")

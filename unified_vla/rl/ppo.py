@@ -36,6 +36,21 @@ def gae(
     return advantages, advantages + values
 
 
+def group_advantages(episode_returns: torch.Tensor, group_size: int) -> torch.Tensor:
+    """``[N]``: each episode's return minus the mean of its group (envs ``G k .. G k + G - 1``, one layout).
+
+    GRPO's baseline (Flow-GRPO): the same layout tried G times says which tries beat the others,
+    without a critic; a group that all succeeded or all failed teaches nothing (advantage 0).
+    """
+    n = episode_returns.shape[0]
+    if group_size < 1 or n % group_size:
+        from unified_vla.errors import ConfigError
+
+        raise ConfigError("group_size", group_size, f"must divide the {n} envs")
+    grouped = episode_returns.float().view(n // group_size, group_size)
+    return (grouped - grouped.mean(1, keepdim=True)).view(n)
+
+
 def normalize_advantages(advantages: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Zero mean, unit std over the minibatch (one element: centred only)."""
     if advantages.numel() < 2:

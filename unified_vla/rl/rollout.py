@@ -82,6 +82,8 @@ class RolloutBuffer:
     # finished episodes: seed, success, return, chunks, and whether it was its env's first of the
     # iteration (those are an unbiased sample of the policy; later ones that finished are the quick ones)
     episodes: list[dict] = field(default_factory=list)
+    in_first: list[torch.Tensor] = field(default_factory=list)  # [N] bool: the step belongs to its env's first episode
+    first_returns: torch.Tensor | None = None  # [N] the return of each env's first episode (all end by default)
 
     def stacked(self, name: str) -> torch.Tensor:
         return torch.stack(getattr(self, name))  # [T, N, ...]
@@ -117,18 +119,22 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
 
 def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, chunks: int, execute_steps: int,
                     noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
-                    first_episode: int, config_seed: int) -> tuple[RolloutBuffer, torch.Tensor, int]:
-    """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index."""
+                    first_episode: int, config_seed: int, group_size: int = 1) -> tuple[RolloutBuffer, torch.Tensor, int]:
+    """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index.
+
+    ``group_size`` G > 1: the first episodes of envs ``G k .. G k + G - 1`` share one layout seed
+    (a group, for group-relative advantages, ``ppo.group_advantages``)."""
     from unified_vla.envs.vector import policy_observation, reset_envs
 
     n = envs.num_envs
     low, high = envs.single_action_space.low[0], envs.single_action_space.high[0]
     buffer = RolloutBuffer()
     episode = first_episode
-    seeds = [rollout_seed(config_seed, episode + i) for i in range(n)]
+    seeds = [rollout_seed(config_seed, episode + i // group_size) for i in range(n)]
     running_seed, returns, lengths = list(seeds), np.zeros(n), np.zeros(n, dtype=int)
     first = np.ones(n, dtype=bool)  # each env's first episode of the iteration (all end inside it by default)
-    episode += n
+    first_returns = torch.zeros(n)
+    episode += -(-n // group_size)
     obs, _ = reset_envs(envs, np.ones(n, dtype=bool), seeds)
     for _ in range(chunks):
         observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
@@ -138,6 +144,7 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
         done = np.logical_or(terminated, truncated)
         for key, value in record.items():
             getattr(buffer, key).append(value)
+        buffer.in_first.append(torch.as_tensor(first.copy()))
         buffer.rewards.append(torch.as_tensor(reward, dtype=torch.float32))
         buffer.dones.append(torch.as_tensor(done, dtype=torch.float32))
         returns += reward
@@ -147,6 +154,8 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
             for i in np.flatnonzero(done):
                 buffer.episodes.append({"seed": running_seed[i], "success": bool(info["success"][i]),
                                         "return": float(returns[i]), "chunks": int(lengths[i]), "first": bool(first[i])})
+                if first[i]:
+                    first_returns[i] = float(returns[i])
                 first[i] = False
                 running_seed[i] = rollout_seed(config_seed, episode)
                 new_seeds.append(running_seed[i])
@@ -158,4 +167,5 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
         batch, _ = policy.model_batch(observations)
         context = policy.model.context_from_frozen(policy.model.frozen_context(batch))
         last_value = value_head(policy.model.pooled_context(context))
+    buffer.first_returns = first_returns
     return buffer, last_value, episode
