@@ -319,3 +319,22 @@ def test_grouped_rollouts_share_layout_seeds_and_train_on_first_episodes_only(sf
                                           tmp_path / "rl", init=str(sft_run), progress=False)
     row = result.history[0]
     assert row["first_ratio_mean"] == pytest.approx(1.0, abs=1e-4) and row["updates"] >= 1
+
+    from unified_vla.envs.vector import make_vector_env
+    from unified_vla.rl.rollout import collect_rollout, rollout_seed
+    from unified_vla.rl.value import ValueHead
+
+    policy = _policy(sft_run)
+    envs = make_vector_env(ENV, 2, mode="async", chunk_size=4)
+    try:
+        buffer, _, next_episode = collect_rollout(
+            policy, ValueHead(policy.model.vlm.config.text_config.hidden_size), envs, embodiment="sim_base",
+            dataset="nav", chunks=10, execute_steps=4, noise_level=0.5, sde_steps="first", num_steps=10,
+            generator=torch.Generator().manual_seed(0), first_episode=0, config_seed=0, group_size=2)
+    finally:
+        envs.close()
+    firsts = [e for e in buffer.episodes if e["first"]]
+    assert [e["seed"] for e in firsts] == [rollout_seed(0, 0)] * 2  # one layout, tried twice
+    in_first = torch.stack(buffer.in_first)  # [T, N]
+    assert in_first.shape == (10, 2) and bool(in_first[0].all())
+    assert sorted(buffer.first_returns.tolist()) == sorted(float(e["success"]) for e in firsts)  # sparse reward
