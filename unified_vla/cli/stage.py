@@ -40,11 +40,9 @@ def load_stage_module(stage: str) -> ModuleType:
 def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | None,
                    branch: str | None, sets: list[str]):
     """The stage config: the shipped one for (preset, stage) or ``--config``, then the overrides."""
-    from unified_vla.training.config import default_config_path, load_stage_config, parse_overrides
+    from unified_vla.training.config import load_stage_config, parse_overrides
 
-    path = config if config is not None else default_config_path(stage, preset)
-    if config is None and not path.exists():
-        raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path}); pass --config FILE")
+    path = config_path(stage, preset, config)
     overrides = parse_overrides(sets)
     if branch is not None:
         if stage != "sft":
@@ -54,7 +52,20 @@ def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | 
             mixture = load_stage_module("sft").BRANCH_MIXTURES.get(branch)
     if mixture is not None:
         overrides["mixture"] = mixture
-    resolved = load_stage_config(path, overrides)
+    return check_preset(load_stage_config(path, overrides), preset, path)
+
+
+def config_path(stage: str, preset: str, config: Path | None) -> Path:
+    """``--config``, or the shipped ``stages/configs/PRESET/STAGE.yaml`` (refused by name when absent)."""
+    from unified_vla.training.config import default_config_path
+
+    path = config if config is not None else default_config_path(stage, preset)
+    if config is None and not path.exists():
+        raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path}); pass --config FILE")
+    return path
+
+
+def check_preset(resolved, preset: str, path: Path):
     if resolved.preset != preset:
         raise ConfigError("--preset", preset, f"but the config {path} is for preset '{resolved.preset}'")
     return resolved
@@ -112,20 +123,15 @@ def _launch_torchrun(stage: str, nproc: int, options: dict) -> None:
 def resolve_rl_config(preset: str, config: Path | None, env: str | None, num_envs: int | None, sets: list[str]):
     """The RL config: the shipped one for the preset or ``--config``, then ``--env`` / ``--num-envs`` / ``--set``."""
     from unified_vla.rl.config import load_rl_config
-    from unified_vla.training.config import default_config_path, parse_overrides
+    from unified_vla.training.config import parse_overrides
 
-    path = config if config is not None else default_config_path("rl", preset)
-    if config is None and not path.exists():
-        raise ConfigError("--preset", preset, f"has no shipped rl config ({path}); pass --config FILE")
+    path = config_path("rl", preset, config)
     overrides = parse_overrides(sets)
     if env is not None:
         overrides["env"] = env
     if num_envs is not None:
         overrides["num_envs"] = num_envs
-    resolved = load_rl_config(path, overrides)
-    if resolved.preset != preset:
-        raise ConfigError("--preset", preset, f"but the config {path} is for preset '{resolved.preset}'")
-    return resolved
+    return check_preset(load_rl_config(path, overrides), preset, path)
 
 
 def _rl_command():

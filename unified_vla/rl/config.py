@@ -10,10 +10,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from unified_vla.errors import ConfigError, from_pydantic
+from unified_vla.errors import ConfigError
 from unified_vla.presets import preset_names
+from unified_vla.training.config import apply_overrides, load_config, validate_config
 
 
 class RLConfig(BaseModel):
@@ -87,29 +88,12 @@ class RLConfig(BaseModel):
         return self
 
     def with_overrides(self, overrides: dict[str, Any], source: str) -> RLConfig:
-        data = self.model_dump()
-        for key, value in overrides.items():
-            if key not in data:
-                import difflib
-
-                raise ConfigError(key, value, "unknown rl-config field", source=source,
-                                  suggestions=difflib.get_close_matches(key, list(data), n=3))
-            data[key] = value
-        return validate_rl_config(data, source=f"{source} (with overrides)")
+        return apply_overrides(self, overrides, source, validate_rl_config, "rl-config")
 
 
 def validate_rl_config(data: Any, source: str) -> RLConfig:
-    if not isinstance(data, dict):
-        raise ConfigError("(root)", data, "an RL config must be a YAML mapping", source=source)
-    try:
-        return RLConfig.model_validate(data)
-    except ValidationError as err:
-        raise from_pydantic(err, source=source) from None
+    return validate_config(RLConfig, data, source, "an RL config")
 
 
 def load_rl_config(path: str | Path, overrides: dict[str, Any] | None = None) -> RLConfig:
-    from unified_vla.yaml_files import read_yaml_mapping
-
-    path = Path(path)
-    config = validate_rl_config(read_yaml_mapping(path, "an RL config"), source=str(path))
-    return config.with_overrides(overrides, source=str(path)) if overrides else config
+    return load_config(path, validate_rl_config, "an RL config", overrides)

@@ -40,7 +40,6 @@ def ppo_update(model, value_head, optimizer, rows: dict, advantages: torch.Tenso
     sums: dict[str, float] = {}
     updates = 0
     first_epoch_stats: dict[str, float] = {}
-    stop = False
     for epoch in range(config.epochs):
         epoch_kl, epoch_batches = 0.0, 0
         order = torch.randperm(total, generator=generator)
@@ -70,8 +69,6 @@ def ppo_update(model, value_head, optimizer, rows: dict, advantages: torch.Tenso
             epoch_kl += diag["approx_kl"]
             epoch_batches += 1
         if config.target_kl is not None and epoch_kl / max(epoch_batches, 1) > config.target_kl:
-            stop = True
-        if stop:
             break
     with torch.no_grad():
         values = rows["values"]

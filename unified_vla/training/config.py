@@ -10,6 +10,7 @@ as YAML scalars and the whole config is re-validated, so a typo names the field 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -75,31 +76,47 @@ class StageConfig(BaseModel):
         return self
 
     def with_overrides(self, overrides: dict[str, Any], source: str) -> StageConfig:
-        data = self.model_dump()
-        for key, value in overrides.items():
-            if key not in data:
-                import difflib
-
-                raise ConfigError(key, value, "unknown stage-config field", source=source,
-                                  suggestions=difflib.get_close_matches(key, list(data), n=3))
-            data[key] = value
-        return validate_stage_config(data, source=f"{source} (with overrides)")
+        return apply_overrides(self, overrides, source, validate_stage_config, "stage-config")
 
 
 def validate_stage_config(data: Any, source: str) -> StageConfig:
+    return validate_config(StageConfig, data, source, "a stage config")
+
+
+def load_stage_config(path: str | Path, overrides: dict[str, Any] | None = None) -> StageConfig:
+    return load_config(path, validate_stage_config, "a stage config", overrides)
+
+
+# ---- shared by every stage's config schema (StageConfig here, RLConfig in unified_vla/rl/config.py) ----
+def apply_overrides(config: BaseModel, overrides: dict[str, Any], source: str,
+                    validate: Callable[[Any, str], Any], kind: str) -> Any:
+    """``config`` with ``overrides`` applied and re-validated; an unknown key is named with close matches."""
+    data = config.model_dump()
+    for key, value in overrides.items():
+        if key not in data:
+            import difflib
+
+            raise ConfigError(key, value, f"unknown {kind} field", source=source,
+                              suggestions=difflib.get_close_matches(key, list(data), n=3))
+        data[key] = value
+    return validate(data, f"{source} (with overrides)")
+
+
+def validate_config(schema: type[BaseModel], data: Any, source: str, what: str) -> Any:
     if not isinstance(data, dict):
-        raise ConfigError("(root)", data, "a stage config must be a YAML mapping", source=source)
+        raise ConfigError("(root)", data, f"{what} must be a YAML mapping", source=source)
     try:
-        return StageConfig.model_validate(data)
+        return schema.model_validate(data)
     except ValidationError as err:
         raise from_pydantic(err, source=source) from None
 
 
-def load_stage_config(path: str | Path, overrides: dict[str, Any] | None = None) -> StageConfig:
+def load_config(path: str | Path, validate: Callable[[Any, str], Any], what: str,
+                overrides: dict[str, Any] | None = None) -> Any:
     from unified_vla.yaml_files import read_yaml_mapping
 
     path = Path(path)
-    config = validate_stage_config(read_yaml_mapping(path, "a stage config"), source=str(path))
+    config = validate(read_yaml_mapping(path, what), str(path))
     return config.with_overrides(overrides, source=str(path)) if overrides else config
 
 
