@@ -11,6 +11,7 @@ from unified_vla.cli import collect, view
 from unified_vla.cli import eval as eval_cli
 from unified_vla.cli import stage
 from unified_vla.cli import baseline
+from unified_vla.cli import serve
 
 app = typer.Typer(
     name="uvla",
@@ -28,6 +29,7 @@ app.command("eval")(eval_cli.eval_command)
 app.command("demo")(demo.demo)
 app.command("collect")(collect.collect_command)
 app.command("view")(view.view_command)
+app.command("serve")(serve.serve_command)
 
 
 def _version(value: bool) -> None:

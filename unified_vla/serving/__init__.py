@@ -1,0 +1,1 @@
+"""Serving a trained policy to robots: openpi's websocket protocol (``uvla serve``) and its client."""
