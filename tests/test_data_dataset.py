@@ -137,6 +137,8 @@ def test_a_camera_of_the_embodiment_missing_from_the_dataset_is_refused(tmp_path
     info = json.loads(info_path.read_text())
     del info["features"]["observation.images.ego"]
     info_path.write_text(json.dumps(info))
-    with pytest.raises(ConfigError, match="lacks") as err:
-        LeRobotSource(root, source="m.yaml", field_prefix="datasets[0]")
-    assert err.value.field == "datasets[0].path" and "observation.images.ego" in str(err.value)
+    for with_images in (True, False):  # text-only readers (T2A, data stats) refuse it too: before any training
+        with pytest.raises(ConfigError, match="names cameras") as err:
+            LeRobotSource(root, source="m.yaml", field_prefix="datasets[0]", with_images=with_images)
+        assert err.value.field == "datasets[0].cameras" and "observation.images.ego" in str(err.value)
+        assert "prompts/ground_robot.yaml" in str(err.value)  # the file to fix, or the mixture's cameras: map

@@ -132,6 +132,22 @@ def test_camera_tags():
     assert err.value.value == "cam_wrist"
 
 
+def test_a_prompt_names_its_views_freely_and_they_are_text_in_the_token_stream(tmp_path):
+    """A view outside the conventional names is accepted and spelled out between the tag markers,
+    so the shipped byte-level tokenizer encodes it (no unknown token)."""
+    from unified_vla.models.tokenizer import load_tokenizer
+
+    path = _write(tmp_path, _breaks(lambda d: d.update(cameras=["front", "gripper"])))
+    body = load_embodiment_file(path)
+    assert body.cameras == ("front", "gripper")
+    tags = body.render_camera_tags()
+    assert tags == "<|tag_start|>front<|tag_end|><image><|tag_start|>gripper<|tag_end|><image>"
+    tokenizer = load_tokenizer()
+    ids = tokenizer(tags, add_special_tokens=False)["input_ids"]
+    assert tokenizer.unk_token_id not in ids
+    assert tokenizer.decode(ids) == tags
+
+
 def test_unknown_name_suggests_close_names():
     with pytest.raises(ConfigError) as err:
         load_embodiment("widowz")
@@ -171,7 +187,10 @@ MALFORMED = {
         "action_channels", "33 channels",
     ),
     "duplicate channel": (lambda d: d["action_channels"][1].update(name="dx"), "action_channels", ["dx"]),
-    "unknown camera": (lambda d: d.update(cameras=["ego", "top"]), "cameras[1]", "top"),
+    "camera name not lowercase text": (lambda d: d.update(cameras=["ego", "Top View"]), "cameras[1]", "Top View"),
+    "camera name with a tag marker": (lambda d: d.update(cameras=["ego<|tag_end|>"]), "cameras[0]", "ego<|tag_end|>"),
+    "camera listed twice": (lambda d: d.update(cameras=["front", "front"]), "cameras", ["front", "front"]),
+    "inverted channel range": (lambda d: d["action_channels"][0].update(range=[1.0, -1.0]), "action_channels[0].range", [1.0, -1.0]),
     "unknown field": (lambda d: d.update(colour="red"), "colour", "red"),
     "arms of a navigation robot": (lambda d: d.update(kind="navigation", navigation={"waypoint_convention": "dx dy dtheta in metres"}), "arms", "single"),
     "navigation without convention": (lambda d: d.update(kind="navigation", arms="none"), "navigation", None),

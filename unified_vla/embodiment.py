@@ -17,6 +17,7 @@ are tagged in the token stream as ``<|tag_start|>{view}<|tag_end|><image>``.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Iterable, Iterator
@@ -34,7 +35,11 @@ TAG_START = "<|tag_start|>"
 TAG_END = "<|tag_end|>"
 IMAGE_TOKEN = "<image>"
 
-# Camera views a prompt may name; the tokenizer of the models package knows exactly these.
+# Conventional camera view names. A prompt may name its views freely (``front``, ``gripper``, ...):
+# the view is text between the two tag markers, so any name encodes, and the model tells views
+# apart by that text and by their slot. The shipped tokenizer's BPE was trained on these names, so
+# each is a word or two there; other names cost a few more tokens. Datasets store a view under
+# ``observation.images.<view>`` unless a mixture entry maps it (``cameras: {view: dataset_key}``).
 CAMERA_VIEWS = (
     "ego",  # head / chest camera, or the driver's view of a vehicle
     "third_person",  # a fixed scene camera looking at the robot
@@ -43,6 +48,7 @@ CAMERA_VIEWS = (
     "cam_right_wrist",
     "bev",  # bird's-eye raster of a vehicle's neighbourhood
 )
+VIEW_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
 # ---- channel families and the units each may use -------------------------------------------
 FAMILY_UNITS: dict[str, tuple[str, ...]] = {
@@ -79,6 +85,9 @@ class Channel(BaseModel):
     name: str = Field(pattern=NAME_PATTERN, strict=True)
     unit: str = Field(strict=True)
     family: str = Field(strict=True)
+    # Optional [low, high] the body can execute, in the channel's unit: a policy's outputs are
+    # clipped to it (else to the range the training data covered; see ``Policy``'s ``clip``).
+    range: tuple[float, float] | None = None
 
     @field_validator("family")
     @classmethod
@@ -86,6 +95,13 @@ class Channel(BaseModel):
         if family not in FAMILY_UNITS:
             raise ConfigError("family", family, f"allowed families: {', '.join(FAMILY_UNITS)}")
         return family
+
+    @field_validator("range")
+    @classmethod
+    def _ordered_range(cls, bounds: tuple[float, float] | None) -> tuple[float, float] | None:
+        if bounds is not None and not (math.isfinite(bounds[0]) and math.isfinite(bounds[1]) and bounds[0] < bounds[1]):
+            raise ConfigError("range", list(bounds), "give [low, high] with finite low < high")
+        return bounds
 
     @model_validator(mode="after")
     def _unit_fits_family(self) -> Channel:
@@ -126,10 +142,9 @@ class Embodiment(BaseModel):
 
     @field_validator("cameras")
     @classmethod
-    def _known_views(cls, cameras: tuple[str, ...]) -> tuple[str, ...]:
+    def _valid_views(cls, cameras: tuple[str, ...]) -> tuple[str, ...]:
         for i, view in enumerate(cameras):
-            if view not in CAMERA_VIEWS:
-                raise ConfigError(f"cameras[{i}]", view, f"allowed views: {', '.join(CAMERA_VIEWS)}")
+            check_view_name(view, f"cameras[{i}]")
         if len(set(cameras)) != len(cameras):
             raise ConfigError("cameras", list(cameras), "each view may appear once")
         return cameras
@@ -227,10 +242,17 @@ class Embodiment(BaseModel):
         return "".join(camera_tag(v) for v in views)
 
 
+def check_view_name(view, field: str = "view") -> str:
+    """A view name is lowercase text (it is spelled out in the token stream); say so otherwise."""
+    if not isinstance(view, str) or not VIEW_PATTERN.match(view):
+        raise ConfigError(field, view, "a camera view name is 1-32 characters of a-z, 0-9 and _, starting with a letter "
+                          f"(e.g. front, gripper; conventional: {', '.join(CAMERA_VIEWS)})")
+    return view
+
+
 def camera_tag(view: str) -> str:
     """The token-stream marker that names a camera view before its image tokens."""
-    if view not in CAMERA_VIEWS:
-        raise ConfigError("view", view, f"allowed views: {', '.join(CAMERA_VIEWS)}")
+    check_view_name(view)
     return f"{TAG_START}{view}{TAG_END}{IMAGE_TOKEN}"
 
 

@@ -122,7 +122,9 @@ mobile_base: false
 control_frequency_hz: 10
 # Steps predicted per chunk, at most the preset's horizon H (16 for Qwen-VLA, 50 for pi0).
 chunk_size: 16
-# Camera views in the order images are fed; allowed: {", ".join(CAMERA_VIEWS)}
+# Camera views in the order images are fed. Any lowercase names (a-z, 0-9, _), e.g. [front, gripper];
+# conventional ones: {", ".join(CAMERA_VIEWS)}. A dataset stores view V under observation.images.V,
+# or a mixture entry maps them: cameras: {{third_person: observation.images.front}}
 cameras: [third_person, cam_wrist]
 # Navigation only: how to read the (dx, dy, dtheta) waypoints, stated in the prompt, e.g.
 # navigation:

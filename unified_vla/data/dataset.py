@@ -98,12 +98,11 @@ class LeRobotSource:
         image_size: int | None = None,
         instructions: Sequence[str] = (),
         episode_frames: tuple[int, int] | None = None,
+        cameras: dict[str, str] | None = None,
         seed: int = 0,
         source: str | None = None,
         field_prefix: str = "",
     ) -> None:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
         self.path = Path(path)
         self.name = name or self.path.name
         def field(name: str) -> str:  # e.g. "datasets[2].path" when named by a mixture file
@@ -134,14 +133,9 @@ class LeRobotSource:
             )
         self.has_state = state_width is not None
         self.views = body.cameras
-        if with_images:
-            missing = [v for v in self.views if image_key(v) not in features]
-            if missing:
-                raise ConfigError(
-                    field("path"), str(path),
-                    f"{body.name} has cameras {list(self.views)} but the dataset lacks {[image_key(v) for v in missing]}",
-                    source=source,
-                )
+        # view -> the dataset key its frames are stored under; checked even when no image is
+        # loaded (T2A, data stats), so a prompt that does not fit its data fails before training
+        self.image_keys = camera_keys(body, cameras, features, self.path, source, field("cameras"))
         for i, template in enumerate(instructions):
             if TASK_PLACEHOLDER not in template:
                 raise ConfigError(field(f"instructions[{i}]"), template, f"a template must contain {TASK_PLACEHOLDER}", source=source)
@@ -161,12 +155,18 @@ class LeRobotSource:
         self.seed = int(seed)
         self.normalization = normalization
 
-        self.lerobot = LeRobotDataset(
+        # Video-stored views decode through torchcodec (LeRobot's pyav path calls torchvision's
+        # VideoReader, which torchvision 0.29 removed); only the views the prompt feeds are decoded.
+        videos = [key for key in self.image_keys.values() if with_images and features[key].get("dtype") == "video"]
+        if videos:
+            check_video_decoding(self.path / _first_video_file(info, videos[0]), source, field("path"))
+        self.lerobot = _SelectedVideosDataset(
             info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
             # the chunk of recorded next actions, only when there is no plan to train on instead
             delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
-            video_backend="pyav",  # images are stored as PNG frames; naming a backend skips LeRobot's probe
+            video_backend="torchcodec" if videos else "pyav",  # naming a backend skips LeRobot's probe
         )
+        self.lerobot.decoded_video_keys = tuple(videos)
         if not with_images:  # T2A: never decode an image
             keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_KEY_PREFIX)]
             self.lerobot.hf_dataset = self.lerobot.hf_dataset.select_columns(keep)
@@ -242,7 +242,7 @@ class LeRobotSource:
         task = item["task"]
         images = []
         if self.with_images:
-            images = [(view, to_uint8_image(item[image_key(view)], self.image_size)) for view in self.views]
+            images = [(view, to_uint8_image(item[self.image_keys[view]], self.image_size)) for view in self.views]
         return {
             "prompt": self.embodiment.render_prompt(self.instruction(task, draw), fps=self.fps, chunk_size=self.steps),
             "images": images,
@@ -280,16 +280,115 @@ def _to_torch_keeping_uint8_images(batch: dict) -> dict:
 def to_uint8_image(image, size: int | None = None) -> np.ndarray:
     """A uint8 ``[h, w, 3]`` array (or LeRobot's float ``[3, h, w]`` in [0, 1]) -> uint8 ``[size, size, 3]``.
 
-    The float form is ``uint8 / 255``, so rounding back is exact.
+    The float form is ``uint8 / 255``, so rounding back is exact. A non-square frame keeps its
+    aspect ratio: resized to fit, then padded with black (``letterbox_geometry``, as openpi's
+    ``resize_with_pad``), exactly as the processor does with a frame it is handed at inference.
     """
+    from unified_vla.images import letterbox_geometry
+
     array = image.numpy() if hasattr(image, "numpy") else np.asarray(image)
     if array.dtype != np.uint8:
         array = np.clip(np.rint(array * 255.0), 0, 255).astype(np.uint8).transpose(1, 2, 0)  # [h, w, 3]
     if size is not None and array.shape[:2] != (size, size):
         from PIL import Image
 
-        array = np.asarray(Image.fromarray(array).resize((size, size), Image.BILINEAR))
+        height, width, top, left = letterbox_geometry(array.shape[0], array.shape[1], size)
+        resized = np.asarray(Image.fromarray(array).resize((width, height), Image.BILINEAR))
+        if (height, width) == (size, size):
+            array = resized
+        else:
+            array = np.zeros((size, size, 3), np.uint8)
+            array[top: top + height, left: left + width] = resized
     return np.require(array, requirements=["C", "W"])  # PIL gives read-only views; torch wants writable
+
+
+def camera_keys(body: Embodiment, cameras: dict[str, str] | None, features: dict, path: Path,
+                source: str | None, field: str) -> dict[str, str]:
+    """Each prompt view -> the dataset's image key (the mixture's ``cameras`` map, else
+    ``observation.images.<view>``); an error that names the prompt file and the mixture entry."""
+    from unified_vla.embodiment import embodiment_files
+
+    prompt_file = embodiment_files().get(body.name, f"prompts/{body.name}.yaml")
+    stored = [key for key, feature in features.items() if feature.get("dtype") in ("image", "video")]
+    cameras = dict(cameras or {})
+    for view, key in cameras.items():
+        if view not in body.cameras:
+            raise ConfigError(f"{field}.{view}", key, f"'{view}' is not a camera of {body.name} ({prompt_file} names "
+                              f"{list(body.cameras)}); map the prompt's views", source=source)
+        full = key if key in features else image_key(key) if image_key(key) in features else None
+        if full is None or full not in stored:
+            raise ConfigError(f"{field}.{view}", key, f"{path} has no image feature of that name; its cameras: "
+                              f"{stored or 'none'}", source=source)
+        cameras[view] = full
+    keys = {view: cameras.get(view, image_key(view)) for view in body.cameras}
+    missing = [view for view, key in keys.items() if key not in stored]
+    if missing:
+        example = ", ".join(f"{v}: {k}" for v, k in zip(missing, [k for k in stored if k not in keys.values()]))
+        raise ConfigError(
+            field, cameras or None,
+            f"{prompt_file} names cameras {list(body.cameras)} but {path} has no {[keys[v] for v in missing]} "
+            f"(its cameras: {stored or 'none'}); rename the prompt's cameras after the dataset's, or map them "
+            f"in this mixture entry: cameras: {{{example or missing[0] + ': observation.images.NAME'}}}",
+            source=source,
+        )
+    return keys
+
+
+def _first_video_file(info: dict, video_key: str) -> str:
+    """The path (relative to the dataset root) of the first file of a video key, per info.json's pattern."""
+    pattern = info.get("video_path", "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4")
+    return pattern.format(video_key=video_key, chunk_index=0, file_index=0, episode_chunk=0, episode_index=0)
+
+
+def check_video_decoding(video_file: Path, source: str | None, field: str) -> None:
+    """Open one video with torchcodec now, so a missing FFmpeg is one clear line, not a traceback in a worker."""
+    try:
+        from torchcodec.decoders import VideoDecoder
+
+        VideoDecoder(str(video_file))  # not LeRobot's cached decoder: a DataLoader worker forked later must open its own
+    except ImportError as err:
+        raise ConfigError(field, str(video_file), f"a video dataset needs torchcodec ({err}); run `make setup`", source=source) from None
+    except RuntimeError as err:
+        if "libtorchcodec" in str(err) or "FFmpeg" in str(err):
+            raise ConfigError(field, str(video_file), "decoding video needs the FFmpeg libraries: "
+                              f"apt-get install {FFMPEG_PACKAGES} (make setup-video; .ci/run installs them)",
+                              source=source) from None
+        raise ConfigError(field, str(video_file), f"this video does not decode: {str(err).splitlines()[0]}", source=source) from None
+
+
+# The Debian 12 packages of FFmpeg 5 that torchcodec loads (any of FFmpeg 4-8 works).
+FFMPEG_PACKAGES = "libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4"
+
+
+def _selected_videos_class():
+    if "SelectedVideosDataset" in globals():
+        return globals()["SelectedVideosDataset"]
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    class SelectedVideosDataset(LeRobotDataset):
+        """LeRobot's dataset, decoding only the video keys the prompt feeds (none for T2A): LeRobot
+        decodes every video key of every frame it is asked for."""
+
+        decoded_video_keys: tuple[str, ...] = ()
+
+        def _get_query_timestamps(self, current_ts, query_indices=None):
+            wanted = super()._get_query_timestamps(current_ts, query_indices)
+            return {key: stamps for key, stamps in wanted.items() if key in self.decoded_video_keys}
+
+    SelectedVideosDataset.__module__ = __name__  # picklable by name (module __getattr__ below)
+    globals()["SelectedVideosDataset"] = SelectedVideosDataset
+    return SelectedVideosDataset
+
+
+def __getattr__(name: str):
+    """``SelectedVideosDataset`` is made on first use: importing lerobot costs seconds."""
+    if name == "SelectedVideosDataset":
+        return _selected_videos_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _SelectedVideosDataset(*args, **kwargs):  # noqa: N802
+    return _selected_videos_class()(*args, **kwargs)
 
 
 def _feature_width(features: dict, key: str) -> int | None:

@@ -91,7 +91,7 @@ def open_mixture(
             opened = LeRobotSource(path, name=entry.display_name, embodiment=entry.embodiment, horizon=horizon,
                                    action_dim=action_dim, normalization=normalization, with_images=with_images,
                                    image_size=image_size, instructions=entry.instructions,
-                                   episode_frames=entry.episode_frames, seed=seed,
+                                   episode_frames=entry.episode_frames, cameras=entry.cameras, seed=seed,
                                    source=source, field_prefix=prefix)
         entries.append(entry)
         sources.append(opened)

@@ -9,6 +9,9 @@ A mixture file (``data_mixtures/NAME.yaml``) lists datasets, each with:
   ``alpha`` from the file, 0.43 as in pi0) or ``n^0.5`` with an explicit exponent;
 * ``loss``: ``action`` or ``vl``; ``stages``: which of ``t2a, cpt, sft, rl`` use it;
 * ``instructions``: optional templates such as ``"please {task}"``;
+* ``cameras``: optional map from the prompt's view names to the dataset's image keys, for a
+  dataset recorded with other camera names (``{third_person: observation.images.front}``);
+  views not in the map are read from ``observation.images.<view>``;
 * ``episode_frames``: optional ``[start, stop]``, only the frames whose index inside their
   episode is in ``start <= i < stop`` (e.g. ``[0, 8]``, each episode's approach), so a phase of
   a task can be weighted by listing the same dataset twice under two names; normalisation stats
@@ -79,6 +82,9 @@ class DatasetEntry(BaseModel):
     stages: tuple[Stage, ...] = Field(min_length=1)
     instructions: tuple[str, ...] = ()
     episode_frames: tuple[StrictInt, StrictInt] | None = None
+    # prompt view -> the dataset's image key, for a dataset whose cameras are named otherwise
+    # (e.g. {third_person: observation.images.front}); unmapped views read observation.images.<view>
+    cameras: dict[str, str] | None = None
     create: CreateSpec | None = None
 
     @field_validator("weight", mode="before")
@@ -107,6 +113,23 @@ class DatasetEntry(BaseModel):
                 raise ConfigError("embodiment", name, error.allowed, suggestions=error.suggestions)
         return name
 
+    @field_validator("cameras")
+    @classmethod
+    def _camera_map(cls, cameras: dict[str, str] | None) -> dict[str, str] | None:
+        if cameras is None:
+            return None
+        from unified_vla.embodiment import check_view_name
+
+        for view, key in cameras.items():
+            check_view_name(view, f"cameras.{view}")
+            if not isinstance(key, str) or not key.strip():
+                raise ConfigError(f"cameras.{view}", key, "the dataset's image key, e.g. observation.images.front")
+        keys = list(cameras.values())
+        dupes = sorted({k for k in keys if keys.count(k) > 1})
+        if dupes:
+            raise ConfigError("cameras", dict(cameras), f"each dataset key may feed one view ({', '.join(dupes)} feeds several)")
+        return dict(cameras)
+
     @field_validator("instructions")
     @classmethod
     def _templates(cls, templates: tuple[str, ...]) -> tuple[str, ...]:
@@ -129,6 +152,8 @@ class DatasetEntry(BaseModel):
                 raise ConfigError("episode_frames", list(self.episode_frames), "[start, stop] with 0 <= start < stop")
             if self.loss == "vl":
                 raise ConfigError("episode_frames", list(self.episode_frames), "a window of episode frames applies to action datasets only")
+        if self.loss == "vl" and self.cameras:
+            raise ConfigError("cameras", self.cameras, "a camera map applies to action datasets only")
         if self.create is not None and (self.create.generator == "vl") != (self.loss == "vl"):
             raise ConfigError("create", self.create.model_dump(exclude_none=True),
                               f"a 'loss: {self.loss}' dataset cannot be made that way (generator vl makes VL data only)")

@@ -67,6 +67,22 @@ class Policy:
                    state_stats={n: s.state for n, s in stats.items() if s.state is not None},
                    num_steps=num_steps, device=device, fps={n: s.fps for n, s in stats.items()})
 
+    @classmethod
+    def from_checkpoint(cls, path, use_ema: bool = True, num_steps: int | None = None,
+                        device: str | torch.device = "cpu") -> Policy:
+        """The documented way in: a policy from a run folder or checkpoint folder (its newest
+        complete checkpoint), with the preset, per-dataset stats and fps its lineage recorded."""
+        from unified_vla.evaluation.runner import load_policy
+
+        policy, meta, _ = load_policy(path, use_ema=use_ema, num_steps=num_steps)
+        policy.lineage = meta.lineage
+        return policy.to(device)
+
+    def to(self, device: str | torch.device) -> Policy:
+        self.device = torch.device(device)
+        self.model.to(self.device)
+        return self
+
     def sample(self, observation: Mapping) -> VLASample:
         body = load_embodiment(observation["embodiment"])
         key = observation.get("dataset", body.name)

@@ -48,6 +48,7 @@ import torch.nn.functional as F
 from unified_vla.action_space import action_mask as make_action_mask
 from unified_vla.embodiment import TAG_END, TAG_START, Embodiment, load_embodiment
 from unified_vla.errors import ConfigError
+from unified_vla.images import letterbox_geometry
 from unified_vla.losses import IGNORE_INDEX
 from unified_vla.models.configuration import (
     IMAGE_MEAN,
@@ -145,14 +146,17 @@ class VLAProcessor:
 
     # ---- images -----------------------------------------------------------------------------
     def image_tensor(self, image: np.ndarray) -> torch.Tensor:
-        """uint8 ``[H, W, 3]`` -> normalised float ``[3, S, S]``."""
+        """uint8 ``[H, W, 3]`` (any H, W) -> normalised float ``[3, S, S]``, letterboxed if not square."""
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
             raise ConfigError("image", f"{image.dtype}{list(image.shape)}", "expected a uint8 [H, W, 3] RGB image")
         x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div(255.0)  # [3, H, W]
-        if x.shape[-2:] != (self.image_size, self.image_size):
-            x = F.interpolate(x[None], size=(self.image_size, self.image_size), mode="bilinear",
-                              antialias=True, align_corners=False)[0]
+        size = self.image_size
+        if x.shape[-2:] != (size, size):  # keep the aspect ratio: fit, then pad with black (unified_vla/images.py)
+            height, width, top, left = letterbox_geometry(x.shape[-2], x.shape[-1], size)
+            x = F.interpolate(x[None], size=(height, width), mode="bilinear", antialias=True, align_corners=False)[0]
+            if (height, width) != (size, size):
+                x = F.pad(x, (left, size - width - left, top, size - height - top))  # [3, S, S]
         return (x - self._mean) / self._std
 
     def qwen_patches(self, image: torch.Tensor) -> torch.Tensor:
