@@ -1,4 +1,9 @@
-"""``uvla eval CHECKPOINT --env ID --episodes N``: closed-loop success with a 95% Wilson interval."""
+"""``uvla eval CHECKPOINT --env ID --episodes N``: closed-loop success with a 95% Wilson interval.
+
+``--server ws://HOST:PORT`` runs the same episodes through a running ``uvla serve`` of that checkpoint
+(refused when the server's lineage is not CHECKPOINT's): the flow noise is drawn on this side from
+the same seeded generator, so the success equals the in-process evaluation's on the same seeds.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ import typer
 from rich.table import Table
 
 from unified_vla.cli._common import console, user_errors
+from unified_vla.errors import ConfigError
 
 
 @user_errors
@@ -23,6 +29,8 @@ def eval_command(
     rerun: Path | None = typer.Option(None, "--rerun", help="Record the first env's episodes to this .rrd file."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 1000000, disjoint from collection seeds)."),
     threads: int = typer.Option(1, "--threads", min=1, help="torch threads for the policy (the envs run in their own processes)."),
+    server: str | None = typer.Option(None, "--server", help="Evaluate through a running `uvla serve` of CHECKPOINT at this URL, e.g. ws://127.0.0.1:8000."),
+    api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="The server's --api-key."),
 ) -> None:
     """Evaluate a checkpoint closed-loop: success rate, 95% Wilson interval, per-instruction breakdown."""
     import torch
@@ -38,16 +46,44 @@ def eval_command(
         save_results,
     )
 
-    policy, meta, stats = load_policy(checkpoint)
+    if server is None:
+        policy, meta, stats = load_policy(checkpoint)
+    else:
+        policy, meta, stats = _served_policy(checkpoint, server, api_key)
     chosen = dataset_for_embodiment(stats, suite_spec(env).embodiment, dataset)
     recorder = RerunRecorder(rerun) if rerun is not None else None
-    summary = evaluate(policy, env, episodes, dataset=chosen, split=split, num_envs=num_envs,
-                       seed=EVAL_SEED_BASE if seed is None else seed, execute_steps=execute_steps, recorder=recorder)
+    try:
+        summary = evaluate(policy, env, episodes, dataset=chosen, split=split, num_envs=num_envs,
+                           seed=EVAL_SEED_BASE if seed is None else seed, execute_steps=execute_steps, recorder=recorder)
+    finally:
+        if server is not None:
+            policy.close()
     summary.update(checkpoint=str(meta.path), stage=meta.lineage.stage, preset=meta.lineage.preset, step=meta.step)
+    if server is not None:
+        summary.update(server=server)
     path = out if out is not None else meta.path / "eval" / f"{env.replace('/', '_')}-{split}.json"
     save_results(summary, path)
     console.print(results_table(summary))
     console.print(f"results: {path}")
+
+
+def _served_policy(checkpoint: Path, url: str, api_key: str | None):
+    """A ``RemotePolicy`` for ``url``, the checkpoint's metadata and stats (read here, no weights loaded),
+    and a refusal when the server serves another checkpoint: its results would be filed under this one."""
+    from unified_vla.data.stats import DatasetStats
+    from unified_vla.serving.client import RemotePolicy
+    from unified_vla.training.checkpoint import load_checkpoint
+    from unified_vla.training.lineage import lineage_digest
+
+    meta, _ = load_checkpoint(checkpoint, training_state=False)
+    policy = RemotePolicy(url, api_key=api_key)
+    served, ours = policy.metadata.get("lineage_sha256"), lineage_digest(meta.lineage.to_json())
+    if served != ours:
+        policy.close()
+        raise ConfigError("--server", url, f"serves a checkpoint with lineage sha256 {str(served)[:12]}..., not {meta.path} "
+                          f"({ours[:12]}...): evaluate the checkpoint it serves, or serve this one")
+    stats = {name: DatasetStats.from_dict(d) for name, d in meta.lineage.normalization_stats.items()}
+    return policy, meta, stats
 
 
 def results_table(summary: dict) -> Table:

@@ -135,7 +135,7 @@ def server_metadata(policy, served: dict[str, ServedEmbodiment], batch_window_ms
         "preset": preset.name, "stage": lineage.stage, "step": lineage.step,
         "lineage_sha256": lineage_digest(lineage.to_json()),
         "horizon": preset.action.horizon, "action_dim": preset.action.action_dim,  # the noise's [H, K]
-        "num_inference_steps": policy.num_steps or preset.flow.num_inference_steps,
+        "num_inference_steps": getattr(policy, "num_steps", None) or preset.flow.num_inference_steps,
         "embodiments": embodiments,
         "request_keys": list(REQUEST_KEYS),
         "batch_window_ms": batch_window_ms, "max_batch": max_batch,
@@ -181,6 +181,7 @@ class PolicyServer:
         self._generator = torch.Generator().manual_seed(secrets.randbits(63))
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uvla-predict")
         self._queue: asyncio.Queue[_Job] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._connections = 0
         self._pending = 0  # requests accepted and not yet answered (queued, in a batch, or being sent)
         self._draining = False
@@ -197,6 +198,7 @@ class PolicyServer:
         loop = asyncio.get_running_loop()
         stop = stop or asyncio.Event()
         self._queue = asyncio.Queue()
+        self._loop = loop
         try:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 loop.add_signal_handler(sig, stop.set)
@@ -232,7 +234,7 @@ class PolicyServer:
         """Counters (also ``GET /stats``): open connections and pending requests go back to 0."""
         return {"connections": self._connections, "pending": self._pending,
                 "queued": 0 if self._queue is None else self._queue.qsize(), "draining": self._draining,
-                "tasks": len(asyncio.all_tasks()) if self._queue is not None else 0, **self._counts}
+                "tasks": 0 if self._loop is None else len(asyncio.all_tasks(self._loop)), **self._counts}
 
     # ---- one connection ----------------------------------------------------------------------
     def _process_request(self, connection: ServerConnection, request):
