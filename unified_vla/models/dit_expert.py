@@ -49,6 +49,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from unified_vla.errors import ConfigError
+from unified_vla.models.precision import attention
 from unified_vla.presets import Preset
 
 TIMESTEP_FREQUENCIES = 256
@@ -134,7 +135,7 @@ class DiTBlock(nn.Module):
         if kv_prefix is not None:
             k = torch.cat([kv_prefix[0], k], dim=2)
             v = torch.cat([kv_prefix[1], v], dim=2)
-        attn = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)  # [B, heads, N, d_head]
+        attn = attention(q, k, v, attn_mask=attn_mask)  # [B, heads, N, d_head]; fp32 under autocast
         attn = attn.transpose(1, 2).reshape(x.shape)
         x = x + gate_msa * self.proj(attn)
         x = x + gate_mlp * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))

@@ -32,6 +32,7 @@ from unified_vla.errors import ConfigError
 from unified_vla.losses import IGNORE_INDEX, masked_flow_matching_loss, next_token_loss, total_loss
 from unified_vla.models.backbone import build_backbone
 from unified_vla.models.dit_expert import DiTActionExpert, DiTContext
+from unified_vla.models.precision import apply_precision_policy
 from unified_vla.models.processing import VLAProcessor
 from unified_vla.models.sampling import euler_sample, interpolate, sample_time
 from unified_vla.presets import Preset, validate_preset
@@ -331,4 +332,6 @@ def build_model(
     with context:
         vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer)
         model_cls = QwenVLAModel if preset.family == "qwen-vla" else Pi0Model
-        return model_cls(preset, vlm, tokenizer)
+        model = model_cls(preset, vlm, tokenizer)
+    apply_precision_policy(model)  # fp32 islands under bf16 autocast; nothing changes in fp32
+    return model

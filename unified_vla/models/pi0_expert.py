@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from unified_vla.errors import ConfigError
 from unified_vla.models.configuration import expert_gemma_config
 from unified_vla.models.modeling import FlowVLA
+from unified_vla.models.precision import attention
 from unified_vla.presets import Preset
 
 
@@ -162,7 +163,7 @@ class Pi0Model(FlowVLA):
             if prefix_kv is not None:
                 k = torch.cat([prefix_kv[i][0].to(k.dtype), k], 2)
                 v = torch.cat([prefix_kv[i][1].to(v.dtype), v], 2)
-            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.head_dim**-0.5, enable_gqa=True)
+            out = attention(q, k, v, attn_mask=mask, scale=self.head_dim**-0.5, enable_gqa=True)  # fp32 under autocast
             out = out.transpose(1, 2)  # [B, Q, heads, d_head]
             start = 0
             for j, (h, layer) in enumerate(zip(streams, layers, strict=True)):

@@ -325,6 +325,11 @@ def train_supervised(
         start = meta.step
     logger = MetricsLogger(run_dir, enabled=ctx.is_main)
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
+    warning = precision_warning(config.bf16)
+    if warning is not None and ctx.is_main:
+        import warnings
+
+        warnings.warn(warning, stacklevel=2)
     stream: Iterator[dict] = batches.stream(convert=to_model_batch)  # converted in its workers, if any
     history: list[dict[str, Any]] = []
     loss_value = float("nan")
@@ -432,6 +437,17 @@ def _batch_datasets(batches: Any, ends: list[int]) -> list[str]:
     if not hasattr(batches, "datasets_of"):
         return []
     return [name for end in ends for name in batches.datasets_of(end)]
+
+
+def precision_warning(bf16: bool) -> str | None:
+    """The line a ``bf16: true`` run prints on a CPU without native bf16 matmul (no AMX / AVX512-BF16),
+    where oneDNN emulates it: a bf16 matmul measured ~60x slower than fp32 there (bench/precision_ops.py)."""
+    from unified_vla.models import precision
+
+    if not bf16 or precision.native_bf16():
+        return None
+    return ("bf16: true on a CPU without native bf16 matmul (no AMX / AVX512-BF16): bf16 autocast runs "
+            "emulated and is several times slower than fp32 here; set bf16: false (docs/throughput.md)")
 
 
 def _forward_loss(wrapped: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
