@@ -55,7 +55,7 @@ class RemotePolicy:
         headers = {"Authorization": f"Api-Key {self._api_key}"} if self._api_key else None
         try:
             connection = connect(self.url, compression=None, max_size=None, additional_headers=headers,
-                                 open_timeout=self._open_timeout)
+                                 open_timeout=self._open_timeout, legacy=True)  # kept open in a pool
         except OSError as err:  # refused, unreachable, timed out
             raise ConfigError("--server", self.url, f"cannot connect ({err}); is `uvla serve` running there?") from None
         except Exception as err:  # websockets' InvalidStatus (401: the api key), InvalidHandshake, ...
