@@ -36,6 +36,13 @@ $(STAMP): pyproject.toml requirements.lock
 
 setup: $(STAMP)  ## create .venv and install the pinned dependencies
 
+# torchcodec (LeRobot's video decoder) loads FFmpeg's shared libraries from the system; Debian 12 names.
+FFMPEG_PACKAGES := libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4
+
+setup-video:  ## install the FFmpeg libraries video (mp4) LeRobot datasets decode with (apt, needs root)
+	@dpkg -s $(FFMPEG_PACKAGES) >/dev/null 2>&1 && echo "FFmpeg libraries present" || \
+	  (apt-get update -qq && apt-get install -y -qq --no-install-recommends $(FFMPEG_PACKAGES))
+
 demo: $(STAMP)  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (~10 min on 2 cores)
 	$(BIN)/uvla demo --out runs/demo
 
@@ -73,4 +80,4 @@ bench: $(STAMP)  ## run the speed benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup demo demo-quick results results-rl test test-slow mutants bench clean-venv
+.PHONY: help setup setup-video demo demo-quick results results-rl test test-slow mutants bench clean-venv

@@ -44,7 +44,6 @@ class RLResult:
 
 def main(config: RLConfig, out: str | Path, init: str | None = None, resume: bool = False,
          progress: bool = True) -> RLResult:
-    from unified_vla.embodiment import load_embodiment
     from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy
@@ -75,7 +74,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     model = policy.model
     model.configure_stage(freeze_backbone=True, text_only=False)
     spec = suite_spec(config.env)
-    body = load_embodiment(spec.embodiment)
+    body = policy.embodiment(spec.embodiment)  # the prompt the parent trained with
     dataset = dataset_for_embodiment(stats, body.name, config.dataset)
     chunk_steps = policy.processor.chunk_steps(body)
     execute_steps = config.execute_steps or spec.execute_steps(chunk_steps)
@@ -91,7 +90,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)  # constant (PPO's usual)
     lineage = Lineage(stage=STAGE, preset=model.preset.name, family=model.preset.family, size=model.preset.size,
                       step=0, parent=parent, config=config.model_dump(), mixture=None,
-                      normalization_stats=parent_meta.lineage.normalization_stats)
+                      normalization_stats=parent_meta.lineage.normalization_stats,
+                      embodiments=parent_meta.lineage.embodiments)
 
     # 4. resume: weights, critic, optimiser, RNG and the rollout episode counter
     start, episode, evaluations, history = 0, 0, [], []

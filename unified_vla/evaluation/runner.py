@@ -22,9 +22,10 @@ from unified_vla.evaluation.stats import summarize
 EVAL_SEED_BASE = 1_000_000
 
 
-def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | None = None):
-    """A ``Policy`` from a stage checkpoint: preset and per-dataset stats come from its lineage."""
+def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | None = None, clip: str = "data"):
+    """A ``Policy`` from a stage checkpoint: preset, prompts and per-dataset stats come from its lineage."""
     from unified_vla.data.stats import DatasetStats
+    from unified_vla.embodiment import Embodiment
     from unified_vla.models.modeling import build_model
     from unified_vla.models.policy import Policy
     from unified_vla.presets import get_preset
@@ -49,7 +50,17 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
                 raise ConfigError("normalization_stats", name, f"the {part} stats of this dataset in "
                                   f"{folder / 'lineage.json'} hold NaN/inf: its actions would be NaN; "
                                   "recompute them from finite data (uvla data stats) and retrain")
-    policy = Policy.from_stats(model, stats, num_steps=num_steps)  # stats, state stats and each dataset's fps
+    bodies = {}
+    for name, data in meta.lineage.embodiments.items():
+        try:
+            bodies[name] = Embodiment.model_validate(data)
+        except (ConfigError, ValueError) as err:
+            raise ConfigError("lineage.embodiments", name, f"the prompt stored in {folder / 'lineage.json'} does not "
+                              f"validate ({err}); the checkpoint was edited or written by another version") from None
+    # stats, state stats, each dataset's fps, the prompts it trained with (a checkpoint older than
+    # the embodiments record reads prompts/ as before)
+    policy = Policy.from_stats(model, stats, num_steps=num_steps, embodiments=bodies, clip=clip)
+    policy.lineage = meta.lineage
     return policy, meta, stats
 
 
@@ -104,7 +115,8 @@ def evaluate(
     if episodes < 1:
         raise ConfigError("--episodes", episodes, "at least 1")
     spec = suite_spec(env_id)
-    body = load_embodiment(spec.embodiment)
+    # the prompt the checkpoint trained with (a Policy's), else the shipped one (a serving client's)
+    body = policy.embodiment(spec.embodiment) if hasattr(policy, "embodiment") else load_embodiment(spec.embodiment)
     chunk_steps = policy.processor.chunk_steps(body)
     steps = spec.execute_steps(chunk_steps) if execute_steps is None else execute_steps
     if not 1 <= steps <= chunk_steps:

@@ -6,8 +6,16 @@
                             "state": proprio})                                    # native [c_s]
     chunk.shape == (min(chunk_size, H), c)   # native units, un-normalised with the stats
 
+Load a trained one with ``Policy.from_checkpoint("runs/sft")`` (a run folder or one checkpoint).
+A checkpoint is self-contained: it carries the embodiment prompts it trained with (lineage
+``embodiments``) and the policy uses those, never the files now on disk; a prompt file that has
+since changed gives a warning, not a silent change of the chunk size or channels.
+
 Stats are per dataset (never merged); ``observation["dataset"]`` picks them and defaults to the
-embodiment name. The normaliser is the preset's (quantile for Qwen-VLA, z-score for pi0), so
+checkpoint's only dataset of that embodiment (an error lists them when there are several).
+Outputs are clipped (``clip="data"``, the default) to each channel's declared ``range`` in the
+prompt, else to the range its dataset covered; ``clip="none"`` returns the raw un-normalised
+chunk. The normaliser is the preset's (quantile for Qwen-VLA, z-score for pi0), so
 ``predict`` inverts exactly what the data pipeline applied. Images a prompt's camera list does
 not name are refused; missing views are simply not fed (the prompt tags the ones present).
 
@@ -33,11 +41,16 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
+import warnings
+
 from unified_vla.action_space import ChannelStats, make_normalizer, pack_state, unpack_actions
-from unified_vla.embodiment import load_embodiment
+from unified_vla.embodiment import Embodiment, embodiment_files, load_embodiment
 from unified_vla.errors import ConfigError
 from unified_vla.models.modeling import FlowVLA
 from unified_vla.models.processing import VLASample, check_views
+
+
+CLIP_MODES = ("data", "none")
 
 
 class Policy:
@@ -49,7 +62,15 @@ class Policy:
         num_steps: int | None = None,
         device: str | torch.device = "cpu",
         fps: Mapping[str, float | None] | None = None,
+        embodiments: Mapping[str, Embodiment] | None = None,
+        default_datasets: Mapping[str, str] | None = None,
+        clip: str = "data",
     ) -> None:
+        """``embodiments``: the prompts the model trained with (default: read from prompts/ by name);
+        ``default_datasets``: embodiment -> the dataset whose stats an observation without a
+        ``dataset`` key uses (default: the embodiment's name)."""
+        if clip not in CLIP_MODES:
+            raise ConfigError("clip", clip, f"one of: {', '.join(CLIP_MODES)}")
         self.model = model.eval()
         self.processor = model.processor()
         self.action_stats = dict(action_stats)
@@ -57,26 +78,82 @@ class Policy:
         self.fps = {name: rate for name, rate in (fps or {}).items() if rate is not None}
         self.num_steps = num_steps
         self.device = torch.device(device)
+        self.embodiments = dict(embodiments or {})
+        self.default_datasets = dict(default_datasets or {})
+        self.clip = clip
+        self.lineage = None  # set by from_checkpoint
+        self._checked_files: set[str] = set()
 
     @classmethod
     def from_stats(cls, model: FlowVLA, stats: Mapping, num_steps: int | None = None,
-                   device: str | torch.device = "cpu") -> Policy:
-        """A policy from a checkpoint's per-dataset ``DatasetStats``: action / state stats and each
-        dataset's recorded control frequency (the FPS its training prompts stated)."""
+                   device: str | torch.device = "cpu", embodiments: Mapping[str, Embodiment] | None = None,
+                   clip: str = "data") -> Policy:
+        """A policy from a checkpoint's per-dataset ``DatasetStats``: action / state stats, each
+        dataset's recorded control frequency (the FPS its training prompts stated) and, per
+        embodiment, the dataset an observation without a ``dataset`` key uses (when one is unique)."""
+        from unified_vla.evaluation.runner import dataset_for_embodiment
+
+        defaults = {}
+        for body in {s.embodiment for s in stats.values() if s.embodiment is not None}:
+            try:
+                defaults[body] = dataset_for_embodiment(stats, body, None)
+            except ConfigError:  # several datasets of that body with different stats: the caller must name one
+                pass
         return cls(model, action_stats={n: s.action for n, s in stats.items()},
                    state_stats={n: s.state for n, s in stats.items() if s.state is not None},
-                   num_steps=num_steps, device=device, fps={n: s.fps for n, s in stats.items()})
+                   num_steps=num_steps, device=device, fps={n: s.fps for n, s in stats.items()},
+                   embodiments=embodiments, default_datasets=defaults, clip=clip)
 
     @classmethod
     def from_checkpoint(cls, path, use_ema: bool = True, num_steps: int | None = None,
-                        device: str | torch.device = "cpu") -> Policy:
-        """The documented way in: a policy from a run folder or checkpoint folder (its newest
-        complete checkpoint), with the preset, per-dataset stats and fps its lineage recorded."""
+                        device: str | torch.device = "cpu", clip: str = "data") -> Policy:
+        """The documented way in: a policy from a run folder (its newest complete checkpoint) or
+        one checkpoint folder, with the preset, prompts, per-dataset stats and fps its lineage
+        recorded. Works from any working directory: nothing is read from prompts/."""
         from unified_vla.evaluation.runner import load_policy
 
-        policy, meta, _ = load_policy(path, use_ema=use_ema, num_steps=num_steps)
-        policy.lineage = meta.lineage
+        policy, meta, _ = load_policy(path, use_ema=use_ema, num_steps=num_steps, clip=clip)
         return policy.to(device)
+
+    def embodiment(self, name: str) -> Embodiment:
+        """The prompt this policy was trained with for ``name`` (else the one in prompts/, for a
+        policy built without a checkpoint); warns once if the file on disk now says otherwise."""
+        stored = self.embodiments.get(name)
+        if stored is None:
+            return load_embodiment(name)
+        if name not in self._checked_files:
+            self._checked_files.add(name)
+            path = embodiment_files().get(name)
+            if path is not None:
+                try:
+                    on_disk = load_embodiment(path)
+                except ConfigError:
+                    on_disk = None
+                if on_disk is None or on_disk.model_dump(exclude={"description"}) != stored.model_dump(exclude={"description"}):
+                    warnings.warn(f"{path} differs from the '{name}' prompt this checkpoint was trained with; "
+                                  "the policy uses the checkpoint's (retrain to use the edited prompt)", stacklevel=3)
+        return stored
+
+    def dataset_key(self, observation: Mapping, body: Embodiment) -> str:
+        """Whose stats (and fps) un-normalise this observation's chunk."""
+        requested = observation.get("dataset")
+        if requested is not None:
+            return requested
+        if body.name in self.default_datasets:
+            return self.default_datasets[body.name]
+        if body.name in self.action_stats:
+            return body.name
+        raise ConfigError("dataset", None, f"no default dataset for embodiment '{body.name}'; name one with "
+                          f"observation['dataset'] (the policy has stats for: {', '.join(self.action_stats)})")
+
+    def action_bounds(self, body: Embodiment, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """Per channel ``[c]`` low / high: the prompt's declared ``range``, else the dataset's observed min / max."""
+        stats = self.action_stats[key]
+        low, high = np.array(stats.min, np.float64), np.array(stats.max, np.float64)
+        for i, channel in enumerate(body.action_channels):
+            if channel.range is not None:
+                low[i], high[i] = channel.range
+        return low, high
 
     def to(self, device: str | torch.device) -> Policy:
         self.device = torch.device(device)
@@ -84,8 +161,8 @@ class Policy:
         return self
 
     def sample(self, observation: Mapping) -> VLASample:
-        body = load_embodiment(observation["embodiment"])
-        key = observation.get("dataset", body.name)
+        body = self.embodiment(observation["embodiment"])
+        key = self.dataset_key(observation, body)
         images = observation.get("images") or {}
         check_views(body, images)
         views = [(view, np.asarray(images[view])) for view in body.cameras if view in images]
@@ -121,11 +198,14 @@ class Policy:
         out = []
         for obs, sample, chunk in zip(observations, samples, chunks.detach().cpu().numpy(), strict=True):
             body = sample.embodiment
-            key = obs.get("dataset", body.name)
+            key = self.dataset_key(obs, body)
             if key not in self.action_stats:
                 raise ConfigError("dataset", key, f"no action stats for it; known: {', '.join(self.action_stats)}")
             steps = self.processor.chunk_steps(body)
             normalised = unpack_actions(chunk, body.num_action_channels, steps)
             normalizer = make_normalizer(self.model.preset.action.normalization, self.action_stats[key])
-            out.append(normalizer.unnormalize(normalised))
+            native = normalizer.unnormalize(normalised)  # [steps, c]
+            if self.clip == "data":
+                native = np.clip(native, *self.action_bounds(body, key))
+            out.append(native)
         return out

@@ -45,6 +45,9 @@ class Lineage:
     config: dict[str, Any]
     mixture: dict[str, Any] | None
     normalization_stats: dict[str, Any]  # dataset name -> {"mode", "action": ChannelStats dict, ...}
+    # embodiment name -> the prompt YAML's content it trained with: inference uses these, so a
+    # checkpoint predicts the same anywhere, whatever prompts/ holds (Policy.embodiment)
+    embodiments: dict[str, Any] = field(default_factory=dict)
     package_version: str = __version__
     model_layout: int = field(default_factory=_current_layout)  # token stream + positions, see MODEL_LAYOUT
     git_commit: str | None = field(default_factory=lambda: git_commit())
@@ -54,9 +57,11 @@ class Lineage:
     def for_run(cls, stage: str, preset: Any, parent: dict[str, Any] | None, config: Any, mixture: Any) -> Lineage:
         """The lineage of a new run: ``preset`` a ``Preset``, ``config`` a ``StageConfig``,
         ``mixture`` an opened mixture (its spec and per-dataset stats are recorded)."""
+        bodies = {source.embodiment.name: source.embodiment.model_dump(mode="json")
+                  for source in mixture.sources if getattr(source, "embodiment", None) is not None}
         return cls(stage=stage, preset=preset.name, family=preset.family, size=preset.size, step=0,
                    parent=parent, config=config.model_dump(), mixture=mixture.spec.model_dump(),
-                   normalization_stats=mixture.stats_dict())
+                   normalization_stats=mixture.stats_dict(), embodiments=bodies)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, sort_keys=False, default=_jsonable)
@@ -71,7 +76,7 @@ class Lineage:
         if not isinstance(data, dict):
             raise ConfigError("lineage", str(path), f"must be a JSON object, not {type(data).__name__}")
         known = set(cls.__dataclass_fields__)
-        missing = known - set(data) - {"package_version", "git_commit", "created_utc", "model_layout"}
+        missing = known - set(data) - {"package_version", "git_commit", "created_utc", "model_layout", "embodiments"}
         if missing:
             raise ConfigError("lineage", str(path), f"missing fields: {', '.join(sorted(missing))}")
         data = {"model_layout": 1, **data}  # written before the field existed: the first layout
@@ -88,6 +93,9 @@ def _validate(data: dict, path: str) -> None:
     stats = data["normalization_stats"]
     if not isinstance(stats, dict):
         raise ConfigError("lineage.normalization_stats", type(stats).__name__, f"in {path}: must map dataset -> stats")
+    bodies = data.get("embodiments", {})
+    if not isinstance(bodies, dict):
+        raise ConfigError("lineage.embodiments", type(bodies).__name__, f"in {path}: must map embodiment -> prompt")
     for name, record in stats.items():
         where = _non_finite_at(record)
         if where is not None:
