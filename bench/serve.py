@@ -1,0 +1,189 @@
+"""What serving costs: ``uvla serve`` latency and throughput beside in-process ``Policy.predict``. Prints JSON.
+
+For each preset, a checkpoint is made the recipe's way (3 MobileNav demos, a 2-step SFT run: the
+weights' values do not change the timing), then in the same run:
+
+- in process: ``Policy.predict`` on one observation, per-call latency (the baseline);
+- served: a real ``uvla serve`` process (``--threads`` as the baseline's), queried by 1, 4 and 16
+  concurrent ``openpi_client.WebsocketClientPolicy`` clients (threads of this process), each
+  sending requests back to back: per-request latency p50 / p90 / p99 as the client sees it
+  (pack, send, queue, batch, predict, reply, unpack) and requests/s over all clients.
+
+``overhead_1_client`` = served p50 / in-process p50 - 1 (the wire, msgpack and the event loop);
+``throughput_16_over_1`` = requests/s with 16 clients / with 1 (what batching buys). The in-process
+baseline is measured before and after the served runs and pooled, so a drift of the (shared)
+machine shows in both. Observations: one 224 x 224 ego view (what openpi clients resize to),
+3-channel state, a seeded noise per request.
+
+    .venv/bin/python bench/serve.py                                   # qwen-vla-tiny and qwen-vla-small
+    .venv/bin/python bench/serve.py --presets qwen-vla-tiny --requests 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ENV = "uvla/MobileNav-v0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", default="qwen-vla-tiny,qwen-vla-small")
+    parser.add_argument("--clients", default="1,4,16")
+    parser.add_argument("--requests", type=int, default=96,
+                        help="requests per client count (split over its clients, at least 2 each)")
+    parser.add_argument("--baseline", type=int, default=24, help="in-process predicts (half before, half after)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads, of the server and of the baseline")
+    parser.add_argument("--batch-window-ms", type=float, default=5.0)
+    parser.add_argument("--device", default="cpu", help="torch device of the server and of the baseline")
+    parser.add_argument("--max-seconds", type=float, default=40.0,
+                        help="per (preset, clients) run: fewer requests when a request takes longer")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    counts = [int(c) for c in args.clients.split(",")]
+    with tempfile.TemporaryDirectory(prefix="uvla-bench-serve-") as tmp:
+        root = Path(tmp)
+        data = collect_demos(root)
+        results = [bench_preset(name, make_checkpoint(name, data, root), counts, args)
+                   for name in args.presets.split(",")]
+    print(json.dumps({"bench": "serve", "cpu": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                      "threads": args.threads, "device": args.device, "batch_window_ms": args.batch_window_ms, "presets": results}, indent=2))
+
+
+def collect_demos(root: Path) -> Path:
+    from unified_vla.cli.collect import collect
+
+    collect(ENV, 3, root / "data" / "nav")
+    (root / "nav.yaml").write_text("name: nav\ndescription: bench\ndatasets:\n"
+                                   f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [sft]}}\n")
+    return root / "nav.yaml"
+
+
+def make_checkpoint(preset: str, mixture: Path, root: Path) -> Path:
+    from unified_vla.cli.stage import load_stage_module
+    from unified_vla.training.config import default_config_path, load_stage_config
+
+    config = load_stage_config(default_config_path("sft", preset), {
+        "batch_size": 2, "warmup_steps": 1, "steps": 2, "save_every": 2, "mixture": str(mixture), "branch": "teleop"})
+    load_stage_module("sft").main(config, root / preset)
+    return root / preset
+
+
+def observation(i: int) -> dict:
+    rng = np.random.default_rng(i)
+    return {"embodiment": "sim_base", "instruction": "go to the red door",
+            "images": {"ego": rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)},
+            "state": rng.normal(size=3), "seed": i}
+
+
+def percentiles(seconds: list[float]) -> dict:
+    ms = np.asarray(seconds) * 1e3
+    return {"p50_ms": round(float(np.percentile(ms, 50)), 2), "p90_ms": round(float(np.percentile(ms, 90)), 2),
+            "p99_ms": round(float(np.percentile(ms, 99)), 2), "n": len(seconds)}
+
+
+def bench_preset(preset: str, checkpoint: Path, counts: list[int], args) -> dict:
+    import torch
+
+    from unified_vla.models.policy import Policy
+
+    policy = Policy.from_checkpoint(checkpoint, device=args.device)
+    local = {k: v for k, v in observation(0).items() if k != "seed"} | {"dataset": "nav"}
+    noise = torch.randn(16, 32)
+
+    def baseline(n: int) -> list[float]:
+        times = []
+        for _ in range(n):
+            tick = time.perf_counter()
+            policy.predict(local, noise=noise)
+            times.append(time.perf_counter() - tick)
+        return times
+
+    baseline(2)  # warm-up
+    before = baseline(args.baseline // 2)
+    per_request = float(np.median(before))
+    served = serve_runs(checkpoint, counts, per_request, args)
+    after = baseline(args.baseline - args.baseline // 2)
+    in_process = percentiles(before + after)
+    one = next((r for r in served if r["clients"] == 1), None)
+    many = next((r for r in served if r["clients"] == max(counts)), None)
+    out = {"preset": preset, "in_process_predict": in_process,
+           "in_process_p50_before_after_ms": [round(np.median(before) * 1e3, 2), round(np.median(after) * 1e3, 2)],
+           "served": served}
+    if one is not None:
+        out["overhead_1_client"] = round(one["p50_ms"] / in_process["p50_ms"] - 1, 4)
+        out["in_process_req_per_s"] = round(1e3 / in_process["p50_ms"], 2)
+    if one is not None and many is not None and many is not one:
+        out[f"throughput_{many['clients']}_over_1"] = round(many["req_per_s"] / one["req_per_s"], 2)
+    return out
+
+
+def serve_runs(checkpoint: Path, counts: list[int], per_request: float, args) -> list[dict]:
+    from openpi_client.websocket_client_policy import WebsocketClientPolicy
+
+    process, url = start_server(checkpoint, args)
+    try:
+        runs = []
+        for count in counts:
+            # a run's requests: --requests, fewer when they would take longer than --max-seconds unbatched
+            total = max(2 * count, min(args.requests, int(args.max_seconds / max(per_request, 1e-3))))
+            each = max(2, total // count)
+            clients = [WebsocketClientPolicy(url) for _ in range(count)]
+            for client in clients:
+                client.infer(observation(0))  # warm-up: the connection, the server's first batch of it
+            latencies: list[float] = []
+            batch_sizes: list[int] = []
+            lock = threading.Lock()
+
+            def drive(k: int) -> None:
+                client = clients[k]
+                for r in range(each):
+                    obs = observation(1 + k * each + r)
+                    tick = time.perf_counter()
+                    reply = client.infer(obs)
+                    elapsed = time.perf_counter() - tick
+                    with lock:
+                        latencies.append(elapsed)
+                        batch_sizes.append(reply["server_timing"]["batch_size"])
+
+            start = time.perf_counter()
+            with ThreadPoolExecutor(count) as pool:
+                list(pool.map(drive, range(count)))
+            wall = time.perf_counter() - start
+            for client in clients:
+                client._ws.close()
+            runs.append({"clients": count, **percentiles(latencies), "req_per_s": round(len(latencies) / wall, 2),
+                         "mean_batch_size": round(float(np.mean(batch_sizes)), 2)})
+        return runs
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=60)
+
+
+def start_server(checkpoint: Path, args) -> tuple[subprocess.Popen, str]:
+    cmd = [sys.executable, "-m", "unified_vla.cli.main", "serve", str(checkpoint), "--port", "0",
+           "--threads", str(args.threads), "--batch-window-ms", str(args.batch_window_ms), "--device", args.device]
+    process = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    for line in process.stdout:
+        if "ws://" in line:
+            return process, line[line.index("ws://"):].split()[0]
+    raise SystemExit(f"uvla serve exited with {process.wait()} before listening: {' '.join(cmd)}")
+
+
+if __name__ == "__main__":
+    main()
