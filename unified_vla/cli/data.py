@@ -31,17 +31,45 @@ def _open(mixture: str, stage: str | None, preset: str, data_root: Path | None, 
 
 @app.command()
 @user_errors
-def check(mixture: str = MIXTURE_ARG) -> None:
-    """Validate a mixture file without opening any data; print its datasets and declared shares."""
+def check(mixture: str = MIXTURE_ARG, preset: str = PRESET_OPT, data_root: Path | None = ROOT_OPT) -> None:
+    """Validate a mixture file and check each existing dataset against its embodiment prompt (action and
+    state widths, cameras, fps, image sizes) from its meta/info.json, before any training."""
+    from unified_vla.data.dataset import check_dataset_fits_prompt
     from unified_vla.data.mixture import load_mixture
+    from unified_vla.embodiment import embodiment_files
+    from unified_vla.images import letterbox_geometry
+    from unified_vla.presets import get_preset
 
     spec, source = load_mixture(mixture)
+    size = get_preset(preset).backbone.image_size
     console.print(f"[green]✓[/] {escape(source)}: {spec.name}, {len(spec.datasets)} datasets, stages {', '.join(spec.stages)}")
     if spec.groups:
         console.print("group shares (exact): " + ", ".join(f"{g} {100 * s:.1f}%" for g, s in spec.groups.items()))
-    for entry in spec.datasets:
+    root = Path(data_root) if data_root is not None else Path.cwd()
+    for i, entry in enumerate(spec.datasets):
         console.print(f"  {escape(entry.path)}  weight={entry.weight}  loss={entry.loss}  group={entry.group or '-'}"
                       f"  stages={','.join(entry.stages)}")
+        path = Path(entry.path) if Path(entry.path).is_absolute() else root / entry.path
+        if entry.loss != "action":
+            continue
+        if not path.exists():
+            console.print("    not created yet" + (" (uvla data prepare makes it)" if entry.create else ""))
+            continue
+        fit = check_dataset_fits_prompt(path, entry.embodiment, entry.cameras, source, f"datasets[{i}]")
+        body = fit.embodiment
+        prompt_file = embodiment_files().get(body.name, f"prompts/{body.name}.yaml")
+        console.print(f"    [green]✓[/] fits {escape(str(prompt_file))}: {fit.action_width} action, "
+                      f"{fit.state_width or 0} state channels")
+        for view, key in fit.image_keys.items():
+            shape = fit.info["features"][key]["shape"]
+            height, width = (shape[0], shape[1]) if shape[-1] == 3 else (shape[1], shape[2])
+            placed = letterbox_geometry(height, width, size)
+            fitted = f"{size}x{size}" + ("" if placed[:2] == (size, size) else f" (letterboxed: {placed[1]}x{placed[0]} + black bars)")
+            storage = fit.info["features"][key].get("dtype")
+            console.print(f"      view {view} <- {escape(key)} ({storage}, {width}x{height} -> {fitted})")
+        if abs(fit.fps - body.control_frequency_hz) > 1e-9:
+            console.print(f"      fps: the dataset records {fit.fps:g} Hz, the prompt file says {body.control_frequency_hz:g} Hz; "
+                          f"training prompts state the dataset's {fit.fps:g} Hz")
 
 
 @app.command()
@@ -99,8 +127,15 @@ def show(
         steps, channels = int(mask.any(axis=1).sum()), int(mask.any(axis=0).sum())
         label = f"{sample['loss']}, synthetic" if source.synthetic else sample["loss"]
         console.rule(f"draw {draw}: {escape(sample['dataset'])}[{frame}]  ({label})")
-        views = ", ".join(f"{v} {img.shape[1]}x{img.shape[0]}" for v, img in sample["images"]) or "(none)"
-        console.print(f"images: {views}")
+        def size_of(view: str, image) -> str:
+            shape = source.lerobot.meta.features[source.image_keys[view]]["shape"]
+            height, width = (shape[0], shape[1]) if shape[-1] == 3 else (shape[1], shape[2])
+            return f"{view} {width}x{height} -> {image.shape[1]}x{image.shape[0]}" + (
+                " (letterboxed)" if width != height and image.shape[0] == image.shape[1] else "")
+
+        views = ", ".join(size_of(v, img) for v, img in sample["images"]) if sample["loss"] == "action" else \
+            ", ".join(f"{v} {img.shape[1]}x{img.shape[0]}" for v, img in sample["images"])
+        console.print(f"images (stored -> model): {views or '(none)'}")
         if sample["loss"] == "vl":
             console.print(f"question: {escape(sample['vl_question'])}\nanswer:   {escape(sample['vl_answer'])}")
             console.print(f"actions: none (mask all zero, {mask.shape[0]}x{mask.shape[1]})")

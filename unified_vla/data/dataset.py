@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +77,57 @@ def fill_template(template: str, task: str) -> str:
     return template.replace(TASK_PLACEHOLDER, task)
 
 
+@dataclass(frozen=True)
+class DatasetFit:
+    """What ``check_dataset_fits_prompt`` read from ``meta/info.json`` (no frame is opened)."""
+
+    info: dict
+    embodiment: Embodiment
+    action_width: int
+    state_width: int | None
+    image_keys: dict[str, str]  # prompt view -> the dataset's image key
+    fps: float
+
+
+def check_dataset_fits_prompt(path: str | os.PathLike, embodiment: str | None = None, cameras: dict[str, str] | None = None,
+                              source: str | None = None, field_prefix: str = "") -> DatasetFit:
+    """Does this dataset fit its embodiment prompt (action and state widths, cameras)? Checked from
+    ``meta/info.json`` alone, before any training; each error names the prompt file to fix (or the
+    mixture entry's field). ``uvla data check`` runs it for every dataset of a mixture."""
+    from unified_vla.embodiment import embodiment_files
+
+    def field(name: str) -> str:  # e.g. "datasets[2].path" when named by a mixture file
+        return f"{field_prefix}.{name}" if field_prefix else name
+
+    path = Path(path)
+    info = read_info(path, source, field("path"))
+    body = resolve_embodiment(info, embodiment, source, field("embodiment"))
+    prompt_file = embodiment_files().get(body.name, f"prompts/{body.name}.yaml")
+    features = info.get("features", {})
+    width = _feature_width(features, ACTION_KEY)
+    if width is None:
+        raise ConfigError(field("path"), str(path), f"the dataset has no '{ACTION_KEY}' feature", source=source)
+    if width != body.num_action_channels:
+        raise ConfigError(
+            field("embodiment"), body.name,
+            f"{prompt_file} declares {body.num_action_channels} action channels but the dataset's '{ACTION_KEY}' "
+            f"is {width} wide: fix action_channels there (or bind another embodiment)", source=source,
+        )
+    state_width = _feature_width(features, STATE_KEY)
+    if state_width is not None and state_width != body.num_state_channels:
+        raise ConfigError(
+            field("embodiment"), body.name,
+            f"{prompt_file} declares {body.num_state_channels} state channels but the dataset's '{STATE_KEY}' "
+            f"is {state_width} wide: fix state_channels there", source=source,
+        )
+    fps = info.get("fps")
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not fps > 0:
+        raise ConfigError(field("path"), str(path), f"meta/info.json's fps is {fps!r}; a recorded rate > 0 is needed", source=source)
+    # checked even when no image is loaded (T2A, data stats): a prompt that does not fit fails now
+    keys = camera_keys(body, cameras, features, path, source, field("cameras"))
+    return DatasetFit(info, body, width, state_width, keys, float(fps))
+
+
 class LeRobotSource:
     """Unified samples from one LeRobot dataset, normalised with that dataset's own stats.
 
@@ -108,34 +160,15 @@ class LeRobotSource:
         def field(name: str) -> str:  # e.g. "datasets[2].path" when named by a mixture file
             return f"{field_prefix}.{name}" if field_prefix else name
 
-        info = read_info(self.path, source, field("path"))
-        self.embodiment = resolve_embodiment(info, embodiment, source, field("embodiment"))
-        body = self.embodiment
+        fit = check_dataset_fits_prompt(self.path, embodiment, cameras, source, field_prefix)
+        info, body, width = fit.info, fit.embodiment, fit.action_width
+        self.embodiment = body
         features = info.get("features", {})
-        self.fps = float(info["fps"])
+        self.fps = fit.fps
         self.synthetic = bool(info.get("uvla_synthetic", False))  # generated, not recorded: say so
-
-        width = _feature_width(features, ACTION_KEY)
-        if width is None:
-            raise ConfigError(field("path"), str(path), f"the dataset has no '{ACTION_KEY}' feature", source=source)
-        if width != body.num_action_channels:
-            raise ConfigError(
-                field("embodiment"), body.name,
-                f"{body.name} has {body.num_action_channels} action channels but the dataset's '{ACTION_KEY}' is {width} wide",
-                source=source,
-            )
-        state_width = _feature_width(features, STATE_KEY)
-        if state_width is not None and state_width != body.num_state_channels:
-            raise ConfigError(
-                field("embodiment"), body.name,
-                f"{body.name} has {body.num_state_channels} state channels but the dataset's '{STATE_KEY}' is {state_width} wide",
-                source=source,
-            )
-        self.has_state = state_width is not None
+        self.has_state = fit.state_width is not None
         self.views = body.cameras
-        # view -> the dataset key its frames are stored under; checked even when no image is
-        # loaded (T2A, data stats), so a prompt that does not fit its data fails before training
-        self.image_keys = camera_keys(body, cameras, features, self.path, source, field("cameras"))
+        self.image_keys = fit.image_keys  # view -> the dataset key its frames are stored under
         for i, template in enumerate(instructions):
             if TASK_PLACEHOLDER not in template:
                 raise ConfigError(field(f"instructions[{i}]"), template, f"a template must contain {TASK_PLACEHOLDER}", source=source)
