@@ -295,3 +295,25 @@ def test_processor_and_data_path_letterbox_alike():
     assert (direct[:, 8:56] - via_data[:, 8:56]).abs().mean() < 0.1  # PIL vs torch resampling only
     square = np.ascontiguousarray(frame[:, :HEIGHT])
     np.testing.assert_array_equal(to_uint8_image(square, 64).shape, (64, 64, 3))
+
+
+def test_more_cameras_than_the_readout_has_slots_is_refused_before_training(tmp_path):
+    """qwen-vla-tiny's spatial readout has per-view gates for 3 views; a 4-camera robot fails when its
+    mixture is opened for that preset, naming the field and the preset (pi0-tiny has no readout)."""
+    from unified_vla.data.fake import write_fake_dataset
+    from unified_vla.data.loader import open_mixture_for_preset
+    from unified_vla.errors import ConfigError
+    from unified_vla.presets import get_preset
+
+    (tmp_path / "prompts").mkdir()
+    body = yaml.safe_load((Path(__file__).parents[1] / "prompts" / "franka.yaml").read_text())
+    body.update(name="four_eyes", cameras=["front", "back", "left", "right"])
+    (tmp_path / "prompts" / "four_eyes.yaml").write_text(yaml.safe_dump(body))
+    with _cwd(tmp_path):
+        write_fake_dataset(tmp_path / "eyes", "four_eyes", [4], image_size=8)
+        (tmp_path / "m.yaml").write_text(f"name: m\ndescription: four cameras\ndatasets:\n"
+                                          f"  - {{path: {tmp_path}/eyes, weight: 1.0, stages: [sft]}}\n")
+        with pytest.raises(ConfigError) as err:
+            open_mixture_for_preset(tmp_path / "m.yaml", get_preset("qwen-vla-tiny"))
+        assert err.value.field == "datasets[0].embodiment" and "gates for 3" in str(err.value)
+        assert len(open_mixture_for_preset(tmp_path / "m.yaml", get_preset("pi0-tiny")).sources) == 1

@@ -103,12 +103,23 @@ def open_mixture(
 
 
 def open_mixture_for_preset(mixture, preset, *, stage: str | None = None, **kwargs) -> OpenedMixture:
-    """``open_mixture`` with H, K, the normalisation mode and the image size taken from a preset."""
-    return open_mixture(
+    """``open_mixture`` with H, K, the normalisation mode and the image size taken from a preset;
+    refuses an embodiment with more cameras than the preset's per-view parts have slots for."""
+    opened = open_mixture(
         mixture, stage=stage, horizon=preset.action.horizon, action_dim=preset.action.action_dim,
         normalization=preset.action.normalization,
         image_size=kwargs.pop("image_size", preset.backbone.image_size), **kwargs,
     )
+    slots = preset.expert.spatial_readout_views  # per-view gates of the spatial readout (0: none, any count fits)
+    for entry, source in zip(opened.entries, opened.sources, strict=True):
+        body = getattr(source, "embodiment", None)
+        if slots and body is not None and len(body.cameras) > slots:
+            index = opened.spec.datasets.index(entry)
+            raise ConfigError(f"datasets[{index}].embodiment", body.name,
+                              f"{body.name} has {len(body.cameras)} cameras but preset {preset.name}'s spatial readout "
+                              f"has per-view gates for {slots} (expert.spatial_readout_views): drop a camera from the "
+                              "prompt, or use a preset with more slots (or none)", source=opened.source)
+    return opened
 
 
 class MixtureDataset:
