@@ -10,18 +10,21 @@ weights' values do not change the timing), then in the same run:
   (pack, send, queue, batch, predict, reply, unpack) and requests/s over all clients.
 
 ``overhead_1_client`` = served p50 / in-process p50 - 1 (the wire, msgpack and the event loop);
-``throughput_16_over_1`` = requests/s with 16 clients / with 1 (what batching buys). The in-process
-baseline is measured before and after the served runs and pooled, so a drift of the (shared)
-machine shows in both. Observations: one 224 x 224 ego view (what openpi clients resize to),
-3-channel state, a seeded noise per request.
+``throughput_16_over_1`` = requests/s with 16 clients / with 1 (what batching buys). On a shared
+machine the load drifts by tens of percent within a minute, so the counts run in ``--rounds``
+rounds of [1, 4, 16] and each 1-client request alternates with one in-process predict: drift lands
+on the baseline and on every count alike (the 1-client req/s is over its own requests' time).
+Observations: one 224 x 224 ego view (what openpi clients resize to), 3-channel state, a seeded
+noise per request.
 
     .venv/bin/python bench/serve.py                                   # qwen-vla-tiny and qwen-vla-small
-    .venv/bin/python bench/serve.py --presets qwen-vla-tiny --requests 40
+    .venv/bin/python bench/serve.py --presets qwen-vla-tiny --requests 48 --rounds 2
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -44,13 +47,13 @@ def main() -> None:
     parser.add_argument("--presets", default="qwen-vla-tiny,qwen-vla-small")
     parser.add_argument("--clients", default="1,4,16")
     parser.add_argument("--requests", type=int, default=96,
-                        help="requests per client count (split over its clients, at least 2 each)")
-    parser.add_argument("--baseline", type=int, default=24, help="in-process predicts (half before, half after)")
+                        help="requests per client count, over all rounds and its clients (at least 2 each per round)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds over the client counts (drift spread over all)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads, of the server and of the baseline")
     parser.add_argument("--batch-window-ms", type=float, default=5.0)
     parser.add_argument("--device", default="cpu", help="torch device of the server and of the baseline")
     parser.add_argument("--max-seconds", type=float, default=40.0,
-                        help="per (preset, clients) run: fewer requests when a request takes longer")
+                        help="per (preset, client count): fewer requests when one takes longer")
     args = parser.parse_args()
     import torch
 
@@ -58,9 +61,10 @@ def main() -> None:
     counts = [int(c) for c in args.clients.split(",")]
     with tempfile.TemporaryDirectory(prefix="uvla-bench-serve-") as tmp:
         root = Path(tmp)
-        data = collect_demos(root)
-        results = [bench_preset(name, make_checkpoint(name, data, root), counts, args)
-                   for name in args.presets.split(",")]
+        with contextlib.redirect_stdout(sys.stderr):  # collection and training report progress: stdout is the JSON's
+            data = collect_demos(root)
+            checkpoints = {name: make_checkpoint(name, data, root) for name in args.presets.split(",")}
+        results = [bench_preset(name, checkpoint, counts, args) for name, checkpoint in checkpoints.items()]
     print(json.dumps({"bench": "serve", "cpu": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
                       "threads": args.threads, "device": args.device, "batch_window_ms": args.batch_window_ms, "presets": results}, indent=2))
 
@@ -98,81 +102,83 @@ def percentiles(seconds: list[float]) -> dict:
 
 
 def bench_preset(preset: str, checkpoint: Path, counts: list[int], args) -> dict:
+    """Rounds of [1 client, 4 clients, 16 clients]: a drift of the shared machine lands in every count.
+    The 1-client requests alternate with in-process predicts, so baseline and served see the same load."""
     import torch
 
     from unified_vla.models.policy import Policy
 
     policy = Policy.from_checkpoint(checkpoint, device=args.device)
-    local = {k: v for k, v in observation(0).items() if k != "seed"} | {"dataset": "nav"}
     noise = torch.randn(16, 32)
 
-    def baseline(n: int) -> list[float]:
-        times = []
-        for _ in range(n):
-            tick = time.perf_counter()
-            policy.predict(local, noise=noise)
-            times.append(time.perf_counter() - tick)
-        return times
+    def predict_in_process() -> float:
+        local = {k: v for k, v in observation(0).items() if k != "seed"} | {"dataset": "nav"}
+        tick = time.perf_counter()
+        policy.predict(local, noise=noise)
+        return time.perf_counter() - tick
 
-    baseline(2)  # warm-up
-    before = baseline(args.baseline // 2)
-    per_request = float(np.median(before))
-    served = serve_runs(checkpoint, counts, per_request, args)
-    after = baseline(args.baseline - args.baseline // 2)
-    in_process = percentiles(before + after)
+    predict_in_process()  # warm-up
+    per_request = float(np.median([predict_in_process() for _ in range(3)]))
+    # requests per (count, round): --requests over the rounds, fewer when they would take longer than
+    # --max-seconds unbatched, and at least 2 per client
+    total = max(1, min(args.requests, int(args.max_seconds / max(per_request, 1e-3))))
+    rounds = max(1, args.rounds)
+    in_process: list[float] = []
+    runs = {count: {"latencies": [], "wall": 0.0, "batch_sizes": []} for count in counts}
+    process, url = start_server(checkpoint, args)
+    try:
+        for _ in range(rounds):
+            for count in counts:
+                each = max(2, total // rounds // count)
+                burst(url, count, each, runs[count], predict_in_process if count == 1 else None, in_process)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=60)
+    served = [{"clients": count, **percentiles(run["latencies"]),
+               "req_per_s": round(len(run["latencies"]) / run["wall"], 2),
+               "mean_batch_size": round(float(np.mean(run["batch_sizes"])), 2)} for count, run in runs.items()]
+    baseline = percentiles(in_process) if in_process else None
+    out = {"preset": preset, "in_process_predict": baseline, "served": served}
     one = next((r for r in served if r["clients"] == 1), None)
-    many = next((r for r in served if r["clients"] == max(counts)), None)
-    out = {"preset": preset, "in_process_predict": in_process,
-           "in_process_p50_before_after_ms": [round(np.median(before) * 1e3, 2), round(np.median(after) * 1e3, 2)],
-           "served": served}
-    if one is not None:
-        out["overhead_1_client"] = round(one["p50_ms"] / in_process["p50_ms"] - 1, 4)
-        out["in_process_req_per_s"] = round(1e3 / in_process["p50_ms"], 2)
-    if one is not None and many is not None and many is not one:
+    many = max(served, key=lambda r: r["clients"])
+    if one is not None and baseline is not None:
+        out["overhead_1_client"] = round(one["p50_ms"] / baseline["p50_ms"] - 1, 4)
+        out["in_process_req_per_s"] = round(1e3 / baseline["p50_ms"], 2)
+    if one is not None and many is not one:
         out[f"throughput_{many['clients']}_over_1"] = round(many["req_per_s"] / one["req_per_s"], 2)
     return out
 
 
-def serve_runs(checkpoint: Path, counts: list[int], per_request: float, args) -> list[dict]:
+def burst(url: str, count: int, each: int, run: dict, alternate=None, alternate_times: list | None = None) -> None:
+    """``count`` clients, ``each`` requests each back to back; their latencies and wall time added to
+    ``run``. Connections are closed after: an idle open one would hold every batch window open."""
     from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
-    process, url = start_server(checkpoint, args)
-    try:
-        runs = []
-        for count in counts:
-            # a run's requests: --requests, fewer when they would take longer than --max-seconds unbatched
-            total = max(2 * count, min(args.requests, int(args.max_seconds / max(per_request, 1e-3))))
-            each = max(2, total // count)
-            clients = [WebsocketClientPolicy(url) for _ in range(count)]
-            for client in clients:
-                client.infer(observation(0))  # warm-up: the connection, the server's first batch of it
-            latencies: list[float] = []
-            batch_sizes: list[int] = []
-            lock = threading.Lock()
+    clients = [WebsocketClientPolicy(url) for _ in range(count)]
+    for client in clients:
+        client.infer(observation(0))  # warm-up: the connection, the server's first batch of it
+    lock = threading.Lock()
 
-            def drive(k: int) -> None:
-                client = clients[k]
-                for r in range(each):
-                    obs = observation(1 + k * each + r)
-                    tick = time.perf_counter()
-                    reply = client.infer(obs)
-                    elapsed = time.perf_counter() - tick
-                    with lock:
-                        latencies.append(elapsed)
-                        batch_sizes.append(reply["server_timing"]["batch_size"])
+    def drive(k: int) -> None:
+        for r in range(each):
+            if alternate is not None:  # the in-process predict between two served requests (1 client only)
+                alternate_times.append(alternate())
+            obs = observation(1 + k * each + r)
+            tick = time.perf_counter()
+            reply = clients[k].infer(obs)
+            elapsed = time.perf_counter() - tick
+            with lock:
+                run["latencies"].append(elapsed)
+                run["batch_sizes"].append(reply["server_timing"]["batch_size"])
+                run["wall"] += elapsed if alternate is not None else 0.0
 
-            start = time.perf_counter()
-            with ThreadPoolExecutor(count) as pool:
-                list(pool.map(drive, range(count)))
-            wall = time.perf_counter() - start
-            for client in clients:
-                client._ws.close()
-            runs.append({"clients": count, **percentiles(latencies), "req_per_s": round(len(latencies) / wall, 2),
-                         "mean_batch_size": round(float(np.mean(batch_sizes)), 2)})
-        return runs
-    finally:
-        process.send_signal(signal.SIGTERM)
-        process.wait(timeout=60)
+    start = time.perf_counter()
+    with ThreadPoolExecutor(count) as pool:
+        list(pool.map(drive, range(count)))
+    if alternate is None:
+        run["wall"] += time.perf_counter() - start
+    for client in clients:
+        client._ws.close()
 
 
 def start_server(checkpoint: Path, args) -> tuple[subprocess.Popen, str]:
