@@ -388,3 +388,17 @@ def test_eval_refuses_a_server_of_another_checkpoint(served, checkpoint, tmp_pat
     result = CliRunner().invoke(app, ["eval", str(other), "--env", ENV, "--server", url])
     assert result.exit_code == 2
     assert "serves a checkpoint with lineage sha256" in result.output
+
+
+def test_the_example_client_drives_the_server(served):
+    """examples/serve_client.py as a robot would run it (openpi-client only): metadata, chunks, units."""
+    url, _ = served
+    port = url.rsplit(":", 1)[1]
+    example = Path(__file__).resolve().parents[1] / "examples" / "serve_client.py"
+    result = subprocess.run([sys.executable, str(example), "--port", port, "--decisions", "2"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("qwen-vla-tiny (sft, step 2, lineage ") and "8 actions per chunk at 4.0 Hz" in lines[0]
+    assert [line.split(":")[0] for line in lines if line.startswith("decision")] == ["decision 0", "decision 1"]
+    assert sum("dtheta=" in line and " rad" in line for line in lines) == 2 * 4  # --execute-steps 4 per decision
