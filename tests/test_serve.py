@@ -325,24 +325,37 @@ def test_a_client_leaving_mid_request_leaks_nothing(policy):
     assert after["answered"] == 1 and after["dropped"] >= 1
 
 
-def test_sigterm_answers_the_request_in_flight_then_exits(checkpoint, policy, tmp_path):
-    log = tmp_path / "server.log"
-    process, url = _start(checkpoint, log, "--batch-window-ms", "1500")
-    try:
-        waiting, bystander = WebsocketClientPolicy(url), WebsocketClientPolicy(url)  # two: the window stays open
+def test_sigterm_answers_the_request_in_flight_then_exits(policy, caplog):
+    """The real signal, delivered to this process while ``serve_forever`` runs in its main thread (as in
+    ``uvla serve``; the module's server process is stopped the same way and must exit 0)."""
+    server = PolicyServer(policy, port=0, batch_window_ms=1500)  # two clients: the window stays open
+    outcome = {}
+
+    def robot(url: str) -> None:
+        waiting, bystander = WebsocketClientPolicy(url), WebsocketClientPolicy(url)
         with ThreadPoolExecutor(1) as pool:
             reply = pool.submit(waiting.infer, observation(seed=9))
-            assert wait_for(lambda: "pending\": 1" in _get(url, "/stats"), timeout=20)
-            process.send_signal(signal.SIGTERM)
-            actions = reply.result(timeout=30)["actions"]
-        assert np.array_equal(actions, in_process(policy, observation(seed=9)))
-        assert process.wait(timeout=30) == 0
-        with pytest.raises(ConnectionClosed) as closed:
-            bystander._ws.recv(timeout=5)
-        assert closed.value.rcvd.code == 1001
-    finally:
-        process.kill()
-    assert "draining: 1 pending" in log.read_text() and "Traceback" not in log.read_text()
+            outcome["pending"] = wait_for(lambda: stats(server)["pending"] == 1)
+            os.kill(os.getpid(), signal.SIGTERM)
+            outcome["actions"] = reply.result(timeout=30)["actions"]
+        try:
+            bystander._ws.recv(timeout=10)
+        except ConnectionClosed as closed:
+            outcome["close_code"] = closed.rcvd.code
+
+    threads = []
+
+    def ready(url: str) -> None:
+        threads.append(threading.Thread(target=robot, args=(url,), daemon=True))
+        threads[0].start()
+
+    with caplog.at_level("INFO", logger="uvla.serve"):
+        server.serve_forever(ready)  # returns once drained
+    threads[0].join(30)
+    assert outcome["pending"] and outcome["close_code"] == 1001
+    assert np.array_equal(outcome["actions"], in_process(policy, observation(seed=9)))
+    assert server.stats()["answered"] == 1 and server.stats()["pending"] == 0
+    assert "draining: 1 pending request(s)" in caplog.text
 
 
 def _get(url: str, path: str) -> str:

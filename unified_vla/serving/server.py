@@ -321,7 +321,12 @@ class PolicyServer:
             if not live:
                 continue
             self._counts["batches"] += 1
-            await loop.run_in_executor(self._executor, self._infer, live)
+            try:
+                await loop.run_in_executor(self._executor, self._infer, live)
+            except Exception as err:  # _infer answers per request; this is the executor itself failing
+                log.error("a batch of %d failed outside the policy", len(live), exc_info=err)
+                for job in live:
+                    job.reply = job.reply or ConfigError("server", type(err).__name__, "internal error; see the server log")
             for job in live:
                 if not job.future.done():
                     job.future.set_result(job.reply)
