@@ -251,15 +251,22 @@ class DiTActionExpert(nn.Module):
         b = hidden.shape[0]
         if visual_index is None:
             return hidden.new_zeros(b, self.width, dtype=self.readout_proj.weight.dtype)
+        if not torch.compiler.is_compiling():  # compiled: checked eagerly first (FlowVLA.check_inputs)
+            self.check_views(visual_index)
+        is_visual = (visual_index >= 0).unsqueeze(-1)  # [B, T, 1]
+        gate = self.readout_gate[visual_index.clamp(min=0)] * is_visual  # [B, T, d_vlm]
+        pooled = (gate * hidden.to(gate.dtype)).sum(1) / is_visual.sum(1).clamp(min=1)  # [B, d_vlm]
+        return self.readout_proj(pooled) * is_visual.any(1)  # no image: exactly 0, bias included
+
+    def check_views(self, visual_index: torch.Tensor | None) -> None:
+        """Refuse a batch with more camera views than the readout has slots for (reads a value)."""
+        if visual_index is None:
+            return
         slots = self.readout_gate.shape[0]
         if int(visual_index.max()) >= slots:
             views = int(visual_index.max()) // (slots // self.readout_views) + 1
             raise ConfigError("expert.spatial_readout_views", self.readout_views,
                               f"a sample has {views} camera views; the readout has slots for {self.readout_views}")
-        is_visual = (visual_index >= 0).unsqueeze(-1)  # [B, T, 1]
-        gate = self.readout_gate[visual_index.clamp(min=0)] * is_visual  # [B, T, d_vlm]
-        pooled = (gate * hidden.to(gate.dtype)).sum(1) / is_visual.sum(1).clamp(min=1)  # [B, d_vlm]
-        return self.readout_proj(pooled) * is_visual.any(1)  # no image: exactly 0, bias included
 
     # ---- velocity -------------------------------------------------------------------------------
     def forward(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:

@@ -139,18 +139,47 @@ class FlowVLA(nn.Module):
         loss on ``Y_tau = (1 - tau) Y0 + tau Y1`` against ``Y1 - Y0``, over ``flow.noise_samples``
         draws of (noise, tau) per observation (given ``noise`` / ``tau`` then have that many rows per
         sample, draw-major); ``L_vl`` the next-token loss on ``labels`` (absent labels: no ``L_vl``).
+
+        The eager part (draws, input checks, whether there is an ``L_vl``, the metric floats) is
+        kept out of ``loss_terms``, the tensor-only part that ``enable_compile`` compiles: each of
+        them reads a tensor's value and would break the graph.
         """
-        draws = self.preset.flow.noise_samples
-        actions, mask = batch["actions"].repeat(draws, 1, 1), batch["action_mask"].repeat(draws, 1, 1)  # [D * B, H, K]
-        device = actions.device
+        noise, tau = self.flow_draws(batch, generator)
+        self.check_inputs(batch)
+        with_vl = "labels" in batch and bool((batch["labels"] != IGNORE_INDEX).any())
+        compiled = self._compiled.get("loss_terms")
+        args = (batch, noise, tau, with_vl)
+        loss, l_act, l_vl = compiled(self, *args) if compiled is not None else self.loss_terms(*args)
+        metrics = {"loss": float(loss.detach()), "loss_act": float(l_act.detach())}
+        if l_vl is not None:
+            metrics["loss_vl"] = float(l_vl.detach())
+        return loss, metrics
+
+    def flow_draws(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(noise [D * B, H, K], tau [D * B])``: the batch's own, or drawn here (eager, so a compiled
+        loss consumes the same random stream as an eager one)."""
+        shape = (self.preset.flow.noise_samples * batch["actions"].shape[0], *batch["actions"].shape[1:])
+        device = batch["actions"].device
         noise = batch.get("noise")
         if noise is None:
-            noise = torch.randn(actions.shape, generator=generator).to(device)
-        elif noise.shape != actions.shape:
-            raise ConfigError("noise.shape", tuple(noise.shape), f"must be {tuple(actions.shape)} (flow.noise_samples x batch, H, K)")
+            noise = torch.randn(shape, generator=generator).to(device)
+        elif tuple(noise.shape) != shape:
+            raise ConfigError("noise.shape", tuple(noise.shape), f"must be {shape} (flow.noise_samples x batch, H, K)")
         tau = batch.get("tau")
         if tau is None:
-            tau = sample_time(self.preset.flow, actions.shape[0], device, generator)
+            tau = sample_time(self.preset.flow, shape[0], device, generator)
+        return noise, tau
+
+    def check_inputs(self, batch: dict[str, torch.Tensor]) -> None:
+        """The batch checks that read tensor values (run eagerly, before any compiled region)."""
+        self._check_batch(batch)
+
+    def loss_terms(self, batch: dict[str, torch.Tensor], noise: torch.Tensor, tau: torch.Tensor, with_vl: bool
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(L, L_act, L_vl or None)`` from the given draws; tensors only, no graph break of ours."""
+        draws = self.preset.flow.noise_samples
+        actions, mask = batch["actions"].repeat(draws, 1, 1), batch["action_mask"].repeat(draws, 1, 1)  # [D * B, H, K]
         x_tau, target = interpolate(actions.float(), noise.float(), tau)
         # The cached path is exact and cheaper where the context does not depend on (Y_tau, tau):
         # a frozen backbone's prefix, and the context-cached DiT (its context stream runs once for all draws).
@@ -158,12 +187,28 @@ class FlowVLA(nn.Module):
         expert_context = repeat_rows(context, draws) if draws > 1 else context  # one encoding, D draws
         pred = self.velocity(expert_context, x_tau * mask, tau)
         l_act = masked_flow_matching_loss(pred, target, mask)
-        l_vl = self.vl_loss(context, batch) if "labels" in batch else None
+        l_vl = self.vl_loss(context, batch) if with_vl else None
         loss = total_loss(l_act, l_vl, self.preset.loss.lambda_act, self.preset.loss.lambda_vl)
-        metrics = {"loss": float(loss.detach()), "loss_act": float(l_act.detach())}
-        if l_vl is not None:
-            metrics["loss_vl"] = float(l_vl.detach())
-        return loss, metrics
+        return loss, l_act, l_vl
+
+    # ---- torch.compile (opt-in: StageConfig.compile) ----------------------------------------------
+    @property
+    def _compiled(self) -> dict[str, Any]:
+        return self.__dict__.setdefault("_compiled_fns", {})
+
+    def enable_compile(self, training: bool = True, sampling: bool = True, **options: Any) -> None:
+        """``torch.compile`` the tensor-only parts: ``loss_terms`` (training) and ``velocity`` (every
+        Euler step of ``sample_actions``). The unbound functions are compiled and called with the
+        model, so a copy of the model calls them with itself. The first call of each compiles
+        (minutes on CPU; inductor needs a C++ compiler); a new prompt length may recompile once
+        with dynamic shapes."""
+        if training:
+            self._compiled["loss_terms"] = torch.compile(type(self).loss_terms, **options)
+        if sampling:
+            self._compiled["velocity"] = torch.compile(type(self).velocity, **options)
+
+    def disable_compile(self) -> None:
+        self._compiled.clear()
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """``compute_loss``: DDP synchronises gradients only through ``forward``."""
@@ -192,7 +237,9 @@ class FlowVLA(nn.Module):
         context = self.prepare_context(batch, use_cache=use_cache)
         steps = num_steps or self.preset.flow.num_inference_steps
         fmask = mask.float()
-        chunk = euler_sample(lambda x, tau: self.velocity(context, x * fmask, tau), noise * fmask, steps)
+        compiled = self._compiled.get("velocity")
+        velocity = self.velocity if compiled is None else (lambda *args: compiled(self, *args))
+        chunk = euler_sample(lambda x, tau: velocity(context, x * fmask, tau), noise * fmask, steps)
         return chunk * fmask
 
     def processor(self) -> VLAProcessor:
@@ -259,6 +306,11 @@ class QwenVLAModel(FlowVLA):
     def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         return self.expert(context, noisy_actions, tau)
 
+    def check_inputs(self, batch: dict[str, torch.Tensor]) -> None:
+        super().check_inputs(batch)
+        if self.expert.readout_views:
+            self.expert.check_views(visual_token_index(batch))
+
     def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         if not self.backbone_frozen:
             raise ConfigError("backbone_frozen", False, "a frozen context needs configure_stage(freeze_backbone=True)")
@@ -287,8 +339,8 @@ class QwenVLAModel(FlowVLA):
 
     def vl_loss(self, context: DiTContext, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
         labels = batch["labels"]
-        if not bool((labels != IGNORE_INDEX).any()):
-            return None
+        if not torch.compiler.is_compiling() and not bool((labels != IGNORE_INDEX).any()):
+            return None  # (compute_loss decides this eagerly, before a compiled loss_terms)
         return next_token_loss(self.vlm.lm_head(context.backbone_hidden), labels)
 
 

@@ -91,10 +91,24 @@ class Pi0Model(FlowVLA):
         if "pixel_values" in batch:
             feats = self.vlm.model.get_image_features(batch["pixel_values"].to(embs.dtype)).pooler_output  # [N, n, d]
             slots = (input_ids == self.vlm.config.image_token_id).unsqueeze(-1)
-            if int(slots.sum()) != feats.shape[0] * feats.shape[1]:
-                raise ConfigError("pixel_values", tuple(feats.shape), f"{int(slots.sum())} image slots in input_ids")
+            if not torch.compiler.is_compiling():  # compiled: checked eagerly first (check_inputs)
+                self._check_slots(int(slots.sum()), tuple(feats.shape))
             embs = embs.masked_scatter(slots, feats.to(embs.dtype))
         return embs, batch["attention_mask"].bool()
+
+    def check_inputs(self, batch: dict[str, torch.Tensor]) -> None:
+        super().check_inputs(batch)
+        if "pixel_values" in batch:
+            from unified_vla.models.configuration import visual_tokens_per_image
+
+            slots = int((batch["input_ids"] == self.vlm.config.image_token_id).sum())
+            self._check_slots(slots, (batch["pixel_values"].shape[0], visual_tokens_per_image(self.preset)))
+
+    @staticmethod
+    def _check_slots(slots: int, feats_shape: tuple[int, ...]) -> None:
+        """Every image feature needs its slot in ``input_ids``: ``feats_shape = (images, tokens, ...)``."""
+        if slots != feats_shape[0] * feats_shape[1]:
+            raise ConfigError("pixel_values", feats_shape, f"{slots} image slots in input_ids")
 
     def embed_suffix(self, state: torch.Tensor | None, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         """``[B, S, w]`` with ``S = 1 + H`` (state token first) or ``H``."""

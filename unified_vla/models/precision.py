@@ -91,7 +91,7 @@ def install_attention_island() -> None:
 def _fp32_class(base: type[nn.Module]) -> type[nn.Module]:
     """``base`` whose forward runs with autocast off on fp32 inputs (its weights are fp32 already).
 
-    A real subclass, named in this module so pickling and ``copy.deepcopy`` (EMA) keep working,
+    A real subclass, named in this module so pickling and ``copy.deepcopy`` keep working,
     and a ``with`` block, which ``torch.compile`` traces without a graph break."""
 
     def forward(self, *args, **kwargs):

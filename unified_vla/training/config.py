@@ -1,7 +1,7 @@
 """Stage configs: one validated YAML per stage and preset under ``stages/configs/<preset>/<stage>.yaml``.
 
 A config says how long and how hard to train (steps, batch, learning rate, schedule, EMA, bf16,
-checkpoint cadence); the preset says what model. The freeze and input rules of each stage are
+compile, checkpoint cadence); the preset says what model. The freeze and input rules of each stage are
 *not* configurable: they are the stage's definition and live in its script.
 
 CLI overrides use dotted ``key=value`` pairs (``--set lr=3e-4 --set steps=200``); values are parsed
@@ -42,7 +42,12 @@ class StageConfig(BaseModel):
     weight_decay: float = Field(default=0.01, ge=0)
     grad_clip: float = Field(default=1.0, gt=0)
     ema_decay: float | None = Field(default=None, gt=0, lt=1)
+    # bf16 autocast with fp32 attention / convolutions (unified_vla/models/precision.py); pays only on a
+    # CPU with native bf16 matmul (AMX): measured several times slower than fp32 without (docs/throughput.md).
     bf16: bool = Field(default=False, strict=True)
+    # torch.compile the model's loss (FlowVLA.enable_compile): the first step compiles (minutes on CPU,
+    # needs a C++ compiler), later steps run the fused graph; losses / gradients match eager (tests/test_compile.py).
+    compile: bool = Field(default=False, strict=True)
     seed: int = Field(default=0, ge=0, strict=True)
     log_every: int = Field(default=10, ge=1, strict=True)
     save_every: int = Field(default=100, ge=1, strict=True)

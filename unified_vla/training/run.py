@@ -313,6 +313,8 @@ def train_supervised(
     batches; ``to_model_batch`` turns one into the model's input dict, inside the loader's worker
     processes when it has any (``MixtureLoader.stream``).
     """
+    if config.compile:  # before the first forward: DDP's wrapper calls the same model, now compiled
+        model.enable_compile(training=True, sampling=False)
     optimizer = build_optimizer(model, config.lr, config.weight_decay)
     scheduler = build_scheduler(optimizer, config.warmup_steps, config.steps, config.min_lr_ratio)
     ema = EMA(model, config.ema_decay) if config.ema_decay else None
