@@ -793,6 +793,76 @@ def test_an_append_interrupted_between_its_renames_is_rolled_back(tmp_path):
         ["data", running.name])
 
 
+def test_sigkill_during_a_fresh_collect_leaves_no_half_dataset(tmp_path):
+    """Finding 9: a folder left by a killed `uvla collect` said "name the embodiment", and doing so gave an
+    ArrowInvalid traceback. A fresh collection now writes beside --out and is renamed into place at the end."""
+    import signal
+
+    from unified_vla.cli.collect import collect
+
+    root = tmp_path / "nav"
+    process = subprocess.Popen([str(Path(sys.executable).parent / "uvla"), "collect", "--env", "uvla/MobileNav-v0",
+                                "-n", "40", "--out", str(root)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:  # kill once it writes frames
+        _wait_for(lambda: any(tmp_path.glob(".nav.uvla-append-*/images/*/*")), timeout=180)
+        assert process.poll() is None, "killed while it runs"
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert not root.exists()  # no dataset that looks like one
+    summary = collect("uvla/MobileNav-v0", 1, root)  # the next collect removes the dead one's folder
+    assert summary.episodes_written == 1 and _dataset_state(root)[0] == 1
+    assert not list(tmp_path.glob(".nav.uvla-*"))
+
+
+def test_overwrite_keeps_the_old_dataset_until_the_new_one_is_complete(tmp_path):
+    from unified_vla.cli.collect import collect
+
+    root = tmp_path / "nav"
+    collect("uvla/MobileNav-v0", 2, root)
+    with pytest.raises(ConfigError):
+        collect("uvla/MobileNav-v0", 1, root, overwrite=True, seed=0, split="nope")  # fails before writing
+    assert _dataset_state(root)[0] == 2
+    collect("uvla/MobileNav-v0", 1, root, overwrite=True)
+    assert _dataset_state(root)[0] == 1 and not list(tmp_path.glob(".nav.uvla-*"))
+
+
+def test_a_truncated_parquet_is_one_line_naming_the_dataset(tmp_path):
+    """Finding 8: a truncated data file gave a pyarrow / datasets traceback from every reader."""
+    from unified_vla.cli.collect import collect
+    from unified_vla.cli.main import app
+
+    root = tmp_path / "nav"
+    collect("uvla/MobileNav-v0", 1, root)
+    data_file = next(root.glob("data/*/*.parquet"))
+    data_file.write_bytes(data_file.read_bytes()[: data_file.stat().st_size // 2])
+    mixture = tmp_path / "m.yaml"
+    mixture.write_text(f"name: m\ndescription: x\ndatasets:\n  - {{path: {root}, weight: 1.0, stages: [sft]}}\n")
+    result = CliRunner().invoke(app, ["data", "stats", str(mixture)])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    message = " ".join(result.stderr.split())
+    assert f"field 'datasets[0].path' has value '{root}'" in message and "does not read" in message
+
+
+def test_a_broken_file_in_prompts_breaks_only_what_reads_it(tmp_path, monkeypatch):
+    """Finding 9: an invalid ./prompts file broke unrelated commands with "preset qwen-vla-tiny: field ..."
+    without naming the file. A preset is checked against the shipped prompts only."""
+    from unified_vla.cli.main import app
+    from unified_vla.embodiment import clear_embodiment_cache
+
+    (tmp_path / "prompts").mkdir()
+    (tmp_path / "prompts" / "broken.yaml").write_text("name: broken\nrobot_tag: x\n")
+    monkeypatch.chdir(tmp_path)
+    clear_embodiment_cache()
+    runner = CliRunner()
+    assert runner.invoke(app, ["presets", "show", "qwen-vla-tiny"]).exit_code == 0
+    render = runner.invoke(app, ["prompt", "render", "--embodiment", "widowx", "--instruction", "pick"])
+    assert render.exit_code == 0 and render.output.startswith("The robot is widowx")
+    broken = runner.invoke(app, ["prompt", "validate", "prompts/broken.yaml"])
+    assert broken.exit_code == 1 and "prompts/broken.yaml: field 'kind'" in broken.output  # validate: a ✗ line
+    clear_embodiment_cache()
+
+
 def test_collect_out_pointing_at_a_file_is_one_line(tmp_path):
     """Finding 8: `collect --out` naming a regular file gave a NotADirectoryError traceback."""
     from unified_vla.cli.main import app

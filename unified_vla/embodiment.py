@@ -409,7 +409,13 @@ def list_embodiments() -> list[Embodiment]:
     return [_cached_file(path, listing.resolved[name]) for name, path in listing.files.items()]
 
 
+def shipped_embodiments() -> list[Embodiment]:
+    """The embodiments of the shipped ``prompts/`` only: what a preset is checked against, so a
+    user's unrelated (or broken) file in ./prompts never breaks a command that loads a preset."""
+    return [_cached_file(path) for path in sorted(SHIPPED_PROMPTS_DIR.glob("*.yaml"))]
+
+
 def max_channels(embodiments: Iterable[Embodiment] | None = None) -> int:
-    """The largest action-channel count among the given (default: all known) embodiments."""
-    embodiments = list_embodiments() if embodiments is None else embodiments
+    """The largest action-channel count among the given (default: the shipped) embodiments."""
+    embodiments = shipped_embodiments() if embodiments is None else embodiments
     return max((e.num_action_channels for e in embodiments), default=0)

@@ -133,8 +133,8 @@ def collect(
             info = json.loads(info_path.read_text())
         except (OSError, ValueError) as err:
             raise ConfigError("--out", str(info_path), f"is not readable JSON ({err}); refusing to touch the dataset") from None
-        if overwrite:
-            shutil.rmtree(root)
+        if overwrite:  # the old dataset stays in place until the new one is complete
+            root = _staging_folder(target)
         elif append:
             _check_appendable(info, root, env_id, body.name, features)
             if collected_episodes(root) is None:
@@ -145,8 +145,12 @@ def collect(
             dataset = LeRobotDataset(repo_id, root=root)
         else:
             raise ConfigError("--out", str(root), "the dataset exists already; pass --overwrite or --append")
-    elif root.exists():
-        root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
+    else:
+        if root.exists():
+            root.rmdir()  # an empty folder: the finished dataset is renamed to it
+        # a fresh collection is written beside its --out and renamed into place once complete, so a
+        # killed one leaves no half dataset behind (its folder is removed by the next collect)
+        root = _staging_folder(target)
     try:
         summary = _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs,
                                 keep_failures, rerun, repo_id, show_progress, features, previous_seeds, body)
@@ -160,7 +164,7 @@ def collect(
     return summary
 
 
-_STAGING = ".uvla-append-"  # .<name>.uvla-append-<pid>: the copy an append writes, beside the dataset
+_STAGING = ".uvla-append-"  # .<name>.uvla-append-<pid>: what a collection writes, beside the dataset
 _REPLACED = ".uvla-replaced-"  # .<name>.uvla-replaced-<pid>: the old dataset while the copy is renamed in
 
 
@@ -173,9 +177,21 @@ def _staging_copy(root: Path) -> Path:
     return staging
 
 
+def _staging_folder(target: Path) -> Path:
+    """Where a fresh or overwriting collection writes (LeRobotDataset.create makes the folder)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = target.parent / f".{target.name}{_STAGING}{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    return staging
+
+
 def _swap_in(staging: Path, target: Path) -> None:
     """Make the finished copy the dataset in one atomic exchange (``renameat2(RENAME_EXCHANGE)``), then
-    delete the old version; without it, two renames that ``roll_back_interrupted_appends`` can undo."""
+    delete the old version; without it, two renames that ``roll_back_interrupted_appends`` can undo.
+    With no dataset at ``target`` yet (a fresh collection), one rename."""
+    if not target.exists():
+        os.rename(staging, target)
+        return
     if _exchange(staging, target):
         shutil.rmtree(staging, ignore_errors=True)  # now the old version
         return

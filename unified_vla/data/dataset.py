@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -193,12 +194,14 @@ class LeRobotSource:
         videos = [key for key in self.image_keys.values() if with_images and features[key].get("dtype") == "video"]
         if videos:
             check_video_decoding(self.path / _first_video_file(info, videos[0]), source, field("path"))
-        self.lerobot = _SelectedVideosDataset(
-            info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
-            # the chunk of recorded next actions, only when there is no plan to train on instead
-            delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
-            video_backend="torchcodec" if videos else "pyav",  # naming a backend skips LeRobot's probe
-        )
+        with unreadable_dataset_is_config_error(self.path, source, field("path")):
+            self.lerobot = _SelectedVideosDataset(
+                info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
+                # the chunk of recorded next actions, only when there is no plan to train on instead
+                delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
+                video_backend="torchcodec" if videos else "pyav",  # naming a backend skips LeRobot's probe
+            )
+            self.lerobot._ensure_hf_dataset_loaded()  # every parquet file opened now, not in a worker later
         self.lerobot.decoded_video_keys = tuple(videos)
         if not with_images:  # T2A: never decode an image
             keep = [c for c in self.lerobot.hf_dataset.column_names if not c.startswith(IMAGE_KEY_PREFIX)]
@@ -365,6 +368,24 @@ def camera_keys(body: Embodiment, cameras: dict[str, str] | None, features: dict
             source=source,
         )
     return keys
+
+
+@contextmanager
+def unreadable_dataset_is_config_error(path: Path, source: str | None, field: str):
+    """A truncated or corrupt parquet / metadata file becomes one line naming the dataset and what to do."""
+    import pyarrow
+    from datasets.exceptions import DatasetsError
+
+    try:
+        yield
+    except ConfigError:
+        raise
+    except (pyarrow.ArrowException, DatasetsError, OSError, ValueError, KeyError) as err:
+        cause = err.__cause__ if isinstance(err, DatasetsError) and err.__cause__ is not None else err
+        first = (str(cause).splitlines() or [""])[0][:200]
+        raise ConfigError(field, str(path), f"a file of this LeRobot dataset does not read ({type(cause).__name__}: "
+                          f"{first}); it was not written completely or is damaged: write it again (a "
+                          "`uvla collect` dataset: collect it again with --overwrite)", source=source) from None
 
 
 def _first_video_file(info: dict, video_key: str) -> str:
