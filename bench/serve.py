@@ -10,7 +10,11 @@ weights' values do not change the timing), then in the same run:
   (pack, send, queue, batch, predict, reply, unpack) and requests/s over all clients.
 
 ``overhead_1_client`` = served p50 / in-process p50 - 1 (the wire, msgpack and the event loop);
-``throughput_16_over_1`` = requests/s with 16 clients / with 1 (what batching buys). On a shared
+``outside_predict_p50_ms`` = the client's latency minus the server's own ``infer_ms`` for the same
+request (pack, send, check, queue, reply, unpack), which a drifting model speed does not blur, and
+``outside_predict_over_predict_1_client`` that over the in-process p50;
+``throughput_16_over_1`` = requests/s with 16 clients / with 1 (what batching buys; its ceiling here is
+``in_process_predict_batch_ms`` of 1 x 16 / that of 16, one in-process ``predict_batch`` per count). On a shared
 machine the load drifts by tens of percent within a minute, so the counts run in ``--rounds``
 rounds of [1, 4, 16] and each 1-client request alternates with one in-process predict: drift lands
 on the baseline and on every count alike (the 1-client req/s is over its own requests' time).
@@ -124,7 +128,7 @@ def bench_preset(preset: str, checkpoint: Path, counts: list[int], args) -> dict
     total = max(1, min(args.requests, int(args.max_seconds / max(per_request, 1e-3))))
     rounds = max(1, args.rounds)
     in_process: list[float] = []
-    runs = {count: {"latencies": [], "wall": 0.0, "batch_sizes": []} for count in counts}
+    runs = {count: {"latencies": [], "wall": 0.0, "batch_sizes": [], "outside_predict": []} for count in counts}
     process, url = start_server(checkpoint, args)
     try:
         for _ in range(rounds):
@@ -134,15 +138,28 @@ def bench_preset(preset: str, checkpoint: Path, counts: list[int], args) -> dict
     finally:
         process.send_signal(signal.SIGTERM)
         process.wait(timeout=60)
+    # what batching can buy at most here: one predict_batch of each count vs one predict (no server involved)
+    local = {k: v for k, v in observation(0).items() if k != "seed"} | {"dataset": "nav"}
+    batch_cost = {}
+    for count in counts:
+        times = []
+        for _ in range(3 if per_request * count < 1.0 else 1):  # best of 3 where that is cheap
+            tick = time.perf_counter()
+            policy.predict_batch([local] * count, noise.expand(count, -1, -1))
+            times.append(time.perf_counter() - tick)
+        batch_cost[str(count)] = round(min(times) * 1e3, 2)
     served = [{"clients": count, **percentiles(run["latencies"]),
                "req_per_s": round(len(run["latencies"]) / run["wall"], 2),
-               "mean_batch_size": round(float(np.mean(run["batch_sizes"])), 2)} for count, run in runs.items()]
+               "mean_batch_size": round(float(np.mean(run["batch_sizes"])), 2),
+               "outside_predict_p50_ms": round(float(np.median(run["outside_predict"])) * 1e3, 2)}
+              for count, run in runs.items()]
     baseline = percentiles(in_process) if in_process else None
-    out = {"preset": preset, "in_process_predict": baseline, "served": served}
+    out = {"preset": preset, "in_process_predict": baseline, "in_process_predict_batch_ms": batch_cost, "served": served}
     one = next((r for r in served if r["clients"] == 1), None)
     many = max(served, key=lambda r: r["clients"])
     if one is not None and baseline is not None:
         out["overhead_1_client"] = round(one["p50_ms"] / baseline["p50_ms"] - 1, 4)
+        out["outside_predict_over_predict_1_client"] = round(one["outside_predict_p50_ms"] / baseline["p50_ms"], 4)
         out["in_process_req_per_s"] = round(1e3 / baseline["p50_ms"], 2)
     if one is not None and many is not one:
         out[f"throughput_{many['clients']}_over_1"] = round(many["req_per_s"] / one["req_per_s"], 2)
@@ -170,6 +187,7 @@ def burst(url: str, count: int, each: int, run: dict, alternate=None, alternate_
             with lock:
                 run["latencies"].append(elapsed)
                 run["batch_sizes"].append(reply["server_timing"]["batch_size"])
+                run["outside_predict"].append(elapsed - reply["server_timing"]["infer_ms"] / 1e3)
                 run["wall"] += elapsed if alternate is not None else 0.0
 
     start = time.perf_counter()

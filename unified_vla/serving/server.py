@@ -199,9 +199,11 @@ class PolicyServer:
         stop = stop or asyncio.Event()
         self._queue = asyncio.Queue()
         self._loop = loop
+        signals = []
         try:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 loop.add_signal_handler(sig, stop.set)
+                signals.append(sig)
         except (ValueError, RuntimeError):  # not the main thread (tests, the bench): ``stop`` only
             pass
         async with serve(self._handle, self.host, self.port, compression=None, max_size=MAX_MESSAGE_BYTES,
@@ -215,6 +217,8 @@ class PolicyServer:
             if ready is not None:
                 ready(self.url)
             await stop.wait()
+            for sig in signals:  # a second SIGTERM / Ctrl-C during the drain stops the process at once
+                loop.remove_signal_handler(sig)
             await self._drain(server)
             batcher.cancel()
         self._executor.shutdown(wait=True)
