@@ -733,6 +733,30 @@ def test_dataloader_workers_die_with_a_sigkilled_trainer(workspace):
     assert not survivors, f"orphaned workers: {survivors}"
 
 
+def test_env_subprocesses_die_with_a_sigkilled_eval(tiny_run):
+    """Env workers (MuJoCo in a process each) exit when their parent dies: the pipe to it closes."""
+    import signal
+
+    evaluating = subprocess.Popen([str(Path(sys.executable).parent / "uvla"), "eval", str(tiny_run), "--env",
+                                   "uvla/MobileNav-v0", "--episodes", "20", "--num-envs", "2", "--dataset", "nav"],  # nav: ground_robot, 3 waypoint channels as sim_base
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: len(_children(evaluating.pid)) >= 2 or evaluating.poll() is not None, timeout=180)
+        assert evaluating.poll() is None, evaluating.stderr.read()[-2000:]
+        time.sleep(2.0)  # stepping
+        workers = _children(evaluating.pid)
+    finally:
+        evaluating.send_signal(signal.SIGKILL)
+        evaluating.wait()
+    deadline = time.monotonic() + 20.0
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    survivors = [w for w in workers if _alive(w)]
+    for pid in survivors:
+        os.kill(pid, signal.SIGKILL)
+    assert len(workers) >= 2 and not survivors, f"orphaned env workers: {survivors}"
+
+
 # ---- finding 2: collect --append is transactional -----------------------------------------------------------------
 
 
@@ -842,6 +866,31 @@ def test_a_truncated_parquet_is_one_line_naming_the_dataset(tmp_path):
     assert result.exit_code == 2 and "Traceback" not in result.output
     message = " ".join(result.stderr.split())
     assert f"field 'datasets[0].path' has value '{root}'" in message and "does not read" in message
+
+
+def test_data_prepare_detects_a_file_torn_after_the_collection_finished(tmp_path):
+    """The completeness mark covers the data: a manifest of every file's size, written last."""
+    from unified_vla.cli.collect import manifest_mismatch
+    from unified_vla.cli.main import app
+
+    mixture = tmp_path / "m.yaml"
+    mixture.write_text("name: m\ndescription: x\ndatasets:\n  - {path: nav, weight: 1.0, stages: [sft], "
+                       "create: {env: uvla/MobileNav-v0}}\n")
+    runner = CliRunner()
+    made = runner.invoke(app, ["data", "prepare", str(mixture), "--episodes", "1", "--data-root", str(tmp_path)])
+    assert made.exit_code == 0, made.output
+    root = tmp_path / "nav"
+    _dataset_state(root)  # reading it changes no file
+    assert manifest_mismatch(root) is None
+    data_file = next(root.glob("data/*/*.parquet"))
+    data_file.write_bytes(data_file.read_bytes()[:100])
+    refused = runner.invoke(app, ["data", "prepare", str(mixture), "--data-root", str(tmp_path)])
+    assert refused.exit_code == 2
+    message = " ".join(refused.stderr.split())
+    assert str(data_file.relative_to(root)) in message and "--redo-incomplete" in message
+    redone = runner.invoke(app, ["data", "prepare", str(mixture), "--episodes", "1", "--data-root", str(tmp_path),
+                                 "--redo-incomplete"])
+    assert redone.exit_code == 0 and manifest_mismatch(root) is None and _dataset_state(root)[0] == 1
 
 
 def test_a_broken_file_in_prompts_breaks_only_what_reads_it(tmp_path, monkeypatch):

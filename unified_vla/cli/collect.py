@@ -60,7 +60,8 @@ class CollectSummary:
 def collected_episodes(root: str | Path) -> int | None:
     """Episodes of the finished collection at ``root``; None if there is none or it was interrupted.
 
-    ``collect`` writes the episode seeds last, so a dataset without them did not finish.
+    ``collect`` writes the episode seeds near the end, so a dataset without them did not finish;
+    its file manifest (``MANIFEST_FILE``, written last) says whether every file is still whole.
     """
     info = Path(root) / "meta" / "info.json"
     seeds = json.loads(info.read_text()).get(SEEDS_INFO_KEY) if info.is_file() else None
@@ -354,7 +355,39 @@ def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, w
         SEEDS_INFO_KEY: previous_seeds + summary.seeds,
     })
     write_exact_stats(root, [ACTION_KEY, STATE_KEY])
+    write_file_manifest(root)  # last: it covers everything above
     return summary
+
+
+MANIFEST_FILE = "meta/uvla_files.json"  # every file of a finished collection -> its size in bytes
+
+
+def write_file_manifest(root: Path) -> None:
+    files = {str(p.relative_to(root)): p.stat().st_size for p in sorted(root.rglob("*"))
+             if p.is_file() and str(p.relative_to(root)) != MANIFEST_FILE}
+    tmp = root / (MANIFEST_FILE + ".tmp")
+    tmp.write_text(json.dumps(files, indent=0))
+    tmp.replace(root / MANIFEST_FILE)
+
+
+def manifest_mismatch(root: str | Path) -> str | None:
+    """What differs between a finished collection's files and its manifest (None: all there, same
+    sizes; also None for a dataset written before manifests existed)."""
+    root = Path(root)
+    path = root / MANIFEST_FILE
+    if not path.is_file():
+        return None
+    try:
+        recorded = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        return f"{MANIFEST_FILE} does not read ({err})"
+    for name, size in recorded.items():
+        file = root / name
+        if not file.is_file():
+            return f"{name} is missing"
+        if file.stat().st_size != size:
+            return f"{name} is {file.stat().st_size} bytes, {size} when written"
+    return None
 
 
 def write_exact_stats(root: Path, keys: list[str]) -> None:

@@ -164,9 +164,11 @@ def creation_mark_missing(path: Path, create) -> str | None:
 
         return None if (path / VL_INFO_FILE).is_file() else f"no {VL_INFO_FILE}"
     if create.env is not None:
-        from unified_vla.cli.collect import SEEDS_INFO_KEY, collected_episodes
+        from unified_vla.cli.collect import SEEDS_INFO_KEY, collected_episodes, manifest_mismatch
 
-        return None if collected_episodes(path) is not None else f"no {SEEDS_INFO_KEY} in meta/info.json"
+        if collected_episodes(path) is None:
+            return f"no {SEEDS_INFO_KEY} in meta/info.json"
+        return manifest_mismatch(path)  # a file torn or lost after the collection finished
     info_path = path / "meta" / "info.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else {}
     from unified_vla.data.human_hands import GENERATOR_INFO_KEY
@@ -210,7 +212,7 @@ def prepare(
         missing = creation_mark_missing(path, entry.create) if path.exists() and entry.create is not None else None
         if missing is not None and not redo_incomplete:
             raise ConfigError(f"datasets[{i}].path", entry.path,
-                              f"{path} is an interrupted creation ({missing}); delete it or pass --redo-incomplete",
+                              f"{path} is an interrupted or damaged creation ({missing}); delete it or pass --redo-incomplete",
                               source=source)
         if missing is not None:
             console.print(f"{escape(str(path))} is an interrupted creation ({missing}): creating it again")
