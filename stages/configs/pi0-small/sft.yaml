@@ -13,7 +13,8 @@ grad_accum: 1
 min_lr_ratio: 0.1
 weight_decay: 0.01
 grad_clip: 1.0
-bf16: true
+bf16: false
+compile: false
 seed: 0
 log_every: 10
 keep_last: 2
