@@ -415,3 +415,14 @@ def test_the_example_client_drives_the_server(served):
     assert lines[0].startswith("qwen-vla-tiny (sft, step 2, lineage ") and "8 actions per chunk at 4.0 Hz" in lines[0]
     assert [line.split(":")[0] for line in lines if line.startswith("decision")] == ["decision 0", "decision 1"]
     assert sum("dtheta=" in line and " rad" in line for line in lines) == 2 * 4  # --execute-steps 4 per decision
+
+
+def test_serve_refuses_bad_options_in_one_line(checkpoint, tmp_path):
+    runner = CliRunner()
+    for args, field in ((["serve", str(tmp_path / "nothing")], "checkpoint"),
+                        (["serve", str(checkpoint), "--dataset", "nva"], "--dataset"),
+                        (["serve", str(checkpoint), "--batch-window-ms", "-1"], "--batch-window-ms"),
+                        (["serve", str(checkpoint), "--num-steps", "0"], "--num-steps")):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, result.output
+        assert f"field '{field}' has value" in result.output and "Traceback" not in result.output
