@@ -426,3 +426,28 @@ def test_serve_refuses_bad_options_in_one_line(checkpoint, tmp_path):
         result = runner.invoke(app, args)
         assert result.exit_code == 2, result.output
         assert f"field '{field}' has value" in result.output and "Traceback" not in result.output
+
+
+def test_remote_policy_batches_over_its_connections_and_reraises_refusals(policy):
+    """What ``uvla eval --server --num-envs 3`` does per step: 3 observations on 3 connections, one batch,
+    the noise drawn here as ``Policy.predict_batch`` draws it; a refusal is the server's ConfigError and
+    leaves no stale reply behind."""
+    from unified_vla.errors import ConfigError
+    from unified_vla.serving.client import RemotePolicy
+
+    observations = [{k: v for k, v in observation(f"go to door {i}", rng_seed=i).items()} | {"dataset": "nav"}
+                    for i in range(3)]
+    torch.manual_seed(11)
+    expected = policy.predict_batch(observations)
+    with running(policy, batch_window_ms=2000) as server, RemotePolicy(server.url) as remote:
+        assert remote.processor.chunk_steps(type("Body", (), {"name": BODY})) == 8
+        torch.manual_seed(11)
+        got = remote.predict_batch(observations)
+        assert server.stats()["batches"] == 1
+        broken = [observations[0], {**observations[1], "state": np.array([0.0, np.nan, 0.0])}, observations[2]]
+        with pytest.raises(ConfigError, match=r"server ws://.*field 'state' has value \[0.0, nan, 0.0\]"):
+            remote.predict_batch(broken)
+        torch.manual_seed(11)
+        again = remote.predict_batch(observations)
+    for a, b, c in zip(expected, got, again):
+        assert np.array_equal(a, b) and np.array_equal(a, c)

@@ -107,11 +107,22 @@ def error_text(err: ConfigError) -> str:
                        "allowed": err.allowed, "error": type(err).__name__})
 
 
+class ServedError(ConfigError):
+    """A request the server refused: its field, value (as the server printed it) and message."""
+
+    def __init__(self, field: str, value: Any, allowed: str, message: str, source: str) -> None:
+        self.served_message = message
+        super().__init__(field, value, allowed, source=source)
+
+    def _message(self) -> str:  # the server's own line, not a repr of the value's repr
+        return f"{self.source}: {self.served_message}"
+
+
 def error_from_text(text: str, source: str) -> ConfigError:
-    """Our client's side of ``error_text``: the same ``ConfigError``, attributed to the server."""
+    """Our client's side of ``error_text``: the same error, attributed to the server."""
     try:
         data = json.loads(text)
-        return ConfigError(str(data["field"]), data["value"], str(data["allowed"]), source=source)
+        return ServedError(str(data["field"]), data["value"], str(data["allowed"]), str(data["message"]), source)
     except (ValueError, KeyError, TypeError):  # a server that is not ours (openpi's traceback text)
         return ConfigError("server", source, f"answered with an error: {_short_repr(text, 400)}")
 
