@@ -270,22 +270,25 @@ def _final_loss(checkpoint: Path) -> float:
     return float(meta.trainer_state.get("loss", float("nan")))
 
 
-def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
-    """Collect the evaluated envs' demos (more episodes), then every other dataset the mixtures name."""
+def prepare_data(budget: Budget, data_root: Path, num_envs: int, mixtures=None, eval_envs=EVAL_ENVS) -> None:
+    """Collect the evaluated envs' demos (more episodes), then every other dataset the mixtures name.
+
+    ``mixtures`` (default: the demo's ``STAGE_MIXTURES``) and ``eval_envs`` let ``uvla compare`` prepare the same way."""
     from unified_vla.cli.collect import collect
     from unified_vla.cli.data import prepare
     from unified_vla.data.mixture import load_mixture
 
-    for mixture in STAGE_MIXTURES.values():
+    mixtures = list(STAGE_MIXTURES.values() if mixtures is None else mixtures)
+    for mixture in mixtures:
         spec, _ = load_mixture(mixture)
         for entry in spec.datasets:
             path = data_root / entry.path
-            if entry.create is not None and entry.create.env in EVAL_ENVS and not _collected(path, budget.eval_env_episodes):
+            if entry.create is not None and entry.create.env in eval_envs and not _collected(path, budget.eval_env_episodes):
                 console.print(f"collecting {budget.eval_env_episodes} expert episodes of {entry.create.env}")
                 path.parent.mkdir(parents=True, exist_ok=True)
                 collect(entry.create.env, episodes=budget.eval_env_episodes, out=path, num_envs=num_envs,
                         overwrite=path.exists(), show_progress=True)
-    for mixture in STAGE_MIXTURES.values():
+    for mixture in mixtures:
         prepare(mixture, stage=None, data_root=data_root, episodes=budget.other_episodes,
                 hands_episodes=budget.hands_episodes, vl_samples=budget.vl_samples, resolution=64,
                 num_envs=num_envs, seed=0, redo_incomplete=True)  # the demo owns its data folder
@@ -293,10 +296,7 @@ def prepare_data(budget: Budget, data_root: Path, num_envs: int) -> None:
 
 def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | None):
     """Run (or keep, or resume) one stage of the recipe in this process."""
-    from unified_vla.cli.stage import load_stage_module
-    from unified_vla.training.checkpoint import list_checkpoints
-    from unified_vla.training.config import default_config_path, load_stage_config
-    from unified_vla.training.run import TrainResult
+    from unified_vla.training.config import default_config_path
 
     steps = budget.steps[stage]
     overrides = {"mixture": STAGE_MIXTURES[stage], "data_root": str(out), "steps": steps,
@@ -305,13 +305,23 @@ def run_stage(stage: str, budget: Budget, preset: str, out: Path, init: str | No
     path = default_config_path(stage, preset)
     if not path.exists():
         raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path})")
-    config = load_stage_config(path, overrides)
-    run_dir = out / stage
+    return train_stage(stage, path, overrides, out / stage, None if stage == "t2a" else init)
+
+
+def train_stage(stage: str, config_path: Path, overrides: dict, run_dir: Path, init: str | None, label: str | None = None):
+    """Run one stage in this process from ``config_path`` + ``overrides`` (which hold ``steps``): a run whose newest
+    checkpoint is its last step is kept, an interrupted one resumes from its newest checkpoint."""
+    from unified_vla.cli.stage import load_stage_module
+    from unified_vla.training.checkpoint import list_checkpoints
+    from unified_vla.training.config import load_stage_config
+    from unified_vla.training.run import TrainResult
+
+    config = load_stage_config(config_path, overrides)
     done = list_checkpoints(run_dir)
-    if _finished(done, steps):
-        console.print(f"{stage}: complete in {run_dir}, kept")
-        return TrainResult(run_dir=run_dir, step=steps, final_loss=_final_loss(done[-1]), checkpoint=done[-1])
-    return load_stage_module(stage).main(config, run_dir, init=None if stage == "t2a" else init, resume=bool(done))
+    if _finished(done, config.steps):
+        console.print(f"{label or stage}: complete in {run_dir}, kept")
+        return TrainResult(run_dir=run_dir, step=config.steps, final_loss=_final_loss(done[-1]), checkpoint=done[-1])
+    return load_stage_module(stage).main(config, run_dir, init=init, resume=bool(done))
 
 
 def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int) -> list[dict]:

@@ -12,6 +12,7 @@ from unified_vla.cli import eval as eval_cli
 from unified_vla.cli import stage
 from unified_vla.cli import baseline
 from unified_vla.cli import serve
+from unified_vla.cli import compare
 
 app = typer.Typer(
     name="uvla",
@@ -30,6 +31,7 @@ app.command("demo")(demo.demo)
 app.command("collect")(collect.collect_command)
 app.command("view")(view.view_command)
 app.command("serve")(serve.serve_command)
+app.command("compare")(compare.compare_command)
 
 
 def _version(value: bool) -> None:

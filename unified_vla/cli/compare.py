@@ -1,0 +1,78 @@
+"""``uvla compare PRESET PRESET [...]``: the presets through the same recipe, data, budget and evaluation, one report.
+
+Each preset runs its own stage chain (Qwen-VLA: T2A -> CPT -> SFT; π0: CPT from scratch -> SFT) at equal optimiser
+steps and batch, on datasets collected once under ``OUT/data``; every training seed of every preset is evaluated on
+the same envs, splits and episode seeds. Writes ``OUT/results.json``, ``OUT/report.md`` and PNG plots, and prints the
+table. Re-running the same command continues an interrupted comparison (docs/compare.md).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from unified_vla.cli._common import console, user_errors
+from unified_vla.errors import ConfigError
+
+
+@user_errors
+def compare_command(
+    presets: list[str] = typer.Argument(..., help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny."),
+    recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), quick, or a recipe YAML file."),
+    budget_steps: int | None = typer.Option(None, "--budget-steps", help="Optimiser steps per preset and seed (at the recipe's batch), split in its stage proportions."),
+    budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock per preset (not yet: the trainer has no time limit)."),
+    seeds: int = typer.Option(3, "--seeds", help="Training seeds per preset (0..N-1); evaluation seeds are shared."),
+    envs: list[str] | None = typer.Option(None, "--envs", help="Evaluated env ids (repeat the option); default: the recipe's."),
+    quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (one env, a few steps and episodes)."),
+    out: Path = typer.Option(Path("runs/compare"), "--out", help="Folder for data, runs, evaluations and the report."),
+    num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
+    fresh: bool = typer.Option(False, "--fresh", help="Delete --out first and start over."),
+) -> None:
+    """Compare presets on the same data, budget and evaluation; writes results.json, report.md and plots."""
+    from unified_vla.compare.recipe import load_recipe
+    from unified_vla.compare.runner import check_presets, run_comparison
+
+    check_presets(presets)
+    if budget_steps is not None and budget_seconds is not None:
+        raise ConfigError("--budget-steps/--budget-seconds", f"{budget_steps} steps and {budget_seconds} s",
+                          "choose one budget: equal training steps or equal wall-clock")
+    if budget_seconds is not None:
+        raise ConfigError("--budget-seconds", budget_seconds, "not yet: the trainer (unified_vla/training/run.py) has "
+                          "no time limit to stop a stage at; use --budget-steps (equal steps at equal batch)")
+    if quick and recipe != "demo":
+        raise ConfigError("--quick", recipe, "--quick is a recipe of its own; drop --recipe or --quick")
+    if seeds < 1:
+        raise ConfigError("--seeds", seeds, "at least 1")
+    if num_envs < 1:
+        raise ConfigError("--num-envs", num_envs, "at least 1")
+    chosen = load_recipe("quick" if quick else recipe)
+    if envs:
+        chosen = chosen.with_envs(envs)
+    if budget_steps is not None:
+        chosen = chosen.with_total_steps(budget_steps)
+    if fresh and out.exists():
+        shutil.rmtree(out)
+    command = ["uvla", "compare", *sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "compare" else None
+    results = run_comparison(presets, chosen, seeds, out, num_envs=num_envs,
+                             budget={"total_steps": budget_steps}, command=command)
+    console.print(results_table(results))
+    console.print(f"budget: {results['budget']['statement']}")
+    console.print(f"results: {out / 'results.json'}, report: {out / 'report.md'}, plots: "
+                  f"{out / 'losses.png'}, {out / 'success.png'}, {out / 'latency.png'}")
+
+
+def results_table(results: dict) -> Table:
+    from unified_vla.compare.report import table_columns, table_rows
+
+    table = Table(title=f"uvla compare — recipe '{results['recipe']['name']}', seeds "
+                        f"{len(results['training_seeds'])}, {results['evaluation']['episodes_per_split']} episodes per split",
+                  title_justify="left")
+    for column in table_columns(results):
+        table.add_column(column)
+    for cells in table_rows(results):
+        table.add_row(*cells)
+    return table

@@ -1,0 +1,347 @@
+"""Run a comparison: shared data once, each preset's stage chain per training seed, the same evaluation for all.
+
+Layout under OUT::
+
+    comparison.json                      the arguments' fingerprint (a re-run with other arguments is refused)
+    data/                                datasets (collected once, shared by every preset), the quick mixture,
+                                         the fixed observation latency is timed on
+    runs/<preset>/seed<k>/<stage>/       one stage run (``uvla stage`` layout); <stage>.done.json beside it
+                                         marks it complete (steps, final loss, wall-clock, samples/s)
+    evals/<preset>/seed<k>/<env>-<split>.json   one evaluation (``uvla eval``'s summary, every episode's seed)
+    latency/<preset>.json                params and latency per chunk of the preset's seed-0 SFT checkpoint
+    results.json, report.md, *.png       written by ``unified_vla.compare.report``
+
+Every mark is written after its work, atomically (a temporary file renamed), so an interrupted comparison re-run
+with the same arguments keeps what is complete and continues: a stage run resumes from its newest checkpoint.
+Seeds differ only in the training seed (``seed=k`` in the stage config); every preset and seed is evaluated on the
+same episode seeds (``EVAL_SEED_BASE + i``), splits and envs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import statistics
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from unified_vla.compare.recipe import STAGES, Recipe, config_path_for, stage_chain
+from unified_vla.errors import ConfigError
+
+SPLITS = ("train", "heldout")
+FINGERPRINT_FILE = "comparison.json"
+LATENCY_WARMUP = 2
+
+
+def short_env_name(env_id: str) -> str:
+    """``uvla/MobileNav-v0`` -> ``MobileNav``."""
+    return env_id.removeprefix("uvla/").removesuffix("-v0")
+
+
+def check_presets(presets: list[str]) -> list[Any]:
+    """The presets, validated: at least two, distinct, each known (close names suggested)."""
+    from unified_vla.presets import get_preset
+
+    if len(presets) < 2:
+        raise ConfigError("PRESET", " ".join(presets) or None, "a comparison needs at least two presets "
+                          "(uvla presets lists them), e.g. uvla compare qwen-vla-tiny pi0-tiny")
+    repeated = sorted({p for p in presets if presets.count(p) > 1})
+    if repeated:
+        raise ConfigError("PRESET", repeated[0], "is named twice; name each preset once (--seeds repeats runs)")
+    out = []
+    for name in presets:
+        try:
+            out.append(get_preset(name))
+        except ConfigError as err:
+            raise ConfigError("PRESET", name, err.allowed, suggestions=err.suggestions) from None
+    return out
+
+
+def fingerprint(presets: list[str], recipe: Recipe, seeds: int, num_envs: int) -> dict:
+    return {"presets": list(presets), "seeds": seeds, "num_envs": num_envs, "recipe": recipe.model_dump(mode="json")}
+
+
+# which argument a differing part of the fingerprint came from
+_ARGUMENT_OF = {"presets": "PRESET", "seeds": "--seeds", "num_envs": "--num-envs"}
+_RECIPE_ARGUMENT_OF = {"envs": "--envs", "steps": "--budget-steps"}
+
+
+def check_fingerprint(out: Path, wanted: dict) -> None:
+    """Write OUT's fingerprint, or refuse arguments other than those OUT's comparison was made with."""
+    path = out / FINGERPRINT_FILE
+    if not path.exists():
+        write_json(path, wanted)
+        return
+    held = json.loads(path.read_text())
+    for key in wanted:
+        if held.get(key) == wanted[key]:
+            continue
+        if key == "recipe":
+            parts = [k for k in wanted["recipe"] if held.get("recipe", {}).get(k) != wanted["recipe"][k]]
+            argument = next((_RECIPE_ARGUMENT_OF[k] for k in parts if k in _RECIPE_ARGUMENT_OF), "--recipe/--quick")
+            was, now = (f"recipe {held.get('recipe', {}).get('name')!r} ({', '.join(parts)} differ)",
+                        f"recipe {wanted['recipe']['name']!r}")
+        else:
+            argument, was, now = _ARGUMENT_OF[key], held.get(key), wanted[key]
+        raise ConfigError(argument, now, f"{out} holds a comparison made with {was}; re-run with the same arguments "
+                          "to continue it, pass --fresh to start over, or choose another --out")
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` to ``path`` atomically: a killed write leaves the old file or none, never half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    partial.write_text(json.dumps(data, indent=2))
+    os.replace(partial, path)
+
+
+def _say(message: str) -> None:
+    from unified_vla.cli._common import console
+
+    console.print(message)
+
+
+# ---------------------------------------------------------------- data
+def prepare_shared_data(recipe: Recipe, out: Path, num_envs: int) -> tuple[dict[str, str], Path]:
+    """The datasets every preset trains on (collected once under OUT/data) and each stage's mixture."""
+    from unified_vla.cli import demo
+
+    data_root = out / "data"
+    if recipe.data == "mixtures":
+        budget = demo.Budget(recipe.name, eval_env_episodes=recipe.episodes, other_episodes=recipe.other_episodes,
+                             hands_episodes=recipe.hands_episodes, vl_samples=recipe.vl_samples,
+                             steps=recipe.steps.model_dump(), batch_size=recipe.batch_size,
+                             eval_episodes=recipe.eval_episodes, save_every=recipe.save_every)
+        demo.prepare_data(budget, data_root, num_envs, mixtures=[recipe.mixtures[s] for s in STAGES],
+                          eval_envs=tuple(recipe.envs))
+        return {stage: recipe.mixtures[stage] for stage in STAGES}, data_root
+    import yaml
+
+    from unified_vla.cli.collect import collect
+
+    entries = []
+    for env_id in recipe.envs:
+        path = data_root / short_env_name(env_id).lower()
+        if not demo._collected(path, recipe.episodes):
+            _say(f"collecting {recipe.episodes} expert episodes of {env_id} (shared by every preset)")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            collect(env_id, episodes=recipe.episodes, out=path, num_envs=num_envs, overwrite=path.exists(),
+                    show_progress=True)
+        entries.append({"path": str(path.resolve()), "weight": 1.0, "loss": "action", "stages": list(STAGES)})
+    mixture = data_root / "compare.yaml"  # a mixture's name is its file's stem
+    text = yaml.safe_dump({"name": "compare", "description": "the evaluated envs' expert demos, every stage",
+                           "datasets": entries}, sort_keys=False)
+    if not mixture.exists() or mixture.read_text() != text:
+        mixture.write_text(text)
+    return {stage: str(mixture) for stage in STAGES}, data_root
+
+
+# ---------------------------------------------------------------- training
+def run_dir_of(out: Path, preset: str, seed: int, stage: str) -> Path:
+    return out / "runs" / preset / f"seed{seed}" / stage
+
+
+def done_mark(run_dir: Path) -> Path:
+    return run_dir.with_name(f"{run_dir.name}.done.json")
+
+
+def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str], data_root: Path,
+                      out: Path) -> list[dict]:
+    """Each stage of the preset's chain for one training seed: kept when marked complete, else run or resumed."""
+    from unified_vla.cli.demo import train_stage
+    from unified_vla.training.checkpoint import list_checkpoints
+    from unified_vla.training.metrics import read_metrics
+
+    rows = []
+    for plan in stage_chain(preset.family, recipe):
+        run_dir = run_dir_of(out, preset.name, seed, plan.stage)
+        label = f"{preset.name} seed {seed} {plan.stage}"
+        mark = done_mark(run_dir)
+        if mark.exists():
+            _say(f"{label}: complete in {run_dir}, kept")
+            rows.append(json.loads(mark.read_text()))
+            continue
+        overrides = {"preset": preset.name, "mixture": mixtures[plan.stage], "data_root": str(data_root),
+                     "steps": plan.steps, "batch_size": recipe.batch_size, "save_every": recipe.save_every,
+                     "warmup_steps": min(20, plan.steps // 4), "log_every": max(1, min(10, plan.steps // 5)),
+                     "seed": seed}
+        init = None if plan.init is None else str(run_dir_of(out, preset.name, seed, plan.init))
+        before = list_checkpoints(run_dir)
+        resumed_from = int(before[-1].name.removeprefix("step_")) if before else 0
+        _say(f"{label}: {plan.steps} steps" + (f", resuming from step {resumed_from}" if resumed_from else ""))
+        started = time.perf_counter()
+        result = train_stage(plan.stage, config_path_for(plan.stage, preset), overrides, run_dir, init, label=label)
+        seconds = time.perf_counter() - started
+        ran_here = resumed_from < plan.steps  # False: the run was complete but its mark not yet written
+        logged = [row["samples_per_s"] for row in dedupe_steps(read_metrics(run_dir)) if "samples_per_s" in row]
+        row = {"stage": plan.stage, "steps": plan.steps, "init": plan.init, "seed": seed,
+               "batch_size": recipe.batch_size, "final_loss": float(result.final_loss),
+               "train_seconds": seconds if ran_here else None, "resumed_from_step": resumed_from,
+               "samples_per_s": statistics.median(logged) if logged else None,
+               "checkpoint": os.path.relpath(result.checkpoint, out),
+               "completed_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+        write_json(mark, row)
+        rows.append(row)
+    return rows
+
+
+def dedupe_steps(rows: list[dict]) -> list[dict]:
+    """Metric rows by step, the last one logged winning (a resumed run logs the steps after its checkpoint again)."""
+    by_step = {row["step"]: row for row in rows}
+    return [by_step[step] for step in sorted(by_step)]
+
+
+def loss_curve(out: Path, preset: str, seed: int, stage: str) -> list[list[float]]:
+    from unified_vla.training.metrics import read_metrics
+
+    return [[row["step"], row["loss"]] for row in dedupe_steps(read_metrics(run_dir_of(out, preset, seed, stage)))
+            if "loss" in row]
+
+
+# ---------------------------------------------------------------- evaluation
+def eval_path(out: Path, preset: str, seed: int, env_id: str, split: str) -> Path:
+    return out / "evals" / preset / f"seed{seed}" / f"{short_env_name(env_id)}-{split}.json"
+
+
+def evaluate_preset_seed(preset: str, seed: int, recipe: Recipe, out: Path, num_envs: int) -> list[dict]:
+    """Train and held-out success of the seed's SFT checkpoint in every env, on the shared episode seeds."""
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.evaluation.runner import EVAL_SEED_BASE, dataset_for_embodiment, evaluate, load_policy
+
+    checkpoint = run_dir_of(out, preset, seed, "sft")
+    policy = stats = None
+    rows = []
+    for env_id in recipe.envs:
+        for split in SPLITS:
+            path = eval_path(out, preset, seed, env_id, split)
+            if path.exists():
+                _say(f"{preset} seed {seed} eval {short_env_name(env_id)} {split}: complete in {path}, kept")
+            else:
+                if policy is None:
+                    import torch
+
+                    torch.set_num_threads(1)  # the envs run in their own processes beside the policy
+                    policy, _, stats = load_policy(checkpoint)
+                dataset = dataset_for_embodiment(stats, suite_spec(env_id).embodiment, None)
+                summary = evaluate(policy, env_id, recipe.eval_episodes, dataset=dataset, split=split,
+                                   num_envs=num_envs, seed=EVAL_SEED_BASE)
+                summary["checkpoint"] = str(checkpoint)
+                write_json(path, summary)
+            summary = json.loads(path.read_text())
+            rows.append({"preset": preset, "seed": seed, "env": env_id, "split": split,
+                         "episodes": summary["episodes"], "successes": summary["successes"],
+                         "success_rate": summary["success_rate"], "ci95": summary["ci95"],
+                         "execute_steps": summary["execute_steps"], "eval_seed_base": summary["seed"],
+                         "episode_seeds": [r["seed"] for r in summary["records"]],
+                         "episode_successes": [bool(r["success"]) for r in summary["records"]],
+                         "file": str(path.relative_to(out))})
+    return rows
+
+
+# ---------------------------------------------------------------- params and latency
+def fixed_observation(recipe: Recipe, out: Path) -> dict:
+    """One observation of the first evaluated env (train split, the first evaluation seed), saved once and reused,
+    so every preset's latency is timed on the very same input."""
+    path = out / "data" / "latency_observation.pkl"
+    if path.exists():
+        with path.open("rb") as stream:
+            return pickle.load(stream)
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
+    from unified_vla.evaluation.runner import EVAL_SEED_BASE
+
+    import numpy as np
+
+    env_id = recipe.envs[0]
+    spec = suite_spec(env_id)
+    envs = make_vector_env(env_id, 1, mode="async" if spec.vector_mode == "async" else "sync", split="train")
+    try:
+        obs, _ = reset_envs(envs, np.ones(1, dtype=bool), [EVAL_SEED_BASE])
+    finally:
+        envs.close()
+    observation = policy_observation(obs, 0, spec.embodiment, dataset=None)
+    observation = {**observation, "images": {k: np.array(v) for k, v in observation["images"].items()},
+                   "state": np.array(observation["state"]), "instruction": str(observation["instruction"]),
+                   "env": env_id}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".tmp")
+    with partial.open("wb") as stream:
+        pickle.dump(observation, stream)
+    os.replace(partial, path)
+    return observation
+
+
+def measure_preset(preset, recipe: Recipe, out: Path) -> dict:
+    """Parameters (counted on the loaded model, and the component breakdown) and latency per chunk of the preset's
+    seed-0 SFT checkpoint: ``Policy.predict`` on the fixed observation, median of ``latency_repeats`` after warm-up."""
+    path = out / "latency" / f"{preset.name}.json"
+    if path.exists():
+        _say(f"{preset.name} params / latency: measured in {path}, kept")
+        return json.loads(path.read_text())
+    import torch
+
+    from unified_vla.models.param_report import count, parameter_breakdown
+    from unified_vla.models.policy import Policy
+
+    observation = fixed_observation(recipe, out)
+    torch.set_num_threads(1)  # as evaluation runs it, and the same for every preset
+    policy = Policy.from_checkpoint(run_dir_of(out, preset.name, 0, "sft"))
+    # no "dataset" key: the policy un-normalises with its one dataset of this embodiment, as evaluation does
+    obs = {k: v for k, v in observation.items() if k not in ("env", "dataset")}
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        for _ in range(LATENCY_WARMUP):
+            chunk = policy.predict(obs)
+        times = []
+        for _ in range(recipe.latency_repeats):
+            tick = time.perf_counter()
+            chunk = policy.predict(obs)
+            times.append((time.perf_counter() - tick) * 1000.0)
+    times_sorted = sorted(times)
+    record = {"preset": preset.name, "family": preset.family, "size": preset.size,
+              "params": count([policy.model]),
+              "param_breakdown": [{"component": r.component, "params": r.ours} for r in parameter_breakdown(preset)],
+              "latency_ms": {"median": statistics.median(times), "p10": _quantile(times_sorted, 0.1),
+                             "p90": _quantile(times_sorted, 0.9), "min": times_sorted[0], "repeats": len(times),
+                             "warmup": LATENCY_WARMUP, "threads": torch.get_num_threads(),
+                             "samples_ms": times},
+              "chunk_shape": list(chunk.shape), "observation_env": observation["env"]}
+    write_json(path, record)
+    return record
+
+
+def _quantile(sorted_values: list[float], q: float) -> float:
+    index = q * (len(sorted_values) - 1)
+    low, high = int(index), min(int(index) + 1, len(sorted_values) - 1)
+    return sorted_values[low] + (sorted_values[high] - sorted_values[low]) * (index - low)
+
+
+# ---------------------------------------------------------------- the whole comparison
+def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, num_envs: int = 2,
+                   budget: dict | None = None, command: list[str] | None = None) -> dict:
+    """Run (or continue) the comparison in ``out``; returns the results (also written as results.json,
+    report.md and the plots)."""
+    from unified_vla.compare.report import build_results, write_report
+
+    specs = check_presets(presets)
+    if seeds < 1:
+        raise ConfigError("--seeds", seeds, "at least 1")
+    out.mkdir(parents=True, exist_ok=True)
+    check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs))
+    mixtures, data_root = prepare_shared_data(recipe, out, num_envs)
+    runs, evaluations, measured = [], [], []
+    for preset in specs:
+        for seed in range(seeds):
+            stages = train_preset_seed(preset, seed, recipe, mixtures, data_root, out)
+            for row in stages:
+                row["curve"] = loss_curve(out, preset.name, seed, row["stage"])
+            runs.append({"preset": preset.name, "seed": seed, "stages": stages})
+            evaluations += evaluate_preset_seed(preset.name, seed, recipe, out, num_envs)
+        measured.append(measure_preset(preset, recipe, out))
+    results = build_results(specs, recipe, seeds, runs, evaluations, measured, budget=budget or {"kind": "steps"},
+                            command=command, num_envs=num_envs)
+    write_report(results, out)
+    return results
