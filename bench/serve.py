@@ -59,6 +59,12 @@ def main() -> None:
     parser.add_argument("--max-seconds", type=float, default=40.0,
                         help="per (preset, client count): fewer requests when one takes longer")
     args = parser.parse_args()
+    try:
+        import openpi_client  # noqa: F401  (the clients are the real openpi ones)
+    except ImportError:  # `make bench` goes on to the next bench; the JSON says why this one did not run
+        print(json.dumps({"bench": "serve", "skipped": "openpi-client is not installed: "
+                          ".venv/bin/pip install --no-deps -c requirements.lock openpi-client==0.1.2"}))
+        return
     import torch
 
     torch.set_num_threads(args.threads)
