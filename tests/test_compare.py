@@ -1,0 +1,181 @@
+"""``uvla compare``: the quick comparison runs and writes what it says; an interrupted one resumes to the same result.
+
+One quick comparison (qwen-vla-tiny vs pi0-tiny, 1 seed) through the CLI is shared by the module; the resume test
+copies its data and its first preset into a new folder, SIGKILLs a comparison in the middle of the second preset's
+CPT run, re-runs it and compares every deterministic part with the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from unified_vla.cli.main import app
+from unified_vla.compare.recipe import load_recipe
+from unified_vla.compare.runner import run_comparison
+from unified_vla.errors import ConfigError
+from unified_vla.evaluation.runner import EVAL_SEED_BASE
+from unified_vla.training.checkpoint import list_checkpoints
+from unified_vla.training.run import FAULT_KILL_ENV
+
+runner = CliRunner()
+PRESETS = ["qwen-vla-tiny", "pi0-tiny"]
+QUICK = ["compare", *PRESETS, "--quick", "--seeds", "1", "--num-envs", "1"]
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare") / "quick"
+    result = runner.invoke(app, [*QUICK, "--out", str(out)], env={"COLUMNS": "250"})
+    assert result.exit_code == 0, result.output
+    return out, json.loads((out / "results.json").read_text()), result.output
+
+
+def _finite_numbers(value, where="results"):
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return
+    if isinstance(value, (int, float)):
+        assert math.isfinite(value), where
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            _finite_numbers(item, f"{where}.{key}")
+    else:
+        for i, item in enumerate(value):
+            _finite_numbers(item, f"{where}[{i}]")
+
+
+def test_quick_comparison_writes_results_report_and_plots(quick):
+    out, results, printed = quick
+    assert results["schema"] == "uvla-compare/1"
+    assert {"command", "budget", "recipe", "training_seeds", "evaluation", "machine", "presets", "runs", "evaluations",
+            "table"} <= set(results)
+    assert results["budget"]["kind"] == "steps" and "equal training steps at equal batch" in results["budget"]["statement"]
+    assert [p["name"] for p in results["presets"]] == PRESETS and [r["preset"] for r in results["table"]] == PRESETS
+    for preset in results["presets"]:
+        assert preset["params"] > 0 and preset["latency_ms"]["median"] > 0
+        assert len(preset["latency_ms"]["samples_ms"]) == preset["latency_ms"]["repeats"]
+    for row in results["table"]:
+        assert row["train_seconds"] > 0 and row["samples_per_s"] > 0
+        cell = row["success"]["uvla/MobileNav-v0"]
+        assert set(cell) == {"train", "heldout"} and all(c["episodes"] == 2 for c in cell.values())
+    _finite_numbers(results["table"], "table")
+    _finite_numbers([r["stages"] for r in results["runs"]], "runs")
+    _finite_numbers([p["latency_ms"] for p in results["presets"]], "latency")
+    # each family's own chain at the same budget: Qwen-VLA T2A -> CPT -> SFT, pi0 CPT (T2A's steps too) -> SFT
+    chains = {r["preset"]: [(s["stage"], s["steps"], s["init"]) for s in r["stages"]] for r in results["runs"]}
+    assert chains == {"qwen-vla-tiny": [("t2a", 4, None), ("cpt", 4, "t2a"), ("sft", 4, "cpt")],
+                      "pi0-tiny": [("cpt", 8, None), ("sft", 4, "cpt")]}
+    pi0_cpt = json.loads((list_checkpoints(out / "runs/pi0-tiny/seed0/cpt")[-1] / "lineage.json").read_text())
+    assert pi0_cpt["parent"] is None and pi0_cpt["config"]["seed"] == 0 and pi0_cpt["preset"] == "pi0-tiny"
+    for path in ("losses.png", "success.png", "latency.png"):
+        with Image.open(out / path) as image:
+            image.load()
+            assert image.size[0] > 100 and image.size[1] > 100
+    report = (out / "report.md").read_text()
+    assert "| preset | params | train time | samples/s |" in report and "MobileNav held-out" in report
+    assert all(name in report for name in PRESETS) and "Budget" in report
+    assert "qwen-vla-tiny" in printed and "pi0-tiny" in printed and "latency / chunk" in printed
+
+
+def test_every_preset_is_evaluated_on_the_same_episode_seeds(quick):
+    _, results, _ = quick
+    expected = [EVAL_SEED_BASE + i for i in range(2)]
+    assert results["evaluation"]["episode_seeds"] == expected
+    by_cell = {}
+    for row in results["evaluations"]:
+        by_cell.setdefault((row["env"], row["split"]), {})[row["preset"]] = row["episode_seeds"]
+    assert set(by_cell) == {("uvla/MobileNav-v0", "train"), ("uvla/MobileNav-v0", "heldout")}
+    for seeds in by_cell.values():
+        assert set(seeds) == set(PRESETS) and all(s == expected for s in seeds.values())
+
+
+def _deterministic(results: dict) -> dict:
+    """What a comparison must reproduce exactly: losses and curves, evaluation outcomes, seeds and params."""
+    return {
+        "runs": [[(s["stage"], s["steps"], s["final_loss"], s["curve"]) for s in r["stages"]] for r in results["runs"]],
+        "evaluations": [(e["preset"], e["env"], e["split"], e["successes"], e["episode_seeds"], e["episode_successes"])
+                        for e in results["evaluations"]],
+        "params": [p["params"] for p in results["presets"]],
+        "budget": results["budget"]["stage_steps"],
+        "recipe": results["recipe"],
+    }
+
+
+def test_an_interrupted_comparison_resumes_to_the_uninterrupted_result(quick, tmp_path):
+    out, uninterrupted, _ = quick
+    resumed = tmp_path / "resumed"
+    # the interrupted comparison had collected the data and finished the first preset (copied: they are complete)
+    for part in ("comparison.json", "data", "runs/qwen-vla-tiny", "evals/qwen-vla-tiny", "latency/qwen-vla-tiny.json"):
+        source, target = out / part, resumed / part
+        target.parent.mkdir(parents=True, exist_ok=True)
+        (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
+    kept = {p: p.stat().st_mtime_ns for p in (resumed / "runs").rglob("model.safetensors")}
+    # ... then was SIGKILLed in the middle of pi0's CPT (right after its step-6 checkpoint, of 8)
+    killed = subprocess.run([sys.executable, "-m", "unified_vla.cli.main", *QUICK, "--out", str(resumed)],
+                            env={**os.environ, FAULT_KILL_ENV: "6"}, capture_output=True, text=True, timeout=300)
+    assert killed.returncode == -9, killed.stdout + killed.stderr
+    cpt = resumed / "runs/pi0-tiny/seed0/cpt"
+    assert list_checkpoints(cpt)[-1].name == "step_00000006" and not (resumed / "results.json").exists()
+    assert not (cpt.parent / "cpt.done.json").exists()
+    # the same arguments continue it
+    again = run_comparison(PRESETS, load_recipe("quick"), 1, resumed, num_envs=1)
+    assert {p: p.stat().st_mtime_ns for p in kept} == kept  # complete runs are kept, not retrained
+    mark = json.loads((cpt.parent / "cpt.done.json").read_text())
+    assert mark["resumed_from_step"] == 6 and again["table"][1]["train_seconds_partial"]
+    assert _deterministic(again) == _deterministic(uninterrupted)
+    # a comparison made with other arguments is refused, naming the argument
+    with pytest.raises(ConfigError, match="--seeds") as err:
+        run_comparison(PRESETS, load_recipe("quick"), 2, resumed, num_envs=1)
+    assert "holds a comparison made with 1" in str(err.value)
+    with pytest.raises(ConfigError, match="--budget-steps"):
+        run_comparison(PRESETS, load_recipe("quick").with_total_steps(9), 1, resumed, num_envs=1)
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["qwen-vla-tiny", "pi0-tyni"], "unknown preset"),
+    (["qwen-vla-tiny"], "at least two presets"),
+    (["qwen-vla-tiny", "qwen-vla-tiny"], "named twice"),
+    (["qwen-vla-tiny", "pi0-tiny", "--budget-steps", "10", "--budget-seconds", "60"], "choose one budget"),
+    (["qwen-vla-tiny", "pi0-tiny", "--budget-seconds", "60"], "not yet"),
+    (["qwen-vla-tiny", "pi0-tiny", "--envs", "uvla/MobileNv-v0"], "unknown env"),
+    (["qwen-vla-tiny", "pi0-tiny", "--recipe", "dmo"], "unknown recipe"),
+    (["qwen-vla-tiny", "pi0-tiny", "--budget-steps", "2"], "one step per stage"),
+])
+def test_bad_input_is_one_line(args, expected, tmp_path):
+    result = runner.invoke(app, ["compare", *args, "--out", str(tmp_path / "c")])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and expected in lines[0], result.stderr
+    assert not (tmp_path / "c").exists()  # refused before anything is written
+
+
+def test_close_names_are_suggested(tmp_path):
+    result = runner.invoke(app, ["compare", "qwen-vla-tiny", "pi0-tyni", "--out", str(tmp_path / "c")])
+    assert "did you mean: pi0-tiny" in result.stderr
+    result = runner.invoke(app, ["compare", *PRESETS, "--envs", "uvla/MobileNv-v0", "--out", str(tmp_path / "c")])
+    assert "uvla/MobileNav-v0" in result.stderr
+
+
+def test_budget_steps_keep_the_recipe_proportions_and_the_total():
+    recipe = load_recipe("demo").with_total_steps(70)
+    assert recipe.steps.model_dump() == {"t2a": 20, "cpt": 20, "sft": 30}
+    assert sum(load_recipe("demo").with_total_steps(101).steps.model_dump().values()) == 101
+
+
+def test_a_recipe_file_is_validated(tmp_path):
+    path = tmp_path / "mine.yaml"
+    path.write_text("name: mine\ndata: envs\nenvs: [uvla/MobileNav-v0]\nepisodes: 3\n"
+                    "steps: {t2a: 2, cpt: 2, sft: 2}\nbatch_size: 2\neval_episodes: 1\nsave_every: 1\n")
+    assert load_recipe(str(path)).steps.sft == 2
+    path.write_text(path.read_text() + "eval_episode: 3\n")
+    with pytest.raises(ConfigError, match="eval_episode.*unknown field"):
+        load_recipe(str(path))
