@@ -35,12 +35,12 @@ def _timed(fn: Callable[[], torch.Tensor], bf16: bool) -> float:
     start = time.perf_counter()
     with ctx:
         out = fn()
-    out.float().sum().backward()
+    out.float().sum().backward()  # pixel inputs need no gradient: a patch conv's backward is its weight's
     return time.perf_counter() - start
 
 
-def _leaf(*shape: int) -> torch.Tensor:
-    return torch.randn(*shape, requires_grad=True)
+def _leaf(*shape: int, grad: bool = True) -> torch.Tensor:
+    return torch.randn(*shape, requires_grad=grad)
 
 
 def op_cases() -> list[dict]:
@@ -84,11 +84,11 @@ def op_cases() -> list[dict]:
             ("sdpa", f"qwen-vla-small DiT joint (8 x 8 heads, T + H, d 32), {tag}", policy,
              sdpa(8, 8, t_small + 16, t_small + 16, 32, island)),
             ("conv3d", f"qwen-vla-tiny patch embed (3 views x 32, 64 px, patch 8, t 2), {tag}", policy,
-             conv(nn.Conv3d(3, 64, (2, 8, 8), (2, 8, 8)), _leaf(32 * 3 * 64, 3, 2, 8, 8), island)),
+             conv(nn.Conv3d(3, 64, (2, 8, 8), (2, 8, 8)), _leaf(32 * 3 * 64, 3, 2, 8, 8, grad=False), island)),
             ("conv3d", f"qwen-vla-small patch embed (2 views x 8, 128 px, patch 16, t 2), {tag}", policy,
-             conv(nn.Conv3d(3, 256, (2, 16, 16), (2, 16, 16)), _leaf(8 * 2 * 64, 3, 2, 16, 16), island)),
+             conv(nn.Conv3d(3, 256, (2, 16, 16), (2, 16, 16)), _leaf(8 * 2 * 64, 3, 2, 16, 16, grad=False), island)),
             ("conv2d", f"pi0-tiny SigLIP patch embed (3 views x 32, 64 px, patch 16), {tag}", policy,
-             conv(nn.Conv2d(3, 64, 16, 16), _leaf(96, 3, 64, 64), island)),
+             conv(nn.Conv2d(3, 64, 16, 16), _leaf(96, 3, 64, 64, grad=False), island)),
             ("conv1d", f"qwen-vla-small Gated-DeltaNet depthwise causal conv (k 4), {tag}", policy,
              conv(nn.Conv1d(512, 512, 4, groups=512, padding=3), _leaf(8, 512, t_small), island)),
         ]

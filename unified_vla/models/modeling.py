@@ -291,6 +291,9 @@ class QwenVLAModel(FlowVLA):
         kwargs = {}
         if "pixel_values" in batch:
             kwargs = {k: batch[k] for k in ("pixel_values", "image_grid_thw", "mm_token_type_ids")}
+        # Each call is stateless: transformers keeps the last M-RoPE deltas on the model for cached
+        # generation, which encode never does; a kept one only made a compiled loss recompile on step 2.
+        self.vlm.model.rope_deltas = None
         with self._backbone_context():
             out = self.vlm.model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
                                  use_cache=False, **kwargs)
