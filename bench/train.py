@@ -172,10 +172,12 @@ class Worker:
         from torch.profiler import ProfilerActivity, profile
         from torch.utils.flop_counter import FlopCounterMode
 
-        counter = FlopCounterMode(display=False)
-        with counter:
-            self.step(entry)
-        flops = counter.get_total_flops()
+        flops = None  # the same maths compiled: summarise takes the eager count (counting would recompile)
+        if not mode.endswith("+compile"):
+            counter = FlopCounterMode(display=False)
+            with counter:
+                self.step(entry)
+            flops = counter.get_total_flops()
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             start = time.perf_counter()
             self.step(entry)
@@ -311,7 +313,8 @@ def summarise(timings: dict, profiles: dict, firsts: dict, presets: list[str], m
                     row["first_step_s"] = firsts[(preset, mode, tree)]
                 prof = profiles.get((preset, mode, tree))
                 if prof:
-                    flops = prof["flop_per_step"]
+                    eager = profiles.get((preset, mode.removesuffix("+compile"), tree)) or {}
+                    flops = prof["flop_per_step"] or eager.get("flop_per_step") or 0
                     achieved = flops / median / 1e9
                     row.update({"flop_per_step": flops, "achieved_gflops": round(achieved, 2),
                                 "matmul_peak_gflops": prof["matmul_peak_gflops"],
@@ -375,7 +378,7 @@ def main(argv: list[str] | None = None) -> dict:
                             timings.setdefault(key, []).extend(answer["step_s"])
                             if "first_step_s" in answer:
                                 firsts[key] = answer["first_step_s"]
-                            if "flop_per_step" in answer:
+                            if "profile_share" in answer:
                                 profiles[key] = answer
                             print(f"round {round_index} {preset} {mode} {tree}: {answer.get('step_s')}",
                                   file=sys.stderr, flush=True)
