@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import pytest
+import numpy as np
 import torch
 
 import unified_vla.envs  # noqa: F401  (registers the ids)
@@ -25,8 +26,9 @@ from unified_vla.presets import get_preset
 
 
 def masked_mse(chunk: torch.Tensor, batch: dict) -> float:
-    """Mean squared error over the valid (mask = 1) cells of the whole batch."""
-    mask = batch["action_mask"].float()
+    """Mean squared error over the data's valid cells of the whole batch (``data_mask``: what the
+    samples carry, not the batch's ``action_mask``, which pi0's "mean" loss makes all ones)."""
+    mask = batch["data_mask"].float()
     return float((((chunk.float() - batch["actions"].float()) ** 2) * mask).sum() / mask.sum())
 
 
@@ -42,7 +44,9 @@ def overfit_ratio(name: str, steps: int, lr: float, fixed_noise: bool) -> tuple[
     torch.set_num_threads(1)
     torch.manual_seed(0)
     model = build_model(get_preset(name))
-    batch = model.processor()(fake_samples(model.preset, 4, seed=0, images=False))
+    samples = fake_samples(model.preset, 4, seed=0, images=False)
+    batch = model.processor()(samples)
+    batch["data_mask"] = torch.from_numpy(np.stack([s.action_mask for s in samples]))  # [4, H, K]
     noise = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(1))
     zeros = masked_mse(torch.zeros_like(batch["actions"]), batch)
 

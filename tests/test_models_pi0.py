@@ -109,3 +109,52 @@ def test_pi0_refuses_a_vl_loss_weight():
 
     with pytest.raises(ConfigError, match="lambda_vl"):
         build_model(get_preset("pi0-tiny", {"loss.lambda_vl": 0.1}))
+
+
+def test_pi0_loss_is_openpis_plain_mse_over_every_cell():
+    """openpi ``Pi0.compute_loss``: ``x_t = t * noise + (1 - t) * actions``, ``u_t = noise - actions``,
+    ``mean(square(v_t - u_t))`` over all H x K cells of every sample (padded steps and action dims
+    included, the noisy chunk fed unmasked). Written out here, not through our loss function."""
+    torch.manual_seed(0)
+    model = build_model(get_preset("pi0-tiny")).eval()
+    with torch.no_grad():
+        for name, param in model.named_parameters():
+            if not name.startswith("vlm."):
+                param.add_(torch.randn_like(param) * 0.05)
+    samples = fake_samples(model.preset, 3, seed=0)
+    batch = model.processor()(samples)
+    assert batch["action_mask"].all()  # the processor feeds every cell
+    g = torch.Generator().manual_seed(3)
+    noise = torch.randn(batch["actions"].shape, generator=g)
+    tau = torch.rand(3, generator=g)
+    batch.update(noise=noise, tau=tau)
+    with torch.no_grad():
+        ours, _ = model.compute_loss(batch)
+        t = tau[:, None, None]
+        x_t = t * noise + (1 - t) * batch["actions"]
+        v_t = model.velocity(model.prepare_context(batch), x_t, tau)
+        theirs = ((v_t - (noise - batch["actions"])) ** 2).mean()
+        data_cells = torch.from_numpy(np.stack([s.action_mask for s in samples]))
+        masked_only = (((v_t - (noise - batch["actions"])) ** 2) * data_cells).sum() / data_cells.sum()
+    assert float(ours) == pytest.approx(float(theirs), rel=1e-5)
+    assert abs(float(ours) - float(masked_only)) > 1e-3  # padding counts: not the masked loss
+
+
+def test_pi0_label_covers_all_50_steps_with_the_last_action_repeated_past_the_end(tmp_path):
+    """openpi supervises the next 50 recorded actions; past the episode end LeRobot repeats the last one.
+    Qwen-VLA's label is the embodiment's chunk (16 steps here), zero and masked after the end."""
+    from unified_vla.data.dataset import LeRobotSource
+    from unified_vla.data.fake import fake_action_value, write_fake_dataset
+
+    root = write_fake_dataset(tmp_path / "arm", "widowx", [30], image_size=8)
+    frame = 10  # 20 frames left in the episode: 20 valid steps of 50
+    pi0 = LeRobotSource(root, horizon=50, normalization="zscore", supervised_horizon="horizon", with_images=False)
+    qwen = LeRobotSource(root, horizon=16, normalization="quantile", supervised_horizon="chunk", with_images=False)
+    label = pi0.sample(frame)
+    native = pi0.action_normalizer.unnormalize(label["actions"][:, :7].astype(np.float64))  # [50, 7]
+    recorded = np.array([[fake_action_value(0, min(frame + h, 29), k) for k in range(7)] for h in range(50)])
+    np.testing.assert_allclose(native, recorded, atol=1e-3)  # steps 20..49 repeat frame 29's action
+    assert label["action_mask"][:20, :7].all() and not label["action_mask"][20:].any()
+    short = qwen.sample(frame)
+    assert short["action_mask"][:16, :7].all() and not short["action_mask"][16:].any()
+    assert pi0.steps == 50 and qwen.steps == 16

@@ -71,7 +71,7 @@ def test_qwen_patch_layout_matches_transformers_image_processor():
     assert torch.allclose(ours, theirs["pixel_values"].float(), atol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["qwen-vla-tiny", "pi0-tiny"])
+@pytest.mark.parametrize("name", ["qwen-vla-tiny", "pi0-tiny-qwen-stream"])
 def test_mixed_batch_shapes_tags_and_masks(name):
     preset = get_preset(name)
     processor = VLAProcessor(preset, load_tokenizer())
@@ -105,6 +105,28 @@ def test_mixed_batch_shapes_tags_and_masks(name):
     mask = batch["action_mask"][2]
     assert mask[:steps, : body.num_action_channels].all() and mask.sum() == steps * body.num_action_channels
     assert ("state" in batch) == preset.action.use_state
+
+
+def test_pi0_feeds_openpis_prefix_token_for_token():
+    """openpi's PaligemmaTokenizer: images (256 tokens each there, N here), then
+    ``encode(cleaned_task, add_bos=True) + encode("\\n")``; no view tags, no embodiment sentence."""
+    from unified_vla.models.processing import openpi_clean_text
+
+    preset = get_preset("pi0-tiny")
+    processor = VLAProcessor(preset, load_tokenizer())
+    tokenizer = processor.tokenizer
+    samples = fake_samples(preset, 5, seed=0)
+    batch = processor(samples)
+    n_tok = visual_tokens_per_image(preset)
+    for i, sample in enumerate(samples):
+        task = openpi_clean_text(sample.instruction)
+        theirs = ([processor.image_token_id] * (n_tok * len(sample.images)) + [tokenizer.bos_token_id]
+                  + tokenizer(task, add_special_tokens=False)["input_ids"] + tokenizer("\n", add_special_tokens=False)["input_ids"])
+        length = int(batch["attention_mask"][i].sum())
+        assert batch["input_ids"][i, :length].tolist() == theirs
+    assert openpi_clean_text("  pick_up the\ncube ") == "pick up the cube"
+    # every cell of a sample with a body is fed and supervised (openpi's plain MSE); a VL sample has none
+    assert batch["action_mask"].all()
 
 
 def test_vl_sample_labels_only_the_answer():
@@ -162,7 +184,7 @@ def test_a_sample_encodes_the_same_alone_or_padded_in_a_mixed_batch(name):
     assert (single_chunk - noise[0] * alone["action_mask"][0]).abs().max() > 0.1
 
 
-@pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny", False)])
+@pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny-qwen-stream", False)])
 def test_stream_order_puts_the_prompt_where_the_backbone_sees_it(name, prompt_first):
     preset = get_preset(name)
     processor = VLAProcessor(preset, load_tokenizer())

@@ -174,7 +174,7 @@ def test_policy_predicts_a_native_chunk_unnormalised_with_the_stats(name):
     rng = np.random.default_rng(0)
     stats = ChannelStats.from_array(rng.normal(size=(200, body.num_action_channels)) * 3 + 1)
     state_stats = ChannelStats.from_array(rng.normal(size=(200, body.num_state_channels)))
-    policy = Policy(model, {"widowx": stats}, {"widowx": state_stats})
+    policy = Policy(model, {"widowx": stats}, {"widowx": state_stats}, clip="none")  # the un-normalisation alone
     obs = {"embodiment": "widowx", "instruction": "put the spoon on the towel",
            "images": {"third_person": rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)},
            "state": rng.normal(size=body.num_state_channels)}
@@ -266,9 +266,10 @@ def test_overfit_one_mixed_batch(name):
     assert error < 0.25 < baseline
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", ["qwen-vla-tiny", "pi0-tiny-qwen-stream", "pi0-tiny"])
 def test_a_pretrained_tokenizer_without_camera_tags_gets_them(name, tmp_path):
-    """Released tokenizers lack our view tags: loading adds them and grows the embeddings."""
+    """Released tokenizers lack our view tags: loading adds them and grows the embeddings. pi0's
+    openpi prefix never uses them: only image tokens and BOS, which a PaliGemma tokenizer has."""
     from unified_vla.embodiment import TAG_END, TAG_START
     from unified_vla.models.backbone import backbone_class
     from unified_vla.models.configuration import backbone_config
@@ -285,7 +286,8 @@ def test_a_pretrained_tokenizer_without_camera_tags_gets_them(name, tmp_path):
     assert model.vlm.get_input_embeddings().num_embeddings == len(tokenizer) + 2 == len(model.tokenizer)
     batch = model.processor()(fake_samples(preset, 3))
     tag_id = model.tokenizer.convert_tokens_to_ids(TAG_START)
-    assert (batch["input_ids"] == tag_id).sum() == batch["num_views"].sum() == 6  # one single-token tag per view
+    tags = 0 if preset.backbone.prompt_format == "openpi" else 6  # one single-token tag per view
+    assert batch["num_views"].sum() == 6 and (batch["input_ids"] == tag_id).sum() == tags
     loss, _ = model.compute_loss(batch)
     assert torch.isfinite(loss)
 

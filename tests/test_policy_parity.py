@@ -34,7 +34,7 @@ RECORDED_FPS = 20  # the embodiment's YAML says 10 Hz
 SEED = 3
 # The sentence the data pipeline renders for these frames, written out (DESIGN.md section 4)
 RECORDED_PROMPT = ("The robot is sim_arm with single arm. The control frequency is 20 Hz. Please predict the "
-                   "next 16 control actions to execute the following task: {task}.")
+                   "next {steps} control actions to execute the following task: {task}.")  # steps: the label's
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_policy_inputs_of_a_recorded_frame_equal_the_training_inputs(recorded, n
     sample = source.sample(row)
     obs = recorded_frame(size, episode, frame)
     assert sample["task"] == obs["instruction"]
-    prompt = RECORDED_PROMPT.format(task=obs["instruction"])
+    prompt = RECORDED_PROMPT.format(task=obs["instruction"], steps=16 if name.startswith("qwen") else 50)
     assert sample["prompt"] == prompt
     assert policy.sample(obs).prompt == prompt
     assert [view for view, _ in policy.sample(obs).images] == [view for view, _ in sample["images"]] \
@@ -86,10 +86,14 @@ def test_policy_inputs_of_a_recorded_frame_equal_the_training_inputs(recorded, n
         assert torch.equal(train[key], infer[key]), key
     # the action mask: the same 4 channels; inference asks for the whole 16-step chunk, the label
     # near an episode's end has fewer valid steps (here 5 - 2 = 3)
-    whole = torch.zeros_like(infer["action_mask"])
-    whole[0, :16, :4] = True
-    assert torch.equal(infer["action_mask"], whole)
-    assert torch.equal(train["action_mask"], whole & (torch.arange(whole.shape[1]) < 3)[None, :, None])
+    # (pi0, openpi's "mean" loss: every cell is fed in training and at inference alike)
+    if preset.loss.reduction == "mean":
+        assert train["action_mask"].all() and infer["action_mask"].all()
+    else:
+        whole = torch.zeros_like(infer["action_mask"])
+        whole[0, :16, :4] = True
+        assert torch.equal(infer["action_mask"], whole)
+        assert torch.equal(train["action_mask"], whole & (torch.arange(whole.shape[1]) < 3)[None, :, None])
     if "image_grid_thw" in train:
         assert torch.equal(train["image_grid_thw"], infer["image_grid_thw"])
     # Same size: the same pixels. Resized: the data pipeline rounds its resized image to uint8 and the
@@ -111,9 +115,9 @@ def test_a_dataset_without_a_recorded_rate_gets_the_embodiments_default(recorded
     stats = ChannelStats.from_array(np.arange(12.0).reshape(3, 4))
     obs = recorded_frame(64, 0, 0)
     prompt = Policy(model, {"arm64": stats}).sample(obs).prompt
-    assert prompt == RECORDED_PROMPT.format(task=obs["instruction"]).replace("20 Hz", "10 Hz")
+    assert prompt == RECORDED_PROMPT.format(task=obs["instruction"], steps=16).replace("20 Hz", "10 Hz")
     assert Policy(model, {"arm64": stats}, fps={"arm64": 20}).sample(obs).prompt == \
-        RECORDED_PROMPT.format(task=obs["instruction"])
+        RECORDED_PROMPT.format(task=obs["instruction"], steps=16)
     old = {"format": "uvla-dataset-stats-v1", "dataset": "arm64", "embodiment": BODY, "frames": 3, "episodes": 1,
            "action": stats.to_dict(), "state": None}  # a record from before the fps field
     assert DatasetStats.from_dict(old).fps is None

@@ -7,13 +7,21 @@ from pydantic import ValidationError
 
 from unified_vla.embodiment import max_channels
 from unified_vla.errors import ConfigError
-from unified_vla.presets import DEFAULT_PRESET, Preset, get_preset, preset_names, validate_preset
+from unified_vla.presets import (
+    ABLATIONS,
+    DEFAULT_PRESET,
+    Preset,
+    base_preset_names,
+    get_preset,
+    preset_names,
+    validate_preset,
+)
 
 EXPECTED = {f"{family}-{size}" for family in ("qwen-vla", "pi0") for size in ("tiny", "small", "full")}
 
 
 def test_the_six_presets_ship_and_validate():
-    assert set(preset_names()) == EXPECTED
+    assert set(base_preset_names()) == EXPECTED and set(preset_names()) == EXPECTED | set(ABLATIONS)
     assert DEFAULT_PRESET == "qwen-vla-tiny"
     for name in preset_names():
         preset = get_preset(name)
@@ -30,6 +38,40 @@ def test_the_two_designs_differ_where_the_papers_do():
     assert (pi0.expert.width, pi0.expert.mlp_dim) == (1024, 4096)
     assert qwen.expert.width == 1536 and qwen.expert.depth == 16
     assert qwen.flow.num_inference_steps == pi0.flow.num_inference_steps == 10
+
+
+def test_pi0_presets_make_openpis_choices_and_the_ablation_keeps_qwen_vlas():
+    for size in ("tiny", "small", "full"):
+        pi0 = get_preset(f"pi0-{size}")
+        assert (pi0.backbone.prompt_format, pi0.action.supervised_horizon, pi0.loss.reduction) == ("openpi", "horizon", "mean")
+        qwen = get_preset(f"qwen-vla-{size}")
+        assert (qwen.backbone.prompt_format, qwen.action.supervised_horizon, qwen.loss.reduction) == ("qwen_vla", "chunk", "masked")
+    ablation = get_preset("pi0-tiny-qwen-stream")
+    assert (ablation.backbone.prompt_format, ablation.action.supervised_horizon, ablation.loss.reduction) == (
+        "qwen_vla", "chunk", "masked")
+    assert ablation.model_dump(exclude={"name", "parent", "description", "backbone", "action", "loss"}) == \
+        get_preset("pi0-tiny").model_dump(exclude={"name", "parent", "description", "backbone", "action", "loss"})
+
+
+@pytest.mark.parametrize("name", sorted(ABLATIONS))
+def test_each_ablation_differs_from_its_parent_in_exactly_its_overrides(name):
+    spec = ABLATIONS[name]
+    child, parent = get_preset(name), get_preset(spec["parent"])
+    assert child.parent == spec["parent"] and child.name == name and child.description
+    def flat(preset):
+        out = {}
+        for group, fields in preset.model_dump(exclude={"name", "parent", "description"}).items():
+            if isinstance(fields, dict):
+                out.update({f"{group}.{k}": v for k, v in fields.items()})
+        return out
+    differs = {k for k, v in flat(child).items() if flat(parent)[k] != v}
+    assert differs == set(spec["overrides"])
+
+
+def test_openpi_prompt_format_needs_paligemma():
+    with pytest.raises(ConfigError) as err:
+        get_preset("qwen-vla-tiny", {"backbone.prompt_format": "openpi"})
+    assert err.value.field == "backbone.prompt_format"
 
 
 def test_presets_are_frozen():

@@ -18,9 +18,16 @@ SHIPPED = shipped_stage_configs()
 
 
 def test_every_preset_has_its_stage_configs():
-    for preset in preset_names():
-        for stage in ("t2a", "cpt", "sft"):
+    from unified_vla.cli.stage import resolve_config
+    from unified_vla.presets import ablation_parent, base_preset_names
+
+    for preset in base_preset_names():
+        for stage in ("t2a", "cpt", "sft", "rl"):
             assert default_config_path(stage, preset).exists(), (preset, stage)
+    for preset in set(preset_names()) - set(base_preset_names()):  # ablations: the parent's, for this preset
+        config = resolve_config("cpt", preset, None, None, None, [])
+        parent = load_stage_config(default_config_path("cpt", ablation_parent(preset)))
+        assert config.preset == preset and config.model_dump(exclude={"preset"}) == parent.model_dump(exclude={"preset"})
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.stem}")

@@ -53,6 +53,12 @@ class BackboneConfig(_Frozen):
     image_size: int = Field(ge=16, le=1024)  # images are resized to image_size x image_size
     vocab_size: int | None = Field(default=None, ge=32)  # None: the project's own tokenizer decides
     pretrained_path: str | None = None  # local folder for from_pretrained (full sizes only)
+    # The token stream (models/processing.py). "qwen_vla": the embodiment sentence, then each view
+    # as <|tag_start|>view<|tag_end|><|vision_start|><image>..<|vision_end|> (Qwen-VLA, seed 004).
+    # "openpi": pi0's PaliGemma prefix, the views' image tokens (untagged), then BOS + task + "\n"
+    # (openpi's PaligemmaTokenizer), the raw task, no embodiment sentence. PaliGemma only: Qwen3.5
+    # locates images by their vision_start tokens.
+    prompt_format: Literal["qwen_vla", "openpi"] = "qwen_vla"
 
     @model_validator(mode="after")
     def _shapes(self) -> BackboneConfig:
@@ -99,6 +105,11 @@ class ActionConfig(_Frozen):
     action_dim: int = Field(ge=1, le=128)  # K
     normalization: Literal["quantile", "zscore"]
     use_state: bool  # pi0 feeds one projected proprio token; Qwen-VLA conditions on prompt + images
+    # Which steps of [H, K] a training label covers. "chunk": the embodiment's chunk_size steps
+    # (min(chunk_size, H), what the Qwen-VLA prompt asks for). "horizon": all H steps, the next H
+    # recorded actions, as openpi trains pi0 (past the episode end LeRobot repeats the last action;
+    # those steps stay mask = 0, and only a "mean" loss trains on them, as openpi does).
+    supervised_horizon: Literal["chunk", "horizon"] = "chunk"
 
 
 class FlowConfig(_Frozen):
@@ -127,6 +138,11 @@ class LossConfig(_Frozen):
 
     lambda_act: float = Field(gt=0)
     lambda_vl: float = Field(ge=0)
+    # How L_act averages the squared velocity error. "masked": the Qwen-VLA two-level mean over the
+    # valid steps of each active channel, then the channels (losses.py); padding is invisible.
+    # "mean": openpi's plain mean over all H x K cells, padding included -- the expert is fed and
+    # supervised on every cell (the processor's action_mask is all ones), as pi0 is trained.
+    reduction: Literal["masked", "mean"] = "masked"
 
 
 class Preset(_Frozen):
@@ -134,6 +150,7 @@ class Preset(_Frozen):
     family: Family
     size: Size
     description: str
+    parent: str | None = None  # an ablation preset: the shipped preset it overrides (see VARIANTS)
     backbone: BackboneConfig
     expert: ExpertConfig
     action: ActionConfig
@@ -142,8 +159,11 @@ class Preset(_Frozen):
 
     @model_validator(mode="after")
     def _cross_field_rules(self) -> Preset:
-        if self.name != f"{self.family}-{self.size}":
-            raise ConfigError("name", self.name, f"must be '{self.family}-{self.size}' (family-size)")
+        base = f"{self.family}-{self.size}"
+        if self.name != base and not (self.parent is not None and self.name.startswith(base + "-")):
+            raise ConfigError("name", self.name, f"must be '{base}' (family-size), or '{base}-VARIANT' for an ablation")
+        if self.backbone.prompt_format == "openpi" and self.backbone.architecture != "paligemma":
+            raise ConfigError("backbone.prompt_format", "openpi", "is PaliGemma's prefix; Qwen3.5 needs the qwen_vla stream")
         wanted = {"qwen-vla": ("qwen3_5", "dit"), "pi0": ("paligemma", "gemma_expert")}[self.family]
         if self.backbone.architecture != wanted[0]:
             raise ConfigError("backbone.architecture", self.backbone.architecture, f"family {self.family} uses '{wanted[0]}'")
@@ -218,7 +238,10 @@ def _dotted_keys(data: dict[str, Any], prefix: str = "") -> list[str]:
 
 _QWEN_VLA_ACTION = {"horizon": 16, "action_dim": 32, "normalization": "quantile", "use_state": False}
 _QWEN_VLA_FLOW = {"num_inference_steps": 10, "time_distribution": "uniform"}
-_PI0_ACTION = {"horizon": 50, "action_dim": 32, "normalization": "zscore", "use_state": True}
+# openpi's pi0: all 50 steps supervised (the next 50 recorded actions), a plain MSE over every cell
+_PI0_ACTION = {"horizon": 50, "action_dim": 32, "normalization": "zscore", "use_state": True,
+               "supervised_horizon": "horizon"}
+_PI0_LOSS = {"lambda_act": 1.0, "lambda_vl": 0.0, "reduction": "mean"}
 _PI0_FLOW = {"num_inference_steps": 10, "time_distribution": "beta", "beta_alpha": 1.5, "beta_beta": 1.0,
              "time_min": 0.001, "time_max": 1.0}
 
@@ -265,45 +288,99 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
     },
     "pi0-tiny": {
         "description": "pi0 design (PaliGemma + Gemma-style expert, shared attention), random init, CPU-sized.",
-        "backbone": {"architecture": "paligemma", "text_hidden_size": 64, "text_layers": 4, "text_heads": 4,
+        "backbone": {"architecture": "paligemma", "prompt_format": "openpi", "text_hidden_size": 64, "text_layers": 4, "text_heads": 4,
                      "text_kv_heads": 1, "text_head_dim": 16, "text_intermediate_size": 128,
                      "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
                      "vision_intermediate_size": 128, "patch_size": 16, "image_size": 64},
         "expert": {"architecture": "gemma_expert", "width": 32, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 128},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.0},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
     },
     "pi0-small": {
         "description": "pi0 design, random init, for benchmarks.",
-        "backbone": {"architecture": "paligemma", "text_hidden_size": 256, "text_layers": 8, "text_heads": 8,
+        "backbone": {"architecture": "paligemma", "prompt_format": "openpi", "text_hidden_size": 256, "text_layers": 8, "text_heads": 8,
                      "text_kv_heads": 1, "text_head_dim": 32, "text_intermediate_size": 1024,
                      "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
                      "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
         "expert": {"architecture": "gemma_expert", "width": 128, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 512},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.0},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
     },
     "pi0-full": {
         "description": "pi0 at published size: PaliGemma (SigLIP so400m + Gemma 2B) + ~300M Gemma-style expert.",
-        "backbone": {"architecture": "paligemma", "text_hidden_size": 2048, "text_layers": 18, "text_heads": 8,
+        "backbone": {"architecture": "paligemma", "prompt_format": "openpi", "text_hidden_size": 2048, "text_layers": 18, "text_heads": 8,
                      "text_kv_heads": 1, "text_head_dim": 256, "text_intermediate_size": 16384,
                      "vision_hidden_size": 1152, "vision_layers": 27, "vision_heads": 16,
                      "vision_intermediate_size": 4304, "patch_size": 14, "image_size": 224,
                      "vocab_size": 257152},
         "expert": {"architecture": "gemma_expert", "width": 1024, "depth": 18, "num_heads": 8, "head_dim": 256, "mlp_dim": 4096},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.0},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
+    },
+}
+
+# Ablations: a shipped preset with a few fields changed, so each comparison is one `uvla compare`
+# call. Each says in one line what differs from its parent; stage configs are the parent's.
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "pi0-tiny-qwen-stream": {
+        "parent": "pi0-tiny",
+        "description": "pi0-tiny fed and trained the Qwen-VLA way: embodiment sentence with tagged views, "
+                       "labels of the embodiment's chunk only, two-level masked loss (before openpi's choices)",
+        "overrides": {"backbone.prompt_format": "qwen_vla", "action.supervised_horizon": "chunk",
+                      "loss.reduction": "masked"},
+    },
+    "qwen-vla-tiny-uncached": {
+        "parent": "qwen-vla-tiny",
+        "description": "the paper's single-stream expert: context tokens tau-modulated and attending to the actions",
+        "overrides": {"expert.context_cached": False},
+    },
+    "qwen-vla-tiny-no-readout": {
+        "parent": "qwen-vla-tiny",
+        "description": "without the spatial readout (the DiT sees the VLM's states through attention only)",
+        "overrides": {"expert.spatial_readout_views": 0},
+    },
+    "qwen-vla-tiny-1draw": {
+        "parent": "qwen-vla-tiny",
+        "description": "one (noise, tau) draw per observation and step, as the papers, instead of 8",
+        "overrides": {"flow.noise_samples": 1},
+    },
+    "qwen-vla-tiny-mean-loss": {
+        "parent": "qwen-vla-tiny",
+        "description": "openpi's plain mean over all H x K cells (padding fed and supervised) for the two-level masked loss",
+        "overrides": {"loss.reduction": "mean"},
+    },
+    "qwen-vla-tiny-zscore": {
+        "parent": "qwen-vla-tiny",
+        "description": "z-score normalisation (pi0's) instead of the 1st-99th percentile quantiles",
+        "overrides": {"action.normalization": "zscore"},
     },
 }
 
 DEFAULT_PRESET = "qwen-vla-tiny"
 
 
-def preset_names() -> list[str]:
+def base_preset_names() -> list[str]:
+    """The two designs at three sizes (each has its own stage configs)."""
     return list(_RAW_PRESETS)
 
 
+def preset_names() -> list[str]:
+    """Every preset a run may name: the six designs, then the ablations."""
+    return [*_RAW_PRESETS, *ABLATIONS]
+
+
+def ablation_parent(name: str) -> str | None:
+    return ABLATIONS[name]["parent"] if name in ABLATIONS else None
+
+
 def get_preset(name: str, overrides: dict[str, Any] | None = None) -> Preset:
-    """A shipped preset by name (validated), optionally with dotted-key overrides."""
+    """A shipped preset (or ablation) by name, validated, optionally with dotted-key overrides."""
+    if name in ABLATIONS:
+        spec = ABLATIONS[name]
+        parent = get_preset(spec["parent"])
+        data = parent.with_overrides(spec["overrides"]).model_dump()
+        data.update(name=name, parent=spec["parent"], description=spec["description"])
+        preset = validate_preset(data, source=f"preset {name}")
+        return preset.with_overrides(overrides) if overrides else preset
     if name not in _RAW_PRESETS:
-        raise unknown_name_error("preset", name, _RAW_PRESETS)
+        raise unknown_name_error("preset", name, preset_names())
     family, size = name.rsplit("-", 1)
     data = {"name": name, "family": family, "size": size, **copy.deepcopy(_RAW_PRESETS[name])}
     preset = validate_preset(data, source=f"preset {name}")

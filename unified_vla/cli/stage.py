@@ -43,7 +43,7 @@ def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | 
     from unified_vla.training.config import load_stage_config, parse_overrides
 
     path = config_path(stage, preset, config)
-    overrides = parse_overrides(sets)
+    overrides = {**ablation_preset(preset, config), **parse_overrides(sets)}
     if branch is not None:
         if stage != "sft":
             raise ConfigError("--branch", branch, f"only the SFT stage has branches (this is {stage})")
@@ -56,13 +56,23 @@ def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | 
 
 
 def config_path(stage: str, preset: str, config: Path | None) -> Path:
-    """``--config``, or the shipped ``stages/configs/PRESET/STAGE.yaml`` (refused by name when absent)."""
+    """``--config``, or the shipped ``stages/configs/PRESET/STAGE.yaml`` (refused by name when absent);
+    an ablation preset trains with its parent's configs (the same budget, the comparison's point)."""
+    from unified_vla.presets import ablation_parent
     from unified_vla.training.config import default_config_path
 
-    path = config if config is not None else default_config_path(stage, preset)
+    shipped = ablation_parent(preset) or preset
+    path = config if config is not None else default_config_path(stage, shipped)
     if config is None and not path.exists():
         raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path}); pass --config FILE")
     return path
+
+
+def ablation_preset(preset: str, config: Path | None) -> dict[str, str]:
+    """The override that makes the parent's shipped config train the ablation (none for ``--config``)."""
+    from unified_vla.presets import ablation_parent
+
+    return {"preset": preset} if config is None and ablation_parent(preset) else {}
 
 
 def check_preset(resolved, preset: str, path: Path):
@@ -126,7 +136,7 @@ def resolve_rl_config(preset: str, config: Path | None, env: str | None, num_env
     from unified_vla.training.config import parse_overrides
 
     path = config_path("rl", preset, config)
-    overrides = parse_overrides(sets)
+    overrides = {**ablation_preset(preset, config), **parse_overrides(sets)}
     if env is not None:
         overrides["env"] = env
     if num_envs is not None:

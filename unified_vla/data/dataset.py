@@ -152,6 +152,7 @@ class LeRobotSource:
         instructions: Sequence[str] = (),
         episode_frames: tuple[int, int] | None = None,
         cameras: dict[str, str] | None = None,
+        supervised_horizon: str = "chunk",
         seed: int = 0,
         source: str | None = None,
         field_prefix: str = "",
@@ -175,8 +176,16 @@ class LeRobotSource:
                 raise ConfigError(field(f"instructions[{i}]"), template, f"a template must contain {TASK_PLACEHOLDER}", source=source)
         self.instructions = tuple(instructions)
         self.horizon, self.action_dim = int(horizon), int(action_dim)
-        self.steps = min(body.chunk_size, self.horizon)  # H_task
+        if supervised_horizon not in ("chunk", "horizon"):
+            raise ConfigError("action.supervised_horizon", supervised_horizon, "one of: chunk, horizon")
+        # H_task: the embodiment's chunk (Qwen-VLA), or all H steps (openpi's pi0); with H steps
+        # the label is the next H recorded actions and LeRobot's repeat of the last one fills the
+        # steps past the episode end (mask 0 there; a "mean" loss trains on them, as openpi does)
+        self.fill_past_end = supervised_horizon == "horizon"
+        self.steps = self.horizon if self.fill_past_end else min(body.chunk_size, self.horizon)
         plan = features.get(ACTION_PLAN_KEY)
+        if plan is not None and plan["shape"][0] < self.steps and self.fill_past_end:
+            plan = None  # the recorded plan is one chunk long: train on the recorded actions instead
         self.has_plan = plan is not None
         if self.has_plan and (len(plan["shape"]) != 2 or plan["shape"][0] < self.steps or plan["shape"][1] != width):
             raise ConfigError(
@@ -268,8 +277,10 @@ class LeRobotSource:
         valid = int((~is_pad).sum())
         if valid == 0 or is_pad[:valid].any():
             raise RuntimeError(f"{self.name}[{index}]: padding must be trailing, got {is_pad.tolist()}")
-        normalised = self.action_normalizer.normalize(native[:valid]).astype(np.float32)  # [valid, c]
+        kept = native if self.fill_past_end else native[:valid]  # [H_task or valid, c]
+        normalised = self.action_normalizer.normalize(kept).astype(np.float32)
         actions, action_mask = pack_actions(normalised, self.horizon, self.action_dim)  # [H, K] x2
+        action_mask[valid:] = False  # steps past the episode end are never valid data
         if self.has_state:
             state_native = item[STATE_KEY].numpy()[None]  # [1, c_s]
             state, state_mask = pack_state(self.state_normalizer.normalize(state_native)[0].astype(np.float32), self.action_dim)

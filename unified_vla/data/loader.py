@@ -63,6 +63,7 @@ def open_mixture(
     image_size: int | None = None,
     data_root: str | os.PathLike | None = None,
     seed: int = 0,
+    supervised_horizon: str = "chunk",
 ) -> OpenedMixture:
     """Open every dataset of a mixture (those of ``stage`` only, if given).
 
@@ -91,7 +92,8 @@ def open_mixture(
             opened = LeRobotSource(path, name=entry.display_name, embodiment=entry.embodiment, horizon=horizon,
                                    action_dim=action_dim, normalization=normalization, with_images=with_images,
                                    image_size=image_size, instructions=entry.instructions,
-                                   episode_frames=entry.episode_frames, cameras=entry.cameras, seed=seed,
+                                   episode_frames=entry.episode_frames, cameras=entry.cameras,
+                                   supervised_horizon=supervised_horizon, seed=seed,
                                    source=source, field_prefix=prefix)
         entries.append(entry)
         sources.append(opened)
@@ -107,7 +109,7 @@ def open_mixture_for_preset(mixture, preset, *, stage: str | None = None, **kwar
     refuses an embodiment with more cameras than the preset's per-view parts have slots for."""
     opened = open_mixture(
         mixture, stage=stage, horizon=preset.action.horizon, action_dim=preset.action.action_dim,
-        normalization=preset.action.normalization,
+        normalization=preset.action.normalization, supervised_horizon=preset.action.supervised_horizon,
         image_size=kwargs.pop("image_size", preset.backbone.image_size), **kwargs,
     )
     slots = preset.expert.spatial_readout_views  # per-view gates of the spatial readout (0: none, any count fits)

@@ -174,7 +174,7 @@ class Policy:
             state, state_mask = pack_state(native, self.model.preset.action.action_dim)
         # the sentence the data pipeline rendered for this dataset's frames: its fps, the chunk the model predicts
         prompt = body.render_prompt(observation["instruction"], fps=self.fps.get(key),
-                                    chunk_size=self.processor.chunk_steps(body))
+                                    chunk_size=self.processor.label_steps(body))
         return VLASample(body, observation["instruction"], views, state=state, state_mask=state_mask, prompt=prompt)
 
     @torch.no_grad()

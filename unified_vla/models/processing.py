@@ -2,12 +2,20 @@
 
 The token stream of one sample (DESIGN.md sections 4-5: the context is [prompt + tagged images])::
 
+    backbone.prompt_format "qwen_vla" (Qwen-VLA; every Qwen3.5 preset, the pi0-tiny-qwen-stream ablation):
     Qwen3.5:    prompt sentence, then the views, then [answer <|endoftext|>]
     PaliGemma:  the views, then the prompt sentence, then [answer <|endoftext|>]
 
     view   = <|tag_start|>view<|tag_end|><|vision_start|><|image_pad|> x N<|vision_end|>
     prompt = the embodiment's template + instruction (a VL sample: its question)
     answer = vision-language samples only: the L_vl targets
+
+    backbone.prompt_format "openpi" (the pi0 presets; openpi's PaliGemma prefix, ``PaligemmaTokenizer``):
+    PaliGemma:  <image> x N per view (untagged, in the prompt's camera order), then
+                <bos> + task + "\n"  (task: the raw instruction, stripped, "_" and "\n" as spaces)
+
+openpi's pi0 has no embodiment sentence and no view markers: with real PaliGemma weights, markers
+would be tokens it never saw.
 
 Why the prompt comes first for Qwen3.5: its attention is causal over the whole stream, so only
 tokens *after* the instruction can condition on it. Prompt-first, every visual token is computed
@@ -27,7 +35,9 @@ The batch (every value a tensor; ``B`` samples, ``T`` tokens after right padding
     num_views       long[B]        views of each sample (a batch mixes embodiments and view counts)
     pixel_values    Qwen3.5: float[sum patches, 3 * 2 * P * P] + image_grid_thw long[N_img, 3]
                     PaliGemma: float[N_img, 3, S, S]           (absent when no sample has images)
-    action_mask     bool[B, H, K]  from the embodiment (c channels, min(chunk_size, H) steps)
+    action_mask     bool[B, H, K]  from the embodiment (c channels, min(chunk_size, H) steps); all ones
+                                   for a sample with a body under loss.reduction "mean" (openpi: every cell
+                                   of the chunk is fed and supervised, padding included)
     actions         float[B, H, K] normalised, packed (training only)
     state, state_mask float[B, K], bool[B, K]  (when the preset uses state)
     labels          long[B, T]     -100 except answer tokens (only when a sample has an answer)
@@ -72,7 +82,9 @@ from unified_vla.presets import Preset
 #   1: views before the prompt, Qwen3.5 rotary over 1/4 of each head (before 2026-12-16)
 #   2: prompt before the views (Qwen3.5), >= 16 rotary dims interleaved t/h/w
 #   3: qwen-vla-tiny's expert has the spatial readout (expert.spatial_readout_views = 3)
-MODEL_LAYOUT = 3
+#   4: the pi0 presets feed openpi's prefix (prompt_format "openpi"); Qwen-VLA unchanged (3 still loads)
+MODEL_LAYOUT = 4
+LAYOUTS_STILL_VALID = {"qwen-vla": (3,)}  # family -> earlier layouts whose weights mean the same today
 
 
 @dataclass
@@ -97,6 +109,11 @@ class VLASample:
     # The embodiment sentence as the data pipeline rendered it (dataset fps, instruction
     # templates); None: render it here from ``embodiment`` + ``instruction``.
     prompt: str | None = None
+
+
+def openpi_clean_text(instruction: str) -> str:
+    """openpi's ``PaligemmaTokenizer.tokenize`` text: stripped, underscores and newlines as spaces."""
+    return str(instruction).strip().replace("_", " ").replace("\n", " ")
 
 
 def check_views(body: Embodiment, views) -> None:
@@ -132,17 +149,26 @@ class VLAProcessor:
         return f"{TAG_START}{view}{TAG_END}{image}"
 
     def prompt_text(self, sample: VLASample, body: Embodiment | None) -> str:
+        if body is not None:
+            check_views(body, [view for view, _ in sample.images])
+        if self.preset.backbone.prompt_format == "openpi":
+            images = "".join(self.image_token * self.tokens_per_image for _ in sample.images)
+            return images + self.tokenizer.bos_token + openpi_clean_text(sample.instruction) + "\n"
         views = "".join(self.view_marker(view) for view, _ in sample.images)
         if body is None:
             prompt = sample.instruction
         else:
-            check_views(body, [view for view, _ in sample.images])
             prompt = sample.prompt if sample.prompt is not None else body.render_prompt(
-                sample.instruction, chunk_size=self.chunk_steps(body))
+                sample.instruction, chunk_size=self.label_steps(body))
         return prompt + views if self.is_qwen else views + prompt
 
     def chunk_steps(self, body: Embodiment) -> int:
+        """Steps of a predicted chunk an env receives: the embodiment's chunk, at most H."""
         return min(body.chunk_size, self.preset.action.horizon)
+
+    def label_steps(self, body: Embodiment) -> int:
+        """Steps a training label covers (``action.supervised_horizon``): the chunk, or all H (openpi)."""
+        return self.preset.action.horizon if self.preset.action.supervised_horizon == "horizon" else self.chunk_steps(body)
 
     # ---- images -----------------------------------------------------------------------------
     def image_tensor(self, image: np.ndarray) -> torch.Tensor:
@@ -188,11 +214,13 @@ class VLAProcessor:
             if sample.action_mask is not None:
                 mask = np.asarray(sample.action_mask, dtype=bool)
             elif body is not None:
-                mask = make_action_mask(body.num_action_channels, self.chunk_steps(body), h, k)
+                mask = make_action_mask(body.num_action_channels, self.label_steps(body), h, k)
             else:
                 mask = np.zeros((h, k), dtype=bool)
             if mask.shape != (h, k):
                 raise ConfigError("action_mask.shape", mask.shape, f"the preset's action tensor is [{h}, {k}]")
+            if body is not None and self.preset.loss.reduction == "mean":
+                mask = np.ones((h, k), dtype=bool)  # openpi: every cell fed and supervised
             masks.append(mask)
 
         length = max(len(r) for r in rows)

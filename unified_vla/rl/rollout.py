@@ -105,8 +105,11 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
     frozen = model.frozen_context(batch)
     context = model.context_from_frozen(frozen)
     value = value_head(model.pooled_context(context))  # [N]
-    mask = batch["action_mask"]
-    run_mask = executed_mask(mask, execute_steps)
+    mask = batch["action_mask"]  # what the expert is fed (all ones under loss.reduction "mean")
+    channels = torch.zeros_like(mask)  # [N, H, K]: the embodiment's active channels only
+    for row, sample in enumerate(samples):
+        channels[row, :, : sample.embodiment.num_action_channels] = True
+    run_mask = executed_mask(mask & channels, execute_steps)  # the log-prob covers what the env executes
     shape = (mask.shape[0], model.preset.action.horizon, model.preset.action.action_dim)
     noise = torch.randn(shape, generator=generator)
     drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), noise, num_steps, noise_level,

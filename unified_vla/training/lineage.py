@@ -129,8 +129,10 @@ def lineage_digest(text: str) -> str:
 
 def check_layout(lineage: Lineage, path: str) -> None:
     """Refuse a checkpoint whose weights were trained for another token stream / positional encoding."""
+    from unified_vla.models.processing import LAYOUTS_STILL_VALID
+
     current = _current_layout()
-    if lineage.model_layout != current:
+    if lineage.model_layout != current and lineage.model_layout not in LAYOUTS_STILL_VALID.get(lineage.family, ()):
         commit = f" (it was written by commit {lineage.git_commit})" if lineage.git_commit else ""
         raise ConfigError(
             "checkpoint", path,
