@@ -179,3 +179,48 @@ def test_a_recipe_file_is_validated(tmp_path):
     path.write_text(path.read_text() + "eval_episode: 3\n")
     with pytest.raises(ConfigError, match="eval_episode.*unknown field"):
         load_recipe(str(path))
+
+
+def test_seeds_pool_into_one_interval_and_a_mean_loss(tmp_path):
+    """The report's arithmetic over several training seeds, on made-up runs (no training)."""
+    from unified_vla.compare.report import build_results, markdown, table_rows, write_report
+    from unified_vla.compare.runner import check_presets
+
+    recipe = load_recipe("quick")
+    specs = check_presets(PRESETS)
+    runs, evaluations, measured = [], [], []
+    for spec in specs:
+        chain = [("t2a", 4), ("cpt", 4), ("sft", 4)] if spec.family == "qwen-vla" else [("cpt", 8), ("sft", 4)]
+        for seed, (loss, wins) in enumerate([(1.0, 1), (3.0, 2)]):
+            runs.append({"preset": spec.name, "seed": seed, "stages": [
+                {"stage": stage, "steps": steps, "init": None, "seed": seed, "batch_size": 4, "final_loss": loss,
+                 "train_seconds": 10.0, "resumed_from_step": 0, "samples_per_s": 8.0,
+                 "curve": [[1, loss + 1], [steps, loss]]} for stage, steps in chain]})
+            for split in ("train", "heldout"):
+                evaluations.append({"preset": spec.name, "seed": seed, "env": "uvla/MobileNav-v0", "split": split,
+                                    "episodes": 2, "successes": wins, "success_rate": wins / 2, "ci95": [0.0, 1.0],
+                                    "episode_seeds": [EVAL_SEED_BASE, EVAL_SEED_BASE + 1],
+                                    "episode_successes": [True, wins == 2]})
+        measured.append({"preset": spec.name, "params": 1000, "param_breakdown": [], "chunk_shape": [16, 3],
+                         "observation_env": "uvla/MobileNav-v0",
+                         "latency_ms": {"median": 5.0, "p10": 4.0, "p90": 6.0, "min": 4.0, "repeats": 3, "warmup": 2,
+                                        "threads": 1, "samples_ms": [4.0, 5.0, 6.0]}})
+    results = build_results(specs, recipe, 2, runs, evaluations, measured, budget={"total_steps": None},
+                            command=None, num_envs=1)
+    row = results["table"][0]
+    assert row["final_loss"]["sft"]["mean"] == 2.0 and row["final_loss"]["sft"]["std"] == pytest.approx(2 ** 0.5)
+    cell = row["success"]["uvla/MobileNav-v0"]["train"]
+    assert (cell["successes"], cell["episodes"], cell["rate"], cell["seed_rates"]) == (3, 4, 0.75, [0.5, 1.0])
+    from unified_vla.evaluation.stats import wilson_interval
+
+    assert cell["ci95"] == list(wilson_interval(3, 4))
+    assert row["train_seconds"] == 30.0 and row["samples_per_s"] == pytest.approx(8.0)
+    assert results["table"][1]["final_loss"].get("t2a") is None  # pi0 has no T2A
+    cells = table_rows(results)[0]
+    assert "2.0000 ± 1.4" in cells and any("3/4 75%" in c and "(seeds 50%/100%)" in c for c in cells)
+    assert "—" in table_rows(results)[1]
+    assert "| qwen-vla-tiny |" in markdown(results)
+    write_report(results, tmp_path)
+    for path in ("losses.png", "success.png", "latency.png"):
+        with Image.open(tmp_path / path) as image:
+            image.load()

@@ -178,7 +178,7 @@ def markdown(results: dict) -> str:
         f"- **Training seeds**: {', '.join(map(str, seeds))} (`--set seed=K`; nothing else differs between seeds).",
         f"- **Evaluation**: each seed's final SFT checkpoint, {ev['episodes_per_split']} episodes per split "
         f"(train, held-out) in {', '.join(ev['envs'])}; episode seeds {EVAL_SEED_BASE}..{EVAL_SEED_BASE + ev['episodes_per_split'] - 1} "
-        f"for every preset and seed (recorded per evaluation in results.json), {ev['num_envs']} envs in parallel.",
+        f"for every preset and seed (recorded per evaluation in results.json), `--num-envs {ev['num_envs']}`.",
         f"- **Machine**: {results['machine']['processor']}, {results['machine']['cpus']} CPUs, "
         f"torch {results['machine']['torch']}, {results['machine']['platform']}.",
         "",
