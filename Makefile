@@ -31,6 +31,7 @@ $(STAMP): pyproject.toml requirements.lock
 	$(PIP) install --quiet -c requirements.lock torch==2.14.1 torchvision==0.29.1
 	$(PIP) install --quiet -c requirements.lock -e '.[test]'
 	$(PIP) install --quiet --no-deps -c requirements.lock lerobot==0.4.4
+	$(PIP) install --quiet --no-deps -c requirements.lock openpi-client==0.1.2  # declares numpy<2; needs only websockets + msgpack
 	$(BIN)/python -c "import torch, torchvision, transformers, mujoco, gymnasium, highway_env, stable_baselines3, rerun, libsumo; from lerobot.datasets.lerobot_dataset import LeRobotDataset; print('uvla env ok: torch', torch.__version__)"
 	@touch $@
 

@@ -30,9 +30,10 @@ from unified_vla.cli.main import app
 from unified_vla.serving import protocol
 from unified_vla.serving.server import PolicyServer
 
-openpi_client = pytest.importorskip("openpi_client", reason="openpi-client: pip install --no-deps openpi-client==0.1.2")
-from openpi_client import msgpack_numpy  # noqa: E402
-from openpi_client.websocket_client_policy import WebsocketClientPolicy  # noqa: E402
+# the unmodified reference client; `make setup` installs it (--no-deps: it declares numpy<2). A missing
+# client fails the suite rather than skipping the serving tests.
+from openpi_client import msgpack_numpy
+from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
 ENV = "uvla/MobileNav-v0"
 BODY = "sim_base"
