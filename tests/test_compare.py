@@ -132,6 +132,14 @@ def test_an_interrupted_comparison_resumes_to_the_uninterrupted_result(quick, tm
     mark = json.loads((cpt.parent / "cpt.done.json").read_text())
     assert mark["resumed_from_step"] == 6 and again["table"][1]["train_seconds_partial"]
     assert _deterministic(again) == _deterministic(uninterrupted)
+    # an evaluation of a run trained again since (its completion mark changed) is stale: made again, not kept
+    mark_path = resumed / "runs/qwen-vla-tiny/seed0/sft.done.json"
+    mark = json.loads(mark_path.read_text())
+    mark_path.write_text(json.dumps({**mark, "completed_utc": "2000-01-01T00:00:00+00:00"}))
+    evaluation = resumed / "evals/qwen-vla-tiny/seed0/MobileNav-train.json"
+    before = evaluation.stat().st_mtime_ns
+    assert _deterministic(run_comparison(PRESETS, load_recipe("quick"), 1, resumed, num_envs=1)) == _deterministic(again)
+    assert evaluation.stat().st_mtime_ns != before and "2000-01-01" in json.loads(evaluation.read_text())["trained"]
     # a comparison made with other arguments is refused, naming the argument
     with pytest.raises(ConfigError, match="--seeds") as err:
         run_comparison(PRESETS, load_recipe("quick"), 2, resumed, num_envs=1)

@@ -21,7 +21,7 @@ from unified_vla.errors import ConfigError
 
 @user_errors
 def compare_command(
-    presets: list[str] = typer.Argument(..., help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny."),
+    presets: list[str] = typer.Argument(..., metavar="PRESET", help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny."),
     recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), quick, or a recipe YAML file."),
     budget_steps: int | None = typer.Option(None, "--budget-steps", help="Optimiser steps per preset and seed (at the recipe's batch), split in its stage proportions."),
     budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock per preset (not yet: the trainer has no time limit)."),

@@ -202,6 +202,13 @@ def loss_curve(out: Path, preset: str, seed: int, stage: str) -> list[list[float
 
 
 # ---------------------------------------------------------------- evaluation
+def trained_stamp(run_dir: Path) -> str:
+    """Which training an evaluation or measurement belongs to: its run's completion mark (a run trained again after
+    it, e.g. its mark and folder deleted by hand, makes it stale, so it is made again)."""
+    mark = json.loads(done_mark(run_dir).read_text())
+    return f"{mark['checkpoint']} {mark['completed_utc']}"
+
+
 def eval_path(out: Path, preset: str, seed: int, env_id: str, split: str) -> Path:
     return out / "evals" / preset / f"seed{seed}" / f"{short_env_name(env_id)}-{split}.json"
 
@@ -212,12 +219,13 @@ def evaluate_preset_seed(preset: str, seed: int, recipe: Recipe, out: Path, num_
     from unified_vla.evaluation.runner import EVAL_SEED_BASE, dataset_for_embodiment, evaluate, load_policy
 
     checkpoint = run_dir_of(out, preset, seed, "sft")
+    trained = trained_stamp(checkpoint)
     policy = stats = None
     rows = []
     for env_id in recipe.envs:
         for split in SPLITS:
             path = eval_path(out, preset, seed, env_id, split)
-            if path.exists():
+            if path.exists() and json.loads(path.read_text()).get("trained") == trained:
                 _say(f"{preset} seed {seed} eval {short_env_name(env_id)} {split}: complete in {path}, kept")
             else:
                 if policy is None:
@@ -228,7 +236,7 @@ def evaluate_preset_seed(preset: str, seed: int, recipe: Recipe, out: Path, num_
                 dataset = dataset_for_embodiment(stats, suite_spec(env_id).embodiment, None)
                 summary = evaluate(policy, env_id, recipe.eval_episodes, dataset=dataset, split=split,
                                    num_envs=num_envs, seed=EVAL_SEED_BASE)
-                summary["checkpoint"] = str(checkpoint)
+                summary.update(checkpoint=str(checkpoint), trained=trained)
                 write_json(path, summary)
             summary = json.loads(path.read_text())
             rows.append({"preset": preset, "seed": seed, "env": env_id, "split": split,
@@ -278,7 +286,8 @@ def measure_preset(preset, recipe: Recipe, out: Path) -> dict:
     """Parameters (counted on the loaded model, and the component breakdown) and latency per chunk of the preset's
     seed-0 SFT checkpoint: ``Policy.predict`` on the fixed observation, median of ``latency_repeats`` after warm-up."""
     path = out / "latency" / f"{preset.name}.json"
-    if path.exists():
+    trained = trained_stamp(run_dir_of(out, preset.name, 0, "sft"))
+    if path.exists() and json.loads(path.read_text()).get("trained") == trained:
         _say(f"{preset.name} params / latency: measured in {path}, kept")
         return json.loads(path.read_text())
     import torch
@@ -308,7 +317,7 @@ def measure_preset(preset, recipe: Recipe, out: Path) -> dict:
                              "p90": _quantile(times_sorted, 0.9), "min": times_sorted[0], "repeats": len(times),
                              "warmup": LATENCY_WARMUP, "threads": torch.get_num_threads(),
                              "samples_ms": times},
-              "chunk_shape": list(chunk.shape), "observation_env": observation["env"]}
+              "chunk_shape": list(chunk.shape), "observation_env": observation["env"], "trained": trained}
     write_json(path, record)
     return record
 
