@@ -232,3 +232,36 @@ def test_seeds_pool_into_one_interval_and_a_mean_loss(tmp_path):
     for path in ("losses.png", "success.png", "latency.png"):
         with Image.open(tmp_path / path) as image:
             image.load()
+
+
+def test_the_results_recipe_is_uvla_demo_results_for_one_env():
+    from unified_vla.cli.demo import RESULTS_BUDGET, RESULTS_DEMOS
+    from unified_vla.compare.recipe import stage_chain
+
+    for env_id in RESULTS_DEMOS:
+        recipe = load_recipe("results", envs=[env_id])
+        assert recipe.steps.model_dump() == {"t2a": 0, "cpt": RESULTS_BUDGET.start_steps[env_id],
+                                             "sft": RESULTS_BUDGET.steps[env_id]}
+        assert (recipe.demo_noise, recipe.demo_seed) == (RESULTS_DEMOS[env_id]["noise"], RESULTS_DEMOS[env_id]["seed"])
+        assert recipe.lr == {"cpt": RESULTS_BUDGET.start_lr, "sft": RESULTS_BUDGET.lr}
+        assert stage_chain("qwen-vla", recipe) == stage_chain("pi0", recipe)  # no T2A: the same chain for both
+    with pytest.raises(ConfigError, match="one of"):
+        load_recipe("results", envs=["uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"])
+
+
+def test_a_start_frame_recipe_trains_the_same_chain_for_both_families(tmp_path):
+    path = tmp_path / "start.yaml"
+    path.write_text("name: start\ndata: start-frame\nenvs: [uvla/MobileNav-v0]\nepisodes: 2\ndemo_noise: 0.3\n"
+                    "demo_seed: 100000\nsteps: {t2a: 0, cpt: 2, sft: 2}\nbatch_size: 2\neval_episodes: 1\n"
+                    "save_every: 2\nlr: {cpt: 0.002, sft: 0.001}\nwarmup_steps: 1\nlatency_repeats: 1\n")
+    out = tmp_path / "out"
+    results = run_comparison(PRESETS, load_recipe(str(path)), 1, out, num_envs=1)
+    assert [[(s["stage"], s["steps"], s["init"]) for s in r["stages"]] for r in results["runs"]] == [
+        [("cpt", 2, None), ("sft", 2, "cpt")]] * 2
+    info = json.loads((out / "data/mobilenav/meta/info.json").read_text())
+    assert info["uvla_expert_noise"] == 0.3 and info["uvla_episode_seeds"][0] == 100000
+    for preset in PRESETS:
+        cpt = json.loads((list_checkpoints(out / f"runs/{preset}/seed0/cpt")[-1] / "lineage.json").read_text())
+        sft = json.loads((list_checkpoints(out / f"runs/{preset}/seed0/sft")[-1] / "lineage.json").read_text())
+        assert cpt["parent"] is None and cpt["config"]["lr"] == 0.002 and cpt["config"]["mixture"].endswith("mobilenav_start.yaml")
+        assert sft["config"]["branch"] == "teleop" and sft["config"]["lr"] == 0.001

@@ -22,7 +22,7 @@ from unified_vla.errors import ConfigError
 @user_errors
 def compare_command(
     presets: list[str] = typer.Argument(..., metavar="PRESET", help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny."),
-    recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), quick, or a recipe YAML file."),
+    recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), results (uvla demo --results' recipe, one env), quick, or a recipe YAML file."),
     budget_steps: int | None = typer.Option(None, "--budget-steps", help="Optimiser steps per preset and seed (at the recipe's batch), split in its stage proportions."),
     budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock per preset (not yet: the trainer has no time limit)."),
     seeds: int = typer.Option(3, "--seeds", help="Training seeds per preset (0..N-1); evaluation seeds are shared."),
@@ -49,9 +49,7 @@ def compare_command(
         raise ConfigError("--seeds", seeds, "at least 1")
     if num_envs < 1:
         raise ConfigError("--num-envs", num_envs, "at least 1")
-    chosen = load_recipe("quick" if quick else recipe)
-    if envs:
-        chosen = chosen.with_envs(envs)
+    chosen = load_recipe("quick" if quick else recipe, envs=envs)
     if budget_steps is not None:
         chosen = chosen.with_total_steps(budget_steps)
     if fresh and out.exists():

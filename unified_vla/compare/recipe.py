@@ -27,7 +27,7 @@ STAGES = ("t2a", "cpt", "sft")
 class Steps(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    t2a: int = Field(ge=1, strict=True)
+    t2a: int = Field(ge=0, strict=True)  # 0: no T2A stage (every family's chain starts at CPT, from scratch)
     cpt: int = Field(ge=1, strict=True)
     sft: int = Field(ge=1, strict=True)
 
@@ -39,8 +39,10 @@ class Recipe(BaseModel):
 
     name: str
     # mixtures: the shipped stage mixtures (``mixtures`` below), created under OUT/data like ``uvla demo`` does;
-    # envs: one mixture over the evaluated envs' expert demos only, used by every stage (small, fast)
-    data: Literal["mixtures", "envs"]
+    # envs: one mixture over the evaluated envs' expert demos only, used by every stage (small, fast);
+    # start-frame: ``uvla demo --results``' recipe, one evaluated env: CPT on each demo's first frame (where the
+    # instruction picks the target), then SFT teleop on whole episodes (set steps.t2a: 0)
+    data: Literal["mixtures", "envs", "start-frame"]
     mixtures: dict[str, str] = Field(default_factory=dict)  # stage -> mixture YAML (data: mixtures)
     envs: list[str] = Field(min_length=1)  # evaluated envs (--envs replaces them)
     episodes: int = Field(ge=1, strict=True)  # expert demos per evaluated env
@@ -52,6 +54,11 @@ class Recipe(BaseModel):
     eval_episodes: int = Field(ge=1, strict=True)  # per env and split
     save_every: int = Field(ge=1, strict=True)
     latency_repeats: int = Field(default=20, ge=1, strict=True)  # timed predict calls per preset (after 2 warm-up)
+    # the evaluated envs' demonstrations: DART noise of the expert and the first episode seed (None: collect's default)
+    demo_noise: float = Field(default=0.0, ge=0)
+    demo_seed: int | None = Field(default=None, ge=0, strict=True)
+    lr: dict[Literal["t2a", "cpt", "sft"], float] = Field(default_factory=dict)  # per stage; default: each preset's config
+    warmup_steps: int | None = Field(default=None, ge=0, strict=True)  # None: min(20, steps // 4) per stage
 
     @model_validator(mode="after")
     def _rules(self) -> Recipe:
@@ -59,6 +66,11 @@ class Recipe(BaseModel):
             missing = [stage for stage in STAGES if stage not in self.mixtures]
             if missing:
                 raise ConfigError("mixtures", self.mixtures, f"data: mixtures needs a mixture for {', '.join(missing)}")
+        if self.data == "start-frame":
+            if len(self.envs) != 1:
+                raise ConfigError("envs", self.envs, "data: start-frame trains one env's chain; run one comparison per env")
+            if self.steps.t2a:
+                raise ConfigError("steps.t2a", self.steps.t2a, "data: start-frame has no T2A stage (set it to 0)")
         return self
 
     def with_envs(self, envs: list[str]) -> Recipe:
@@ -68,10 +80,11 @@ class Recipe(BaseModel):
     def with_total_steps(self, total: int) -> Recipe:
         """The recipe's steps scaled to ``total`` per preset, in its stage proportions (each stage >= 1)."""
         current = self.steps.model_dump()
-        if total < len(STAGES):
-            raise ConfigError("--budget-steps", total, f"at least {len(STAGES)} (one step per stage)")
+        used = sum(1 for v in current.values() if v)
+        if total < used:
+            raise ConfigError("--budget-steps", total, f"at least {used} (one step per stage)")
         whole = sum(current.values())
-        scaled = {stage: max(1, round(total * current[stage] / whole)) for stage in ("t2a", "cpt")}
+        scaled = {stage: max(1, round(total * current[stage] / whole)) if current[stage] else 0 for stage in ("t2a", "cpt")}
         scaled["sft"] = total - scaled["t2a"] - scaled["cpt"]
         if scaled["sft"] < 1:
             scaled["cpt"] -= 1 - scaled["sft"]
@@ -113,6 +126,23 @@ def _demo_recipe() -> Recipe:
                   batch_size=budget.batch_size, eval_episodes=budget.eval_episodes, save_every=budget.save_every)
 
 
+def _results_recipe(envs: list[str] | None = None) -> Recipe:
+    """``uvla demo --results``' recipe for one env (default navigation): its demos, noise and seed, steps, learning
+    rates, batch and 100 + 100 evaluation episodes (unified_vla.cli.demo RESULTS_BUDGET / RESULTS_DEMOS)."""
+    from unified_vla.cli.demo import RESULTS_BUDGET, RESULTS_DEMOS
+
+    envs = list(envs or ["uvla/MobileNav-v0"])
+    if len(envs) != 1 or envs[0] not in RESULTS_DEMOS:
+        raise ConfigError("--envs", " ".join(envs), f"the results recipe runs one of {', '.join(RESULTS_DEMOS)} "
+                          "per comparison")
+    env_id, budget = envs[0], RESULTS_BUDGET
+    return Recipe(name="results", data="start-frame", envs=envs, episodes=budget.episodes,
+                  steps=Steps(t2a=0, cpt=budget.start_steps[env_id], sft=budget.steps[env_id]),
+                  batch_size=budget.batch_size, eval_episodes=budget.eval_episodes, save_every=budget.save_every,
+                  demo_noise=RESULTS_DEMOS[env_id]["noise"], demo_seed=RESULTS_DEMOS[env_id]["seed"],
+                  lr={"cpt": budget.start_lr, "sft": budget.lr}, warmup_steps=budget.warmup_steps)
+
+
 def _quick_recipe() -> Recipe:
     # 4 demos of the cheapest evaluated env, 4 + 4 + 4 steps at batch 4 (a checkpoint every 2, so a resume has one
     # to start from), 2 + 2 evaluation episodes: every step of the comparison runs, nothing is learnt.
@@ -120,13 +150,19 @@ def _quick_recipe() -> Recipe:
                   batch_size=4, eval_episodes=2, save_every=2, latency_repeats=5)
 
 
-RECIPES = {"demo": _demo_recipe, "quick": _quick_recipe}
+RECIPES = {"demo": _demo_recipe, "quick": _quick_recipe, "results": _results_recipe}
 
 
-def load_recipe(name_or_file: str) -> Recipe:
-    """A named recipe (``demo``, ``quick``) or a YAML file holding ``Recipe``'s fields."""
+def load_recipe(name_or_file: str, envs: list[str] | None = None) -> Recipe:
+    """A named recipe (``demo``, ``quick``, ``results``) or a YAML file holding ``Recipe``'s fields; ``envs`` (--envs)
+    replaces its evaluated envs (the results recipe takes its steps and demos from its one env)."""
+    if name_or_file == "results":
+        if envs:
+            check_envs(envs, "--envs")
+        return _results_recipe(envs)
     if name_or_file in RECIPES:
-        return RECIPES[name_or_file]()
+        recipe = RECIPES[name_or_file]()
+        return recipe.with_envs(envs) if envs else recipe
     path = Path(name_or_file)
     if not path.exists():
         from unified_vla.errors import unknown_name_error
@@ -138,7 +174,7 @@ def load_recipe(name_or_file: str) -> Recipe:
 
     recipe = validate_recipe(read_yaml_mapping(path, "a compare recipe"), str(path))
     check_envs(recipe.envs, "envs", source=str(path))
-    return recipe
+    return recipe.with_envs(envs) if envs else recipe
 
 
 @dataclass(frozen=True)
@@ -151,7 +187,7 @@ class StagePlan:
 def stage_chain(family: str, recipe: Recipe) -> list[StagePlan]:
     """A preset family's own chain at the recipe's budget (equal pre-SFT and SFT steps for every family)."""
     steps = recipe.steps
-    if family == "pi0":
+    if family == "pi0" or steps.t2a == 0:
         return [StagePlan("cpt", steps.t2a + steps.cpt, None), StagePlan("sft", steps.sft, "cpt")]
     return [StagePlan("t2a", steps.t2a, None), StagePlan("cpt", steps.cpt, "t2a"), StagePlan("sft", steps.sft, "cpt")]
 

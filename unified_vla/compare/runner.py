@@ -106,7 +106,11 @@ def _say(message: str) -> None:
 
 # ---------------------------------------------------------------- data
 def prepare_shared_data(recipe: Recipe, out: Path, num_envs: int) -> tuple[dict[str, str], Path]:
-    """The datasets every preset trains on (collected once under OUT/data) and each stage's mixture."""
+    """The datasets every preset trains on (collected once under OUT/data) and each stage's mixture.
+
+    data: envs and start-frame collect the evaluated envs' demos in OUT/data/<env> (with the recipe's DART noise and
+    first seed); start-frame's mixtures are ``uvla demo --results``' (each episode's first frame for CPT, whole
+    episodes for SFT)."""
     from unified_vla.cli import demo
 
     data_root = out / "data"
@@ -129,7 +133,10 @@ def prepare_shared_data(recipe: Recipe, out: Path, num_envs: int) -> tuple[dict[
             _say(f"collecting {recipe.episodes} expert episodes of {env_id} (shared by every preset)")
             path.parent.mkdir(parents=True, exist_ok=True)
             collect(env_id, episodes=recipe.episodes, out=path, num_envs=num_envs, overwrite=path.exists(),
-                    show_progress=True)
+                    noise=recipe.demo_noise, seed=recipe.demo_seed, show_progress=True)
+        if recipe.data == "start-frame":  # one env (Recipe's rule)
+            start, whole = demo._results_mixtures(data_root, short_env_name(env_id).lower(), path)
+            return {"t2a": str(whole), "cpt": str(start), "sft": str(whole)}, data_root
         entries.append({"path": str(path.resolve()), "weight": 1.0, "loss": "action", "stages": list(STAGES)})
     mixture = data_root / "compare.yaml"  # a mixture's name is its file's stem
     text = yaml.safe_dump({"name": "compare", "description": "the evaluated envs' expert demos, every stage",
@@ -164,10 +171,14 @@ def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str
             _say(f"{label}: complete in {run_dir}, kept")
             rows.append(json.loads(mark.read_text()))
             continue
+        warmup = min(20, plan.steps // 4) if recipe.warmup_steps is None else min(recipe.warmup_steps, plan.steps)
         overrides = {"preset": preset.name, "mixture": mixtures[plan.stage], "data_root": str(data_root),
                      "steps": plan.steps, "batch_size": recipe.batch_size, "save_every": recipe.save_every,
-                     "warmup_steps": min(20, plan.steps // 4), "log_every": max(1, min(10, plan.steps // 5)),
-                     "seed": seed}
+                     "warmup_steps": warmup, "log_every": max(1, min(10, plan.steps // 5)), "seed": seed}
+        if plan.stage in recipe.lr:
+            overrides["lr"] = recipe.lr[plan.stage]
+        if plan.stage == "sft" and recipe.data == "start-frame":
+            overrides["branch"] = "teleop"  # one embodiment's whole episodes
         init = None if plan.init is None else str(run_dir_of(out, preset.name, seed, plan.init))
         before = list_checkpoints(run_dir)
         resumed_from = int(before[-1].name.removeprefix("step_")) if before else 0
