@@ -193,11 +193,11 @@ def stage_chain(family: str, recipe: Recipe) -> list[StagePlan]:
 
 
 def config_path_for(stage: str, preset) -> Path:
-    """The preset's shipped stage config; a preset without its own (an ablation) uses its family-and-size one."""
+    """The preset's shipped stage config; an ablation preset trains with its parent's (as ``uvla stage`` does)."""
+    from unified_vla.presets import ablation_parent
     from unified_vla.training.config import default_config_path
 
-    for name in (preset.name, f"{preset.family}-{preset.size}"):
-        path = default_config_path(stage, name)
-        if path.exists():
-            return path
-    raise ConfigError("preset", preset.name, f"has no {stage} config ({default_config_path(stage, preset.name)})")
+    path = default_config_path(stage, ablation_parent(preset.name) or preset.name)
+    if not path.exists():
+        raise ConfigError("PRESET", preset.name, f"has no shipped {stage} config ({path})")
+    return path
