@@ -76,7 +76,23 @@ def test_navigation_and_dual_arm_prompts_are_these_literal_sentences():
     assert load_embodiment("sim_dual_arm").render_prompt("lift the blue bar") == DUAL_PROMPT
 
 
-@pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny", False)])
+def test_pi0s_openpi_stream_is_this_literal_string():
+    """openpi's PaliGemma prefix: the views' image tokens, untagged, then BOS + the raw task + newline."""
+    import numpy as np
+
+    from unified_vla.models.processing import VLAProcessor, VLASample
+    from unified_vla.models.tokenizer import BOS_TOKEN, load_tokenizer
+    from unified_vla.presets import get_preset
+
+    processor = VLAProcessor(get_preset("pi0-tiny"), load_tokenizer())
+    image = np.zeros((64, 64, 3), np.uint8)
+    dual = load_embodiment("sim_dual_arm")
+    cameras = ["ego", "cam_left_wrist", "cam_right_wrist"]
+    text = processor.prompt_text(VLASample(dual, "lift the blue_bar.", [(v, image) for v in cameras]), dual)
+    assert text == "<|image_pad|>" * (3 * 16) + BOS_TOKEN + "lift the blue bar.\n"
+
+
+@pytest.mark.parametrize("name, prompt_first", [("qwen-vla-tiny", True), ("pi0-tiny-qwen-stream", False)])
 def test_navigation_and_dual_arm_token_streams_are_these_literal_strings(name, prompt_first):
     """The processor's text for each body: the prompt, then (Qwen) or before (PaliGemma) each tagged view."""
     import numpy as np
