@@ -159,8 +159,11 @@ class Worker:
         if "error" in entry:
             return entry
         out: dict = {}
-        if not entry["warm"]:  # compile / oneDNN primitive creation; the first step is not timed
-            out["first_step_s"] = round(self.step(entry), 2)
+        if not entry["warm"]:  # compile / oneDNN primitive creation: untimed warm-up steps
+            # compiled: transformers' Qwen3.5 recompiles once or twice after the first step (an int
+            # specialised then made dynamic), so 4 warm-up steps before timing
+            warmup = [round(self.step(entry), 2) for _ in range(4 if request["mode"].endswith("+compile") else 1)]
+            out["first_step_s"], out["warmup_s"] = warmup[0], warmup
             entry["warm"] = True
         out["step_s"] = [round(self.step(entry), 4) for _ in range(request["steps"])]
         if request.get("profile"):
@@ -274,7 +277,13 @@ def ddp_worker(preset_name: str, steps: int, result: str) -> None:
     model = build_model(get_preset(preset_name)).train()
     b = BATCH[preset_name]
     batch = model.processor()(fake_samples(model.preset, b, seed=rank))
-    wrapped = DistributedDataParallel(model)
+    loss, _ = model.compute_loss(batch)  # parameters this batch leaves without a gradient (e.g. the LM
+    loss.backward()                      # head without labels) are frozen, as DDP needs every one used
+    for param in model.parameters():
+        if param.grad is None:
+            param.requires_grad_(False)
+        param.grad = None
+    wrapped = DistributedDataParallel(model, find_unused_parameters=False)
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
     times = []
     for i in range(steps + 1):
@@ -310,7 +319,7 @@ def summarise(timings: dict, profiles: dict, firsts: dict, presets: list[str], m
                 row = {"samples_per_s": round(b / median, 2), "samples_per_s_best": round(b / min(steps), 2),
                        "step_s_median": round(median, 4), "steps_timed": len(steps)}
                 if (preset, mode, tree) in firsts:
-                    row["first_step_s"] = firsts[(preset, mode, tree)]
+                    row["warmup_step_s"] = firsts[(preset, mode, tree)]
                 prof = profiles.get((preset, mode, tree))
                 if prof:
                     eager = profiles.get((preset, mode.removesuffix("+compile"), tree)) or {}
@@ -377,7 +386,7 @@ def main(argv: list[str] | None = None) -> dict:
                                 continue
                             timings.setdefault(key, []).extend(answer["step_s"])
                             if "first_step_s" in answer:
-                                firsts[key] = answer["first_step_s"]
+                                firsts[key] = answer["warmup_s"]
                             if "profile_share" in answer:
                                 profiles[key] = answer
                             print(f"round {round_index} {preset} {mode} {tree}: {answer.get('step_s')}",
