@@ -73,7 +73,7 @@ mutants: $(STAMP)  ## plant known bugs one at a time in a copy of the tree; ever
 
 # The speed benchmarks. The three learning diagnostics are run by hand with their arguments (each
 # file's docstring gives the command): grounding.py needs a checkpoint, the two probes train for minutes.
-BENCHES := bench/action_space.py bench/data.py bench/envs.py bench/models.py bench/rl.py bench/serve.py
+BENCHES := bench/action_space.py bench/data.py bench/envs.py bench/models.py bench/rl.py bench/serve.py bench/precision_ops.py
 
 bench: $(STAMP)  ## run the speed benchmarks (JSON on stdout)
 	@set -e; for b in $(BENCHES); do $(BIN)/python $$b; done
