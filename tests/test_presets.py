@@ -68,6 +68,16 @@ def test_each_ablation_differs_from_its_parent_in_exactly_its_overrides(name):
     assert differs == set(spec["overrides"])
 
 
+def test_qwen_vla_full_uses_the_released_rotary_base():
+    from unified_vla.models.backbone import placeholder_special_ids
+    from unified_vla.models.configuration import backbone_config
+
+    full = get_preset("qwen-vla-full")
+    assert full.backbone.rope_theta == 1e7 and get_preset("qwen-vla-tiny").backbone.rope_theta == 1e4
+    config = backbone_config(full, 1000, placeholder_special_ids(1000))
+    assert config.text_config.rope_parameters["rope_theta"] == 1e7
+
+
 def test_openpi_prompt_format_needs_paligemma():
     with pytest.raises(ConfigError) as err:
         get_preset("qwen-vla-tiny", {"backbone.prompt_format": "openpi"})

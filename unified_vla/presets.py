@@ -59,6 +59,9 @@ class BackboneConfig(_Frozen):
     # (openpi's PaligemmaTokenizer), the raw task, no embodiment sentence. PaliGemma only: Qwen3.5
     # locates images by their vision_start tokens.
     prompt_format: Literal["qwen_vla", "openpi"] = "qwen_vla"
+    # Rotary base of the Qwen3.5 text stack (1e7 in the released checkpoints' config; 1e4 suits the
+    # short streams of the random-init sizes). PaliGemma keeps Gemma's own.
+    rope_theta: float = Field(default=10000.0, gt=0)
 
     @model_validator(mode="after")
     def _shapes(self) -> BackboneConfig:
@@ -282,7 +285,8 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
         "backbone": {"architecture": "qwen3_5", "text_hidden_size": 2560, "text_layers": 32, "text_heads": 16,
                      "text_kv_heads": 4, "text_head_dim": 256, "text_intermediate_size": 9216,
                      "vision_hidden_size": 1024, "vision_layers": 24, "vision_heads": 16,
-                     "vision_intermediate_size": 4096, "patch_size": 16, "image_size": 224},
+                     "vision_intermediate_size": 4096, "patch_size": 16, "image_size": 224,
+                     "rope_theta": 10_000_000.0},
         "expert": {"architecture": "dit", "width": 1536, "depth": 16, "num_heads": 24, "head_dim": 64, "mlp_dim": 10240},
         "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
     },

@@ -89,7 +89,7 @@ def _qwen3_5_config(preset: Preset, vocab_size: int, special_ids: dict[str, int]
             for i in range(b.text_layers)
         ],
         "pad_token_id": special_ids.get("<|pad|>"),
-        "rope_parameters": qwen_rope_parameters(b.text_head_dim),
+        "rope_parameters": qwen_rope_parameters(b.text_head_dim, b.rope_theta),
         "tie_word_embeddings": full,  # the released small Qwen3.5 checkpoints tie embeddings and LM head
     }
     vision = {
