@@ -317,3 +317,24 @@ def test_more_cameras_than_the_readout_has_slots_is_refused_before_training(tmp_
             open_mixture_for_preset(tmp_path / "m.yaml", get_preset("qwen-vla-tiny"))
         assert err.value.field == "datasets[0].embodiment" and "gates for 3" in str(err.value)
         assert len(open_mixture_for_preset(tmp_path / "m.yaml", get_preset("pi0-tiny")).sources) == 1
+
+
+@pytest.mark.parametrize("cameras, field, says", [
+    ({"top": "observation.images.front"}, "cameras.top", "'top' is not a camera of so100_like"),
+    ({"wrist": "observation.images.elbow"}, "cameras.wrist", "its cameras: ['observation.images.front', 'observation.images.gripper']"),
+])
+def test_a_bad_camera_map_names_the_view_and_what_exists(workspace, cameras, field, says):
+    from unified_vla.data.dataset import LeRobotSource
+    from unified_vla.errors import ConfigError
+
+    with _cwd(workspace), pytest.raises(ConfigError) as err:
+        LeRobotSource(workspace / "data" / NAME, embodiment=NAME, cameras=cameras, with_images=False)
+    assert err.value.field == field and says in str(err.value)
+
+
+def test_a_short_camera_key_is_read_under_the_image_prefix(workspace):
+    from unified_vla.data.dataset import LeRobotSource
+
+    with _cwd(workspace):
+        source = LeRobotSource(workspace / "data" / NAME, embodiment=NAME, cameras={"wrist": "gripper"}, with_images=False)
+    assert source.image_keys == {"front": "observation.images.front", "wrist": "observation.images.gripper"}
