@@ -19,7 +19,7 @@ from unified_vla.cli.stage import STAGES_DIR, load_stage_module
 from unified_vla.errors import ConfigError
 from unified_vla.rl.config import load_rl_config
 from unified_vla.training.checkpoint import list_checkpoints
-from unified_vla.training.config import default_config_path, load_stage_config, shipped_rl_configs
+from unified_vla.training.config import default_config_path, shipped_rl_configs
 
 runner = CliRunner()
 ENV = "uvla/MobileNav-v0"
@@ -30,17 +30,9 @@ QUICK = {"env": ENV, "num_envs": 2, "iterations": 3, "rollout_chunks": 3, "epoch
 @pytest.fixture(scope="module")
 def sft_run(tmp_path_factory) -> Path:
     """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (the RL parent)."""
-    from unified_vla.cli.collect import collect
+    from conftest import train_tiny_nav_sft
 
-    root = tmp_path_factory.mktemp("rl")
-    collect(ENV, 3, root / "data" / "nav")
-    (root / "nav.yaml").write_text("name: nav\ndescription: test\ndatasets:\n"
-                                   f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [sft]}}\n")
-    config = load_stage_config(default_config_path("sft", "qwen-vla-tiny"), {
-        "batch_size": 4, "warmup_steps": 1, "steps": 2, "save_every": 2, "mixture": str(root / "nav.yaml"),
-        "branch": "teleop"})
-    load_stage_module("sft").main(config, root / "sft")
-    return root / "sft"
+    return train_tiny_nav_sft(tmp_path_factory.mktemp("rl"))
 
 
 def _rl_config(**changes):

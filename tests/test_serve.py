@@ -43,19 +43,9 @@ H, K = 16, 32  # qwen-vla-tiny's horizon x action_dim: the noise of one request
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
     """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (dataset "nav", embodiment sim_base)."""
-    from unified_vla.cli.collect import collect
-    from unified_vla.cli.stage import load_stage_module
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from conftest import train_tiny_nav_sft
 
-    root = tmp_path_factory.mktemp("serve")
-    collect(ENV, 3, root / "data" / "nav")
-    (root / "nav.yaml").write_text("name: nav\ndescription: test\ndatasets:\n"
-                                   f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [sft]}}\n")
-    config = load_stage_config(default_config_path("sft", "qwen-vla-tiny"), {
-        "batch_size": 4, "warmup_steps": 1, "steps": 2, "save_every": 2, "mixture": str(root / "nav.yaml"),
-        "branch": "teleop"})
-    load_stage_module("sft").main(config, root / "sft")
-    return root / "sft"
+    return train_tiny_nav_sft(tmp_path_factory.mktemp("serve"))
 
 
 @pytest.fixture(scope="module")
