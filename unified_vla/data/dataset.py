@@ -204,7 +204,7 @@ class LeRobotSource:
         if videos:
             check_video_decoding(self.path / _first_video_file(info, videos[0]), source, field("path"))
         with unreadable_dataset_is_config_error(self.path, source, field("path")):
-            self.lerobot = _SelectedVideosDataset(
+            self.lerobot = _selected_videos_class()(
                 info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
                 # the chunk of recorded next actions, only when there is no plan to train on instead
                 delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
@@ -451,9 +451,6 @@ def __getattr__(name: str):
         return _selected_videos_class()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-
-def _SelectedVideosDataset(*args, **kwargs):  # noqa: N802
-    return _selected_videos_class()(*args, **kwargs)
 
 
 def _feature_width(features: dict, key: str) -> int | None:
