@@ -283,3 +283,126 @@ def test_resume_refuses_a_changed_config_and_names_the_fields(tmp_path):
     assert err.value.field == "--resume" and err.value.value == ["batch_size", "lr"]
     with pytest.raises(ConfigError, match="already holds a run"):  # and a fresh start never overwrites it
         prepare_run_dir(out, config, resume=False, ctx=DistContext())
+
+
+# ---- the time limit (StageConfig.max_seconds) on a toy model, the loop's clock stepped by the test --------------
+
+
+class _Line(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        torch.manual_seed(0)
+        self.net = nn.Linear(4, 1)
+
+    def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        loss = (self.net(batch["x"]) - batch["y"]).pow(2).mean()
+        return loss, {"loss": float(loss.detach())}
+
+
+class _Batches:
+    """A resumable stream of 4-sample batches, batch i drawn from seed i (a resume continues the sequence)."""
+
+    def __init__(self) -> None:
+        self.position = 0
+
+    def stream(self, convert=None):
+        while True:
+            x = torch.randn(4, 4, generator=torch.Generator().manual_seed(self.position))
+            self.position += 1
+            yield {"x": x, "y": x.sum(dim=1, keepdim=True), "action_mask": torch.ones(4, 1, 1)}
+
+    def state_dict(self) -> dict:
+        return {"position": self.position}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.position = state["position"]
+
+
+def _limited_config(**changes):
+    from unified_vla.training.config import validate_stage_config
+
+    data = {"stage": "t2a", "preset": "qwen-vla-tiny", "mixture": "unused.yaml", "steps": 10, "batch_size": 4,
+            "lr": 1e-2, "warmup_steps": 2, "log_every": 5, "save_every": 3, "keep_last": 5, **changes}
+    return validate_stage_config(data, source="test")
+
+
+def _run_limited(run_dir, config, resume=False):
+    from unified_vla.training.distributed import DistContext
+    from unified_vla.training.run import train_supervised
+
+    model, lineage = _Line(), _lineage()
+    lineage.config = config.model_dump()  # as Lineage.for_run records it
+    run_dir.mkdir(parents=True, exist_ok=True)
+    result = train_supervised(stage="t2a", config=config, run_dir=run_dir, model=model, wrapped=model,
+                              batches=_Batches(), to_model_batch=lambda b: b, lineage=lineage, ctx=DistContext(),
+                              resume=resume, progress=False)
+    return result, model
+
+
+@pytest.fixture
+def stepped_clock(monkeypatch):
+    """The loop's clock advances 1 s per reading: it reads it once before the first step and once per step, so a
+    run with max_seconds 3.5 stops after step 4 whatever the machine's speed."""
+    from unified_vla.training import run
+
+    readings = iter(range(10_000))
+    monkeypatch.setattr(run, "_clock", lambda: float(next(readings)))
+
+
+def test_the_time_limit_stops_at_a_complete_checkpoint_and_records_the_step(tmp_path, stepped_clock, capsys):
+    from unified_vla.training.checkpoint import list_checkpoints
+    from unified_vla.training.metrics import read_metrics
+
+    result, model = _run_limited(tmp_path, _limited_config(max_seconds=3.5))
+    assert (result.step, result.stopped_at_time_limit, result.train_seconds) == (4, True, 4.0)
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["step_00000003", "step_00000004"]
+    assert result.checkpoint.name == "step_00000004"
+    assert "stopped at the time limit (max_seconds 3.5, 4.0 s trained) at step 4 of 10" in capsys.readouterr().out
+    loaded = _Line()
+    meta, _ = load_checkpoint(tmp_path, loaded)  # complete and loadable: the weights at the stop
+    assert meta.step == 4 and meta.trainer_state["stopped_at_time_limit"] is True
+    assert meta.trainer_state["train_seconds"] == 4.0 and meta.lineage.config["max_seconds"] == 3.5
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), loaded.state_dict().values()))
+    rows = read_metrics(tmp_path)
+    assert rows[-1]["step"] == 4 and rows[-1]["stopped_at_time_limit"] is True
+    # the schedule is the one of steps = 10, truncated: step 4's lr is warmup-cosine's at 3 of 10, not of 4
+    assert rows[-1]["lr"] == pytest.approx(1e-2 * warmup_cosine(3, 2, 10))
+    assert "stopped_at_time_limit" not in load_checkpoint(list_checkpoints(tmp_path)[0])[0].trainer_state
+
+
+def test_resuming_a_time_limited_run(tmp_path, stepped_clock, capsys):
+    """The limit counts the run's training over its resumes: resumed as it was, a run that reached it trains no
+    step; resumed with the limit lifted (the one field --resume may change) it goes on toward steps, on the very
+    trajectory of a run that never had a limit."""
+    from unified_vla.training.distributed import DistContext
+    from unified_vla.training.run import prepare_run_dir, release_run_dir
+
+    straight, straight_model = _run_limited(tmp_path / "straight", _limited_config())
+    assert (straight.step, straight.stopped_at_time_limit) == (10, False)
+
+    out = tmp_path / "limited"
+    limited = _limited_config(max_seconds=3.5)
+    prepare_run_dir(out, limited, resume=False, ctx=DistContext())
+    _run_limited(out, limited)
+    release_run_dir(out)
+    capsys.readouterr()
+    again, _ = _run_limited(out, limited, resume=True)
+    assert (again.step, again.stopped_at_time_limit, again.checkpoint.name) == (4, True, "step_00000004")
+    assert "before this resume" in capsys.readouterr().out and math.isfinite(again.final_loss)
+
+    longer = _limited_config(max_seconds=7.5)  # 4 s spent: 4 more steps in this process
+    with pytest.raises(ConfigError, match="resume with the same config") as err:
+        prepare_run_dir(out, _limited_config(max_seconds=7.5, lr=0.5), resume=True, ctx=DistContext())
+    assert err.value.value == ["lr"]
+    prepare_run_dir(out, longer, resume=True, ctx=DistContext())
+    release_run_dir(out)
+    assert "max_seconds: 7.5" in (out / "config.yaml").read_text()  # the saved config holds the limit in force
+    resumed, _ = _run_limited(out, longer, resume=True)
+    assert (resumed.step, resumed.stopped_at_time_limit, resumed.train_seconds) == (8, True, 8.0)
+    unlimited = _limited_config()
+    prepare_run_dir(out, unlimited, resume=True, ctx=DistContext())
+    release_run_dir(out)
+    final, model = _run_limited(out, unlimited, resume=True)
+    assert (final.step, final.stopped_at_time_limit) == (10, False)
+    assert final.final_loss == straight.final_loss
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), straight_model.state_dict().values()))

@@ -34,6 +34,13 @@ class StageConfig(BaseModel):
     data_root: str | None = None  # relative dataset paths of the mixture resolve here (default: the working dir)
     branch: Literal["multitask", "teleop"] | None = None  # SFT only
     steps: int = Field(ge=1, strict=True)
+    # Wall-clock budget in seconds (None: none): the run ends, with a checkpoint like any other, after the first step
+    # at which its training time reaches it. Counted: the training loop (steps, logging, checkpoint writes), not
+    # model build, data opening or loading a resume; summed over the run's resumes (each checkpoint records its
+    # train_seconds), so --resume goes on toward the same limit and a run that had reached it trains no step.
+    # The schedule stays that of ``steps`` (warm-up, cosine to min_lr_ratio): a time-limited run runs a truncated
+    # one. The one field --resume may change: --set max_seconds=LONGER (or null) trains such a run on.
+    max_seconds: float | None = Field(default=None, gt=0, allow_inf_nan=False)
     batch_size: int = Field(ge=1, strict=True)
     grad_accum: int = Field(default=1, ge=1, strict=True)
     lr: float = Field(gt=0, le=1.0)

@@ -43,6 +43,12 @@ CONFIG_FILE = "config.yaml"
 SUMMARY_FILE = "summary.json"
 # Fault injection for the resume test: the process SIGKILLs itself right after this step's checkpoint.
 FAULT_KILL_ENV = "UVLA_FAULT_KILL_AFTER_STEP"
+# trainer_state.json keys: the run's training seconds up to the checkpoint (over its resumes; what max_seconds
+# counts), and true on the checkpoint a run stopped at because it reached max_seconds
+TRAIN_SECONDS_KEY = "train_seconds"
+TIME_LIMIT_KEY = "stopped_at_time_limit"
+# the config fields --resume may change: they bound how long the run trains, not what it trains
+RESUME_MAY_CHANGE = frozenset({"max_seconds"})
 
 
 # What a start writes before its first checkpoint (the RL stage evaluates its starting policy first).
@@ -87,9 +93,11 @@ def _prepare_locked(out: Path, saved: Path, config: Any, resume: bool, validate:
             raise ConfigError("--resume", str(out), f"no complete checkpoint to resume from there; {what}")
         previous = validate(read_yaml_mapping(saved, "a run's saved config"), str(saved))
         changed = {k for k, v in config.model_dump().items() if previous.model_dump().get(k) != v}
-        if changed:
-            raise ConfigError("--resume", sorted(changed),
+        if changed - RESUME_MAY_CHANGE:
+            raise ConfigError("--resume", sorted(changed - RESUME_MAY_CHANGE),
                               f"differ from the run's saved {saved}; resume with the same config")
+        if changed:  # a new time limit: the saved config says the one in force
+            saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
         return out
     if list_checkpoints(out):
         raise ConfigError("--out", str(out), "already holds a run; pass --resume to continue it or choose another folder")
@@ -286,10 +294,17 @@ class StageRun:
 @dataclass
 class TrainResult:
     run_dir: Path
-    step: int
+    step: int  # the last step trained: config.steps, or fewer when the run stopped at its time limit
     final_loss: float
     checkpoint: Path
     history: list[dict[str, Any]] = field(default_factory=list)
+    stopped_at_time_limit: bool = False
+    train_seconds: float | None = None  # the run's loop seconds over its resumes (what max_seconds counts)
+
+
+def _clock() -> float:
+    """The clock ``max_seconds`` is counted on (a function of its own so a test can step it)."""
+    return time.perf_counter()
 
 
 def train_supervised(
@@ -312,6 +327,10 @@ def train_supervised(
     forward; ``batches`` is a ``MixtureLoader`` (it has ``state_dict``) yielding collated data
     batches; ``to_model_batch`` turns one into the model's input dict, inside the loader's worker
     processes when it has any (``MixtureLoader.stream``).
+
+    With ``config.max_seconds`` the loop also ends, checkpointed, at the first step at which the run's
+    training seconds (``_clock``, summed over its resumes) reach it: a budget of wall-clock rather than steps,
+    on a schedule still shaped by ``config.steps``.
     """
     if config.compile:  # before the first forward: DDP's wrapper calls the same model, now compiled
         model.enable_compile(training=True, sampling=False)
@@ -319,12 +338,14 @@ def train_supervised(
     scheduler = build_scheduler(optimizer, config.warmup_steps, config.steps, config.min_lr_ratio)
     ema = EMA(model, config.ema_decay) if config.ema_decay else None
     checkpoints = CheckpointManager(run_dir, keep_last=config.keep_last)
-    start = 0
+    start, spent_before, loss_value = 0, 0.0, float("nan")  # spent_before: training seconds before this process
     if resume:
         meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, ema=ema)
         batches.load_state_dict(meta.trainer_state["data"])
         set_rng_state(rng)
         start = meta.step
+        spent_before = float(meta.trainer_state.get(TRAIN_SECONDS_KEY, 0.0))  # older checkpoints: not recorded
+        loss_value = float(meta.trainer_state.get("loss", float("nan")))
     logger = MetricsLogger(run_dir, enabled=ctx.is_main)
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
     warning = precision_warning(config.bf16)
@@ -334,15 +355,19 @@ def train_supervised(
         warnings.warn(warning, stacklevel=2)
     stream: Iterator[dict] = batches.stream(convert=to_model_batch)  # converted in its workers, if any
     history: list[dict[str, Any]] = []
-    loss_value = float("nan")
     guard = DivergenceGuard(stage, config.divergence_factor, checkpoints)
     kill_after = int(os.environ.get(FAULT_KILL_ENV, "-1"))
 
-    bar = _progress(stage, start, config.steps) if (progress and ctx.is_main) else None
+    limit = config.max_seconds
+    spent = spent_before
+    # a resumed run that had already reached its limit trains no step (a larger --set max_seconds trains on)
+    stopped = limit is not None and spent >= limit and start < config.steps
+    bar = _progress(stage, start, config.steps) if (progress and ctx.is_main and not stopped) else None
     wrapped.train()
     tick, samples = time.perf_counter(), 0
     started, samples_total = tick, 0
-    for step in range(start, config.steps):
+    clock_start, reached = _clock(), start
+    for step in range(start, start if stopped else config.steps):
         optimizer.zero_grad(set_to_none=True)
         metrics_sum: dict[str, float] = {}
         ends: list[int] = []  # where this step's batches end in the loader's sequence: names their datasets
@@ -370,30 +395,44 @@ def train_supervised(
         scheduler.step()
         if ema is not None:
             ema.update(model)
-        done = step + 1
-        if done % config.log_every == 0 or done == config.steps:
+        done = reached = step + 1
+        spent = spent_before + _clock() - clock_start
+        if limit is not None and done < config.steps:  # every rank stops at the same step, or DDP would hang
+            stopped = float(all_reduce_mean(torch.tensor(float(spent >= limit)), ctx)) > 0
+        if done % config.log_every == 0 or done == config.steps or stopped:
             elapsed = time.perf_counter() - tick
             row = {**metrics_sum, "loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
-                   "samples_per_s": samples / max(elapsed, 1e-9)}
+                   "samples_per_s": samples / max(elapsed, 1e-9), TRAIN_SECONDS_KEY: spent}
+            if stopped:
+                row[TIME_LIMIT_KEY] = True
             logger.log(done, row)
             history.append({"step": done, **row})
             tick, samples = time.perf_counter(), 0
         if bar is not None:
             rate = samples_total / max(time.perf_counter() - started, 1e-9)
             bar[0].update(bar[1], advance=1, loss=loss_value, lr=lr, rate=rate)
-        if done % config.save_every == 0 or done == config.steps:
+        if done % config.save_every == 0 or done == config.steps or stopped:
             if ctx.is_main:
-                checkpoints.save(done, model, optimizer, scheduler, lineage,
-                                 trainer_state={"data": batches.state_dict(), "loss": loss_value},
+                state = {"data": batches.state_dict(), "loss": loss_value, TRAIN_SECONDS_KEY: spent,
+                         **({TIME_LIMIT_KEY: True} if stopped else {})}
+                checkpoints.save(done, model, optimizer, scheduler, lineage, trainer_state=state,
                                  rng=rng_state(), ema=ema)
             if done == kill_after:
                 os.kill(os.getpid(), signal.SIGKILL)
+        if stopped:
+            break
     if bar is not None:
         bar[0].stop()
     logger.close()
     latest = checkpoints.latest()
-    return TrainResult(run_dir=run_dir, step=config.steps, final_loss=loss_value,
-                       checkpoint=latest if latest is not None else run_dir, history=history)
+    if stopped and ctx.is_main:
+        print(f"{stage}: stopped at the time limit (max_seconds {limit:g}, {spent:.1f} s trained) at step "
+              f"{reached} of {config.steps}; checkpoint {latest}" + (
+                  "" if reached > start else "; it had reached the limit before this resume: "
+                  "--set max_seconds=LONGER (or null) trains on toward steps"), flush=True)
+    return TrainResult(run_dir=run_dir, step=reached, final_loss=loss_value,
+                       checkpoint=latest if latest is not None else run_dir, history=history,
+                       stopped_at_time_limit=stopped, train_seconds=spent)
 
 
 class DivergenceGuard:
