@@ -74,6 +74,9 @@ def test_quick_comparison_writes_results_report_and_plots(quick):
     chains = {r["preset"]: [(s["stage"], s["steps"], s["init"]) for s in r["stages"]] for r in results["runs"]}
     assert chains == {"qwen-vla-tiny": [("t2a", 4, None), ("cpt", 4, "t2a"), ("sft", 4, "cpt")],
                       "pi0-tiny": [("cpt", 8, None), ("sft", 4, "cpt")]}
+    stages = [s for r in results["runs"] for s in r["stages"]]
+    assert all(s["reached_steps"] == s["steps"] and s["max_seconds"] is None for s in stages)  # a steps budget
+    assert "stage_seconds" not in results["budget"]
     pi0_cpt = json.loads((list_checkpoints(out / "runs/pi0-tiny/seed0/cpt")[-1] / "lineage.json").read_text())
     assert pi0_cpt["parent"] is None and pi0_cpt["config"]["seed"] == 0 and pi0_cpt["preset"] == "pi0-tiny"
     for path in ("losses.png", "success.png", "latency.png"):
@@ -153,7 +156,8 @@ def test_an_interrupted_comparison_resumes_to_the_uninterrupted_result(quick, tm
     (["qwen-vla-tiny"], "at least two presets"),
     (["qwen-vla-tiny", "qwen-vla-tiny"], "named twice"),
     (["qwen-vla-tiny", "pi0-tiny", "--budget-steps", "10", "--budget-seconds", "60"], "choose one budget"),
-    (["qwen-vla-tiny", "pi0-tiny", "--budget-seconds", "60"], "not yet"),
+    (["qwen-vla-tiny", "pi0-tiny", "--budget-seconds", "0"], "positive number of seconds"),
+    (["qwen-vla-tiny", "pi0-tiny", "--budget-seconds", "nan"], "positive number of seconds"),
     (["qwen-vla-tiny", "pi0-tiny", "--envs", "uvla/MobileNv-v0"], "unknown env"),
     (["qwen-vla-tiny", "pi0-tiny", "--recipe", "dmo"], "unknown recipe"),
     (["qwen-vla-tiny", "pi0-tiny", "--budget-steps", "2"], "one step per stage"),
@@ -265,3 +269,90 @@ def test_a_start_frame_recipe_trains_the_same_chain_for_both_families(tmp_path):
         sft = json.loads((list_checkpoints(out / f"runs/{preset}/seed0/sft")[-1] / "lineage.json").read_text())
         assert cpt["parent"] is None and cpt["config"]["lr"] == 0.002 and cpt["config"]["mixture"].endswith("mobilenav_start.yaml")
         assert sft["config"]["branch"] == "teleop" and sft["config"]["lr"] == 0.001
+
+
+# ---- --budget-seconds: equal wall-clock, each stage's max_seconds its share; the trainer's clock stepped by the test
+
+
+@pytest.fixture
+def stepped_clock(monkeypatch):
+    """The training loop's clock advances 1 s per reading (once before the first step, once per step): a stage whose
+    share is 2.5 s stops after step 3, however fast the machine."""
+    from unified_vla.training import run
+
+    readings = iter(range(100_000))
+    monkeypatch.setattr(run, "_clock", lambda: float(next(readings)))
+
+
+def test_a_time_budget_gives_each_stage_its_share_and_reports_the_steps_reached(quick, tmp_path, stepped_clock,
+                                                                                 capsys):
+    from unified_vla.compare.report import build_results, markdown
+    from unified_vla.compare.runner import check_presets, train_preset_seed
+    from unified_vla.training.checkpoint import load_checkpoint
+
+    data = quick[0] / "data"  # the quick comparison's demos (read only)
+    mixtures = {stage: str(data / "compare.yaml") for stage in ("t2a", "cpt", "sft")}
+    recipe, out = load_recipe("quick"), tmp_path / "timed"
+    specs = check_presets(PRESETS)
+    # 7.5 s per preset and seed, in the steps' proportions: Qwen-VLA 4 + 4 + 4 steps -> 2.5 s each; pi0 8 + 4 -> 5 + 2.5
+    runs = [{"preset": spec.name, "seed": 0, "stages": train_preset_seed(spec, 0, recipe, mixtures, data, out, 7.5)}
+            for spec in specs]
+    reached = {r["preset"]: [(s["stage"], s["max_seconds"], s["reached_steps"], s["steps"], s["stopped_at_time_limit"])
+                             for s in r["stages"]] for r in runs}
+    assert reached == {"qwen-vla-tiny": [("t2a", 2.5, 3, 4, True), ("cpt", 2.5, 3, 4, True), ("sft", 2.5, 3, 4, True)],
+                       "pi0-tiny": [("cpt", 5.0, 5, 8, True), ("sft", 2.5, 3, 4, True)]}
+    printed = capsys.readouterr().out
+    assert "cpt: stopped at the time limit (max_seconds 5, 5.0 s trained) at step 5 of 8" in printed
+    for run in runs:
+        for stage in run["stages"]:
+            meta, _ = load_checkpoint(out / stage["checkpoint"])  # the stop's, which the next stage starts from
+            assert meta.step == stage["reached_steps"] and meta.trainer_state["stopped_at_time_limit"] is True
+            assert (meta.lineage.config["max_seconds"], meta.lineage.config["steps"]) == (stage["max_seconds"],
+                                                                                          stage["steps"])
+            assert stage["loop_seconds"] == (3.0 if stage["max_seconds"] == 2.5 else 5.0)
+    # a re-run keeps the complete (time-stopped) runs
+    again = train_preset_seed(specs[1], 0, recipe, mixtures, data, out, 7.5)
+    assert [s["completed_utc"] for s in again] == [s["completed_utc"] for s in runs[1]["stages"]]
+    evaluations = [{"preset": spec.name, "seed": 0, "env": "uvla/MobileNav-v0", "split": split, "episodes": 2,
+                    "successes": 1, "success_rate": 0.5, "ci95": [0.1, 0.9],
+                    "episode_seeds": [EVAL_SEED_BASE, EVAL_SEED_BASE + 1], "episode_successes": [True, False]}
+                   for spec in specs for split in ("train", "heldout")]
+    latency = {"median": 5.0, "p10": 4.0, "p90": 6.0, "min": 4.0, "repeats": 3, "warmup": 2, "threads": 1,
+               "samples_ms": [4.0, 5.0, 6.0]}
+    measured = [{"preset": spec.name, "params": 1000, "param_breakdown": [], "chunk_shape": [16, 3],
+                 "observation_env": "uvla/MobileNav-v0", "latency_ms": latency} for spec in specs]
+    for run in runs:
+        for stage in run["stages"]:
+            stage["curve"] = []
+    results = build_results(specs, recipe, 1, runs, evaluations, measured, budget={"total_steps": None, "seconds": 7.5},
+                            command=None, num_envs=1)
+    budget = results["budget"]
+    assert budget["kind"] == "seconds" and budget["seconds"] == 7.5
+    assert budget["stage_seconds"] == {"qwen-vla-tiny": {"t2a": 2.5, "cpt": 2.5, "sft": 2.5},
+                                       "pi0-tiny": {"cpt": 5.0, "sft": 2.5}}
+    statement = budget["statement"]
+    assert statement.startswith("equal wall-clock on this machine: 7.5 s of training per preset and seed")
+    assert "pi0-tiny: CPT 5 s (at most 8 steps) -> SFT 2.5 s (at most 4 steps)" in statement
+    assert "one after another" in statement and "truncated" in statement
+    assert "qwen-vla-tiny seed 0: T2A 3/4, CPT 3/4, SFT 3/4; pi0-tiny seed 0: CPT 5/8, SFT 3/4" in statement
+    assert statement in markdown(results)
+
+
+def test_budget_seconds_reaches_the_runner_and_is_fingerprinted(tmp_path, monkeypatch):
+    from unified_vla.compare import runner as compare_runner
+    from unified_vla.compare.runner import check_fingerprint, fingerprint
+
+    class Called(Exception):
+        pass
+
+    def record(*args, **kwargs):
+        raise Called(kwargs)
+
+    monkeypatch.setattr(compare_runner, "run_comparison", record)
+    result = runner.invoke(app, [*QUICK, "--budget-seconds", "90", "--out", str(tmp_path / "c")])
+    assert isinstance(result.exception, Called) and result.exception.args[0]["seconds"] == 90.0
+    recipe = load_recipe("quick")
+    check_fingerprint(tmp_path, fingerprint(PRESETS, recipe, 1, 1))
+    with pytest.raises(ConfigError, match="--budget-seconds") as err:
+        check_fingerprint(tmp_path, fingerprint(PRESETS, recipe, 1, 1, seconds=90.0))
+    assert "made with equal steps (no --budget-seconds)" in str(err.value)

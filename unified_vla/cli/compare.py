@@ -1,7 +1,8 @@
 """``uvla compare PRESET PRESET [...]``: the presets through the same recipe, data, budget and evaluation, one report.
 
 Each preset runs its own stage chain (Qwen-VLA: T2A -> CPT -> SFT; π0: CPT from scratch -> SFT) at equal optimiser
-steps and batch, on datasets collected once under ``OUT/data``; every training seed of every preset is evaluated on
+steps and batch (or, with ``--budget-seconds``, equal training wall-clock), on datasets collected once under
+``OUT/data``; every training seed of every preset is evaluated on
 the same envs, splits and episode seeds. Writes ``OUT/results.json``, ``OUT/report.md`` and PNG plots, and prints the
 table. Re-running the same command continues an interrupted comparison (docs/compare.md).
 """
@@ -24,7 +25,7 @@ def compare_command(
     presets: list[str] = typer.Argument(..., metavar="PRESET", help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny."),
     recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), results (uvla demo --results' recipe, one env), quick, or a recipe YAML file."),
     budget_steps: int | None = typer.Option(None, "--budget-steps", help="Optimiser steps per preset and seed (at the recipe's batch), split in its stage proportions."),
-    budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock per preset (not yet: the trainer has no time limit)."),
+    budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock: seconds of training per preset and seed, split in the recipe's stage proportions (its steps then an upper bound)."),
     seeds: int = typer.Option(3, "--seeds", help="Training seeds per preset (0..N-1); evaluation seeds are shared."),
     envs: list[str] | None = typer.Option(None, "--envs", help="Evaluated env ids (repeat the option); default: the recipe's."),
     quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (one env, a few steps and episodes)."),
@@ -34,15 +35,13 @@ def compare_command(
 ) -> None:
     """Compare presets on the same data, budget and evaluation; writes results.json, report.md and plots."""
     from unified_vla.compare.recipe import load_recipe
-    from unified_vla.compare.runner import check_presets, run_comparison
+    from unified_vla.compare.runner import check_budget_seconds, check_presets, run_comparison
 
     check_presets(presets)
     if budget_steps is not None and budget_seconds is not None:
         raise ConfigError("--budget-steps/--budget-seconds", f"{budget_steps} steps and {budget_seconds} s",
                           "choose one budget: equal training steps or equal wall-clock")
-    if budget_seconds is not None:
-        raise ConfigError("--budget-seconds", budget_seconds, "not yet: the trainer (unified_vla/training/run.py) has "
-                          "no time limit to stop a stage at; use --budget-steps (equal steps at equal batch)")
+    check_budget_seconds(budget_seconds)
     if quick and recipe != "demo":
         raise ConfigError("--quick", recipe, "--quick is a recipe of its own; drop --recipe or --quick")
     if seeds < 1:
@@ -56,7 +55,7 @@ def compare_command(
         shutil.rmtree(out)
     command = ["uvla", "compare", *sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "compare" else None
     results = run_comparison(presets, chosen, seeds, out, num_envs=num_envs,
-                             budget={"total_steps": budget_steps}, command=command)
+                             budget={"total_steps": budget_steps}, command=command, seconds=budget_seconds)
     console.print(results_table(results))
     console.print(f"budget: {results['budget']['statement']}")
     console.print(f"results: {out / 'results.json'}, report: {out / 'report.md'}, plots: "

@@ -8,7 +8,8 @@ YAML file with the fields of ``Recipe`` is a recipe too (``docs/compare.md``).
 The budget is equal *optimiser steps at equal batch*: every preset trains the same number of steps
 before SFT and the same number of SFT steps, on the same batch size. Qwen-VLA spends its pre-SFT steps
 in T2A then CPT (``--init`` chained); π0's own recipe (README, "Stage by stage") has no T2A: it spends
-the same pre-SFT steps on CPT from scratch, then SFT.
+the same pre-SFT steps on CPT from scratch, then SFT. Or it is *equal wall-clock* (``--budget-seconds``):
+each preset's seconds split over its chain in the same step proportions, the steps then an upper bound.
 """
 
 from __future__ import annotations
@@ -180,16 +181,25 @@ def load_recipe(name_or_file: str, envs: list[str] | None = None) -> Recipe:
 @dataclass(frozen=True)
 class StagePlan:
     stage: str  # t2a | cpt | sft
-    steps: int
+    steps: int  # with a time budget: the most it may train (its schedule's length)
     init: str | None  # the stage whose run initialises this one (None: from scratch)
+    seconds: float | None = None  # its share of a time budget (the run's max_seconds); None: steps only
 
 
-def stage_chain(family: str, recipe: Recipe) -> list[StagePlan]:
-    """A preset family's own chain at the recipe's budget (equal pre-SFT and SFT steps for every family)."""
+def stage_chain(family: str, recipe: Recipe, seconds: float | None = None) -> list[StagePlan]:
+    """A preset family's own chain at the recipe's budget (equal pre-SFT and SFT steps for every family); with
+    ``seconds`` (--budget-seconds) each stage's share of them, in its steps' proportion of the chain's, so every
+    family spends the same seconds before SFT and on SFT, as it does steps."""
     steps = recipe.steps
     if family == "pi0" or steps.t2a == 0:
-        return [StagePlan("cpt", steps.t2a + steps.cpt, None), StagePlan("sft", steps.sft, "cpt")]
-    return [StagePlan("t2a", steps.t2a, None), StagePlan("cpt", steps.cpt, "t2a"), StagePlan("sft", steps.sft, "cpt")]
+        chain = [StagePlan("cpt", steps.t2a + steps.cpt, None), StagePlan("sft", steps.sft, "cpt")]
+    else:
+        chain = [StagePlan("t2a", steps.t2a, None), StagePlan("cpt", steps.cpt, "t2a"),
+                 StagePlan("sft", steps.sft, "cpt")]
+    if seconds is None:
+        return chain
+    total = sum(plan.steps for plan in chain)
+    return [StagePlan(plan.stage, plan.steps, plan.init, seconds * plan.steps / total) for plan in chain]
 
 
 def config_path_for(stage: str, preset) -> Path:

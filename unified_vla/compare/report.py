@@ -24,7 +24,15 @@ SCHEMA = "uvla-compare/1"
 SPLIT_NAMES = {"train": "train", "heldout": "held-out"}
 
 
-def budget_statement(recipe: Recipe, specs, budget: dict) -> str:
+def reached_steps(stage_row: dict) -> int:
+    """The steps a stage run trained (a time budget may stop it before its ``steps``); a completion mark written
+    before time budgets existed has no ``reached_steps``: it trained all its steps."""
+    return stage_row.get("reached_steps", stage_row["steps"])
+
+
+def budget_statement(recipe: Recipe, specs, budget: dict, runs: list[dict]) -> str:
+    if budget.get("seconds") is not None:
+        return _time_budget_statement(recipe, specs, budget["seconds"], runs)
     steps = recipe.steps
     pre = steps.t2a + steps.cpt
     chains = "; ".join(
@@ -36,6 +44,25 @@ def budget_statement(recipe: Recipe, specs, budget: dict) -> str:
     if budget.get("total_steps") is not None:
         text += f" (--budget-steps {budget['total_steps']}, split in the '{recipe.name}' recipe's stage proportions)"
     return text + "."
+
+
+def _time_budget_statement(recipe: Recipe, specs, seconds: float, runs: list[dict]) -> str:
+    chains = "; ".join(
+        f"{spec.name}: " + " -> ".join(f"{p.stage.upper()} {p.seconds:.4g} s (at most {p.steps} steps)"
+                                       for p in stage_chain(spec.family, recipe, seconds))
+        for spec in specs)
+    reached = "; ".join(
+        f"{run['preset']} seed {run['seed']}: " + ", ".join(
+            f"{s['stage'].upper()} {reached_steps(s)}/{s['steps']}" for s in run["stages"]) for run in runs)
+    loads = [s["load_1min"] for run in runs for s in run["stages"] if s.get("load_1min") is not None]
+    load = f" 1-minute load average at the stages' starts: {min(loads):.2f}–{max(loads):.2f}." if loads else ""
+    return (f"equal wall-clock on this machine: {seconds:g} s of training per preset and seed (the training loop's "
+            "time; model build, data opening and evaluation not counted), split over each preset's chain in the "
+            f"'{recipe.name}' recipe's step proportions — {chains}; at batch {recipe.batch_size}. A stage stops after "
+            "the step at which its training time reaches its share, or at its step bound if that comes first, on the "
+            "learning-rate schedule of its step bound (truncated where the time ran out). The runs were trained one "
+            f"after another, never two at once.{load} Steps reached (of the bound; below it: stopped by its share): "
+            f"{reached}.")
 
 
 def build_results(specs, recipe: Recipe, seeds: int, runs: list[dict], evaluations: list[dict], measured: list[dict],
@@ -54,10 +81,14 @@ def build_results(specs, recipe: Recipe, seeds: int, runs: list[dict], evaluatio
         "schema": SCHEMA,
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": command,
-        "budget": {**budget, "kind": "steps", "batch_size": recipe.batch_size,
-                   "statement": budget_statement(recipe, specs, budget),
+        "budget": {**budget, "kind": "steps" if budget.get("seconds") is None else "seconds",
+                   "batch_size": recipe.batch_size, "statement": budget_statement(recipe, specs, budget, runs),
                    "stage_steps": {spec.name: {p.stage: p.steps for p in stage_chain(spec.family, recipe)}
-                                   for spec in specs}},
+                                   for spec in specs},
+                   # a time budget's share of each stage (its max_seconds; the steps it reached: runs' reached_steps)
+                   **({} if budget.get("seconds") is None else {"stage_seconds": {
+                       spec.name: {p.stage: p.seconds for p in stage_chain(spec.family, recipe, budget["seconds"])}
+                       for spec in specs}})},
         "recipe": recipe.model_dump(mode="json"),
         "training_seeds": list(range(seeds)),
         "evaluation": {"envs": list(recipe.envs), "splits": list(SPLITS), "episodes_per_split": recipe.eval_episodes,
@@ -87,8 +118,9 @@ def _table_row(spec, runs: list[dict], evaluations: list[dict], measured: dict, 
                if all(s["train_seconds"] is not None for s in r["stages"])]
     resumed = any(s["resumed_from_step"] for r in runs for s in r["stages"])
     stage_rows = [s for r in runs for s in r["stages"]]
-    loop_seconds = sum(s["steps"] * s["batch_size"] / s["samples_per_s"] for s in stage_rows if s["samples_per_s"])
-    samples = sum(s["steps"] * s["batch_size"] for s in stage_rows if s["samples_per_s"])
+    loop_seconds = sum(reached_steps(s) * s["batch_size"] / s["samples_per_s"]
+                       for s in stage_rows if s["samples_per_s"])
+    samples = sum(reached_steps(s) * s["batch_size"] for s in stage_rows if s["samples_per_s"])
     losses = {stage: _mean_std([s["final_loss"] for s in stage_rows if s["stage"] == stage])
               for stage in STAGES if any(s["stage"] == stage for s in stage_rows)}
     success: dict[str, dict] = {}
@@ -198,7 +230,8 @@ def markdown(results: dict) -> str:
         "takes the T2A steps too (the Budget line).",
         "- **train time**: wall-clock of the preset's stage runs (model build and data opening included), summed "
         "over its chain, mean over seeds" + "; * = a run resumed after an interruption: only its part after the "
-        "resume is counted." ,
+        "resume is counted" + ("; with a time budget, the budget's seconds plus what it does not count"
+                               if results["budget"]["kind"] == "seconds" else "") + ".",
         "- **samples/s**: training samples over the training loop's time (the runs' logged rates).",
         f"- **latency / chunk**: median of {latency['repeats']} `Policy.from_checkpoint(...).predict(obs)` calls after "
         f"{latency['warmup']} warm-up on one fixed observation of {results['presets'][0]['observation_env']}, "

@@ -15,6 +15,11 @@ Every mark is written after its work, atomically (a temporary file renamed), so 
 with the same arguments keeps what is complete and continues: a stage run resumes from its newest checkpoint.
 Seeds differ only in the training seed (``seed=k`` in the stage config); every preset and seed is evaluated on the
 same episode seeds (``EVAL_SEED_BASE + i``), splits and envs.
+
+Everything runs in this one process, one thing at a time (``run_comparison``'s loop: a preset's seeds, each seed's
+stages, then its evaluations and latency, then the next preset): no two runs ever share the cores, which an equal
+wall-clock budget (``--budget-seconds``, each stage's ``max_seconds``) needs to be equal. Nothing else should run
+on the machine meanwhile; each stage records the load average it started at (``load_1min``).
 """
 
 from __future__ import annotations
@@ -41,6 +46,14 @@ def short_env_name(env_id: str) -> str:
     return env_id.removeprefix("uvla/").removesuffix("-v0")
 
 
+def check_budget_seconds(seconds: float | None) -> None:
+    import math
+
+    if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
+        raise ConfigError("--budget-seconds", seconds, "must be a positive number of seconds of training per preset "
+                          "and seed")
+
+
 def check_presets(presets: list[str]) -> list[Any]:
     """The presets, validated: at least two, distinct, each known (close names suggested)."""
     from unified_vla.presets import get_preset
@@ -60,12 +73,13 @@ def check_presets(presets: list[str]) -> list[Any]:
     return out
 
 
-def fingerprint(presets: list[str], recipe: Recipe, seeds: int, num_envs: int) -> dict:
-    return {"presets": list(presets), "seeds": seeds, "num_envs": num_envs, "recipe": recipe.model_dump(mode="json")}
+def fingerprint(presets: list[str], recipe: Recipe, seeds: int, num_envs: int, seconds: float | None = None) -> dict:
+    return {"presets": list(presets), "seeds": seeds, "num_envs": num_envs, "recipe": recipe.model_dump(mode="json"),
+            "budget_seconds": seconds}
 
 
 # which argument a differing part of the fingerprint came from
-_ARGUMENT_OF = {"presets": "PRESET", "seeds": "--seeds", "num_envs": "--num-envs"}
+_ARGUMENT_OF = {"presets": "PRESET", "seeds": "--seeds", "num_envs": "--num-envs", "budget_seconds": "--budget-seconds"}
 _RECIPE_ARGUMENT_OF = {"envs": "--envs", "steps": "--budget-steps"}
 
 
@@ -84,6 +98,9 @@ def check_fingerprint(out: Path, wanted: dict) -> None:
             argument = next((_RECIPE_ARGUMENT_OF[k] for k in parts if k in _RECIPE_ARGUMENT_OF), "--recipe/--quick")
             was, now = (f"recipe {held.get('recipe', {}).get('name')!r} ({', '.join(parts)} differ)",
                         f"recipe {wanted['recipe']['name']!r}")
+        elif key == "budget_seconds":  # a fingerprint written before time budgets existed holds none
+            argument, now = "--budget-seconds", wanted[key]
+            was = "equal steps (no --budget-seconds)" if held.get(key) is None else f"--budget-seconds {held[key]:g}"
         else:
             argument, was, now = _ARGUMENT_OF[key], held.get(key), wanted[key]
         raise ConfigError(argument, now, f"{out} holds a comparison made with {was}; re-run with the same arguments "
@@ -156,14 +173,18 @@ def done_mark(run_dir: Path) -> Path:
 
 
 def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str], data_root: Path,
-                      out: Path) -> list[dict]:
-    """Each stage of the preset's chain for one training seed: kept when marked complete, else run or resumed."""
+                      out: Path, seconds: float | None = None) -> list[dict]:
+    """Each stage of the preset's chain for one training seed: kept when marked complete, else run or resumed.
+
+    With ``seconds`` (the time budget per preset and seed) each stage trains with ``max_seconds`` = its share
+    (``stage_chain``) and ``steps`` = the recipe's as the bound; a resumed stage goes on toward the same share (the
+    trainer counts a run's seconds over its resumes), so an interruption does not buy it more training."""
     from unified_vla.cli.demo import train_stage
     from unified_vla.training.checkpoint import list_checkpoints
     from unified_vla.training.metrics import read_metrics
 
     rows = []
-    for plan in stage_chain(preset.family, recipe):
+    for plan in stage_chain(preset.family, recipe, seconds):
         run_dir = run_dir_of(out, preset.name, seed, plan.stage)
         label = f"{preset.name} seed {seed} {plan.stage}"
         mark = done_mark(run_dir)
@@ -177,21 +198,27 @@ def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str
                      "warmup_steps": warmup, "log_every": max(1, min(10, plan.steps // 5)), "seed": seed}
         if plan.stage in recipe.lr:
             overrides["lr"] = recipe.lr[plan.stage]
+        if plan.seconds is not None:
+            overrides["max_seconds"] = plan.seconds
         if plan.stage == "sft" and recipe.data == "start-frame":
             overrides["branch"] = "teleop"  # one embodiment's whole episodes
         init = None if plan.init is None else str(run_dir_of(out, preset.name, seed, plan.init))
         before = list_checkpoints(run_dir)
         resumed_from = int(before[-1].name.removeprefix("step_")) if before else 0
-        _say(f"{label}: {plan.steps} steps" + (f", resuming from step {resumed_from}" if resumed_from else ""))
+        budget = f"{plan.steps} steps" if plan.seconds is None else f"{plan.seconds:.4g} s, at most {plan.steps} steps"
+        _say(f"{label}: {budget}" + (f", resuming from step {resumed_from}" if resumed_from else ""))
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
         started = time.perf_counter()
         result = train_stage(plan.stage, config_path_for(plan.stage, preset), overrides, run_dir, init, label=label)
-        seconds = time.perf_counter() - started
-        ran_here = resumed_from < plan.steps  # False: the run was complete but its mark not yet written
+        wall = time.perf_counter() - started
+        ran_here = result.step > resumed_from  # False: the run was complete (steps or time) but its mark not written
         logged = [row["samples_per_s"] for row in dedupe_steps(read_metrics(run_dir)) if "samples_per_s" in row]
-        row = {"stage": plan.stage, "steps": plan.steps, "init": plan.init, "seed": seed,
+        row = {"stage": plan.stage, "steps": plan.steps, "reached_steps": result.step,
+               "max_seconds": plan.seconds, "stopped_at_time_limit": result.stopped_at_time_limit,
+               "loop_seconds": result.train_seconds, "init": plan.init, "seed": seed,
                "batch_size": recipe.batch_size, "final_loss": float(result.final_loss),
-               "train_seconds": seconds if ran_here else None, "resumed_from_step": resumed_from,
-               "samples_per_s": statistics.median(logged) if logged else None,
+               "train_seconds": wall if ran_here else None, "resumed_from_step": resumed_from,
+               "samples_per_s": statistics.median(logged) if logged else None, "load_1min": load,
                "checkpoint": os.path.relpath(result.checkpoint, out),
                "completed_utc": datetime.now(UTC).isoformat(timespec="seconds")}
         write_json(mark, row)
@@ -341,27 +368,29 @@ def _quantile(sorted_values: list[float], q: float) -> float:
 
 # ---------------------------------------------------------------- the whole comparison
 def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, num_envs: int = 2,
-                   budget: dict | None = None, command: list[str] | None = None) -> dict:
+                   budget: dict | None = None, command: list[str] | None = None, seconds: float | None = None) -> dict:
     """Run (or continue) the comparison in ``out``; returns the results (also written as results.json,
-    report.md and the plots)."""
+    report.md and the plots). ``seconds``: equal wall-clock, that many seconds of training per preset and seed
+    (``train_preset_seed``); None: the recipe's equal steps."""
     from unified_vla.compare.report import build_results, write_report
 
     specs = check_presets(presets)
     if seeds < 1:
         raise ConfigError("--seeds", seeds, "at least 1")
+    check_budget_seconds(seconds)
     out.mkdir(parents=True, exist_ok=True)
-    check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs))
+    check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs, seconds))
     mixtures, data_root = prepare_shared_data(recipe, out, num_envs)
     runs, evaluations, measured = [], [], []
     for preset in specs:
         for seed in range(seeds):
-            stages = train_preset_seed(preset, seed, recipe, mixtures, data_root, out)
+            stages = train_preset_seed(preset, seed, recipe, mixtures, data_root, out, seconds)
             for row in stages:
                 row["curve"] = loss_curve(out, preset.name, seed, row["stage"])
             runs.append({"preset": preset.name, "seed": seed, "stages": stages})
             evaluations += evaluate_preset_seed(preset.name, seed, recipe, out, num_envs)
         measured.append(measure_preset(preset, recipe, out))
-    results = build_results(specs, recipe, seeds, runs, evaluations, measured, budget=budget or {"kind": "steps"},
-                            command=command, num_envs=num_envs)
+    results = build_results(specs, recipe, seeds, runs, evaluations, measured,
+                            budget={**(budget or {}), "seconds": seconds}, command=command, num_envs=num_envs)
     write_report(results, out)
     return results
