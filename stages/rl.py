@@ -132,7 +132,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
                 policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=chunks,
                 execute_steps=execute_steps, noise_level=config.noise_level, sde_steps=config.sde_steps,
                 num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed,
-                group_size=config.group_size)
+                group_size=config.group_size, shared_noise=config.shared_noise)
             rollout_s = time.perf_counter() - tick
             # 7. advantages: chunk-level GAE over [T, N], bootstrapped from the last observation's value
             #    (group_size > 1: each first episode's return minus its layout group's mean, no critic)

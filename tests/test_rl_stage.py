@@ -330,3 +330,36 @@ def test_grouped_rollouts_share_layout_seeds_and_train_on_first_episodes_only(sf
     in_first = torch.stack(buffer.in_first)  # [T, N]
     assert in_first.shape == (10, 2) and bool(in_first[0].all())
     assert sorted(buffer.first_returns.tolist()) == sorted(float(e["success"]) for e in firsts)  # sparse reward
+
+
+def test_shared_noise_starts_a_groups_rows_from_one_noise_and_draws_their_sde_steps_apart(sft_run):
+    with pytest.raises(ConfigError) as err:
+        _rl_config(shared_noise=True)  # group_size 1: nothing to share
+    assert err.value.field == "shared_noise"
+
+    import numpy as np
+
+    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
+    from unified_vla.rl.rollout import act
+    from unified_vla.rl.value import ValueHead
+
+    policy = _policy(sft_run)
+    envs = make_vector_env(ENV, 1, mode="async", chunk_size=4)
+    try:
+        obs, _ = reset_envs(envs, np.ones(1, dtype=bool), [5])
+        observation = policy_observation(obs, 0, "sim_base", "nav")
+    finally:
+        envs.close()
+    value_head = ValueHead(policy.model.vlm.config.text_config.hidden_size)
+
+    def first_step(noise_group: int):
+        _, record = act(policy, value_head, [observation] * 4, 4, 0.5, "first", 10,
+                        torch.Generator().manual_seed(0), noise_group=noise_group)
+        return record["x_t"][:, 0], record["x_next"][:, 0]  # [4, H, K]: the initial noise, the SDE draw from it
+
+    start, drawn = first_step(noise_group=2)
+    assert torch.equal(start[0], start[1]) and torch.equal(start[2], start[3])  # rows 0-1 and 2-3: one noise each
+    assert not torch.equal(start[0], start[2])
+    assert not torch.allclose(drawn[0], drawn[1])  # the credited SDE draws stay independent
+    alone, _ = first_step(noise_group=1)
+    assert not torch.equal(alone[0], alone[1])

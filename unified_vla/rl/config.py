@@ -51,6 +51,10 @@ class RLConfig(BaseModel):
     # seed; every chunk of an env's first episode gets (its return - the group's mean); later
     # episodes of the iteration are not trained on. 1: GAE with the critic.
     group_size: int = Field(default=1, ge=1, strict=True)
+    # group_size > 1: the envs of a group also share each decision's initial flow noise (common random
+    # numbers), so the outcomes inside a group differ through the SDE draws the log-probability
+    # credits, not through the initial noise it never sees (which picks most of a chunk's mode).
+    shared_noise: bool = Field(default=False, strict=True)
     value_warmup_iterations: int = Field(default=0, ge=0, strict=True)  # actor frozen while the critic fits
     value_hidden: int = Field(default=256, ge=1, strict=True)
     eval_every: int = Field(default=5, ge=1, strict=True)  # iterations between closed-loop evaluations
@@ -82,6 +86,8 @@ class RLConfig(BaseModel):
     def _rules(self) -> RLConfig:
         if self.num_envs % self.group_size:
             raise ConfigError("group_size", self.group_size, f"must divide num_envs = {self.num_envs}")
+        if self.shared_noise and self.group_size < 2:
+            raise ConfigError("shared_noise", self.shared_noise, "needs group_size > 1 (the noise is shared inside a group)")
         if self.value_warmup_iterations >= self.iterations:
             raise ConfigError("value_warmup_iterations", self.value_warmup_iterations,
                               f"must be below iterations = {self.iterations} (the actor would never train)")

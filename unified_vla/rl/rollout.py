@@ -98,8 +98,10 @@ class RolloutBuffer:
 
 @torch.no_grad()
 def act(policy, value_head, observations: list[dict], execute_steps: int, noise_level: float, sde_steps: str,
-        num_steps: int, generator: torch.Generator) -> tuple[list[np.ndarray], dict]:
-    """One decision for a batch of observations: native chunks and what the buffer stores."""
+        num_steps: int, generator: torch.Generator, noise_group: int = 1) -> tuple[list[np.ndarray], dict]:
+    """One decision for a batch of observations: native chunks and what the buffer stores.
+
+    ``noise_group`` G > 1: rows ``G k .. G k + G - 1`` start from the same initial noise."""
     model = policy.model
     batch, samples = policy.model_batch(observations)
     frozen = model.frozen_context(batch)
@@ -111,7 +113,8 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
         channels[row, :, : sample.embodiment.num_action_channels] = True
     run_mask = executed_mask(mask & channels, execute_steps)  # the log-prob covers what the env executes
     shape = (mask.shape[0], model.preset.action.horizon, model.preset.action.action_dim)
-    noise = torch.randn(shape, generator=generator)
+    groups = -(-shape[0] // noise_group)
+    noise = torch.randn((groups, *shape[1:]), generator=generator).repeat_interleave(noise_group, 0)[: shape[0]]
     drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), noise, num_steps, noise_level,
                        run_mask, mask, sde_steps=sde_steps, generator=generator)
     native = policy.to_native(drawn.chunk, observations, samples)
@@ -122,11 +125,13 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
 
 def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, chunks: int, execute_steps: int,
                     noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
-                    first_episode: int, config_seed: int, group_size: int = 1) -> tuple[RolloutBuffer, torch.Tensor, int]:
+                    first_episode: int, config_seed: int, group_size: int = 1,
+                    shared_noise: bool = False) -> tuple[RolloutBuffer, torch.Tensor, int]:
     """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index.
 
     ``group_size`` G > 1: the first episodes of envs ``G k .. G k + G - 1`` share one layout seed
-    (a group, for group-relative advantages, ``ppo.group_advantages``)."""
+    (a group, for group-relative advantages, ``ppo.group_advantages``); ``shared_noise``: a group's envs
+    also share each decision's initial flow noise (common random numbers)."""
     from unified_vla.envs.vector import policy_observation, reset_envs
 
     n = envs.num_envs
@@ -141,7 +146,8 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
     obs, _ = reset_envs(envs, np.ones(n, dtype=bool), seeds)
     for _ in range(chunks):
         observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
-        native, record = act(policy, value_head, observations, execute_steps, noise_level, sde_steps, num_steps, generator)
+        native, record = act(policy, value_head, observations, execute_steps, noise_level, sde_steps, num_steps, generator,
+                             noise_group=group_size if shared_noise else 1)
         actions = np.stack([np.clip(c[:execute_steps], low, high) for c in native]).astype(np.float32)  # [N, steps, c]
         obs, reward, terminated, truncated, info = envs.step(actions)
         done = np.logical_or(terminated, truncated)
