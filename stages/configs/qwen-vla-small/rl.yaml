@@ -24,6 +24,8 @@ value_coef: 0.5
 grad_clip: 1.0
 target_kl: null
 normalize_advantages: true
+group_size: 1  # > 1: GRPO groups of envs sharing each iteration's layout (advantage = return - group mean, no critic)
+shared_noise: false  # with group_size > 1: a group also shares each decision's initial flow noise
 value_warmup_iterations: 2
 value_hidden: 256
 eval_every: 5
