@@ -46,11 +46,20 @@ class RLResultsBudget:
     rl_overrides: dict  # --set pairs for uvla stage rl (over stages/configs/<preset>/rl.yaml)
     eval_episodes: int  # the final evaluation of the SFT start and of each RL run
     sb3_timesteps: int
+    # the SFT's schedule floor (StageConfig.min_lr_ratio); 1.0: constant after warm-up, so the early-stopped
+    # SFT is the same checkpoint as that step of a longer run at the same learning rate
+    sft_min_lr_ratio: float = 0.1
 
 
+# The SFT stops at 1400 steps of a constant 1e-3: 67% [57, 75], the first checkpoint of that run whose first
+# decisions read the instruction (earlier ones, 43-57%, sit at the instruction-blind level, which RL could not
+# move: docs/results.md, "RL: why the 44% start could not gain"). The RL settings are the last measured ones:
+# GRPO pairs sharing layout and initial noise, lr 2e-5, 32 envs, 60 iterations.
 RL_RESULTS_BUDGET = RLResultsBudget(
-    "results-rl", episodes=1000, start_steps=800, sft_steps=300, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
-    warmup_steps=50, seeds=(0, 1, 2), rl_overrides={}, eval_episodes=100, sb3_timesteps=200_000)
+    "results-rl", episodes=1000, start_steps=800, sft_steps=1400, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
+    warmup_steps=50, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
+    rl_overrides={"num_envs": 32, "group_size": 2, "shared_noise": True, "lr": 2e-5, "value_warmup_iterations": 0,
+                  "iterations": 60, "eval_every": 15, "save_every": 15})
 
 
 def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
@@ -77,7 +86,7 @@ def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: in
         TrainJob("sft MobileNav", sft_dir, budget.sft_steps,
                  [*stage, "sft", "--branch", "teleop", "--mixture", str(mixture), "--init", str(start_dir),
                   "--out", str(sft_dir), *shared, "--set", f"steps={budget.sft_steps}", "--set", f"lr={budget.sft_lr}",
-                  "--set", f"save_every={budget.sft_steps}"]),
+                  "--set", f"min_lr_ratio={budget.sft_min_lr_ratio}", "--set", f"save_every={budget.sft_steps}"]),
     ]})
     sft_checkpoint = list_checkpoints(sft_dir)[-1]
     # 2. the SFT start on the evaluation episodes
