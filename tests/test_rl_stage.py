@@ -339,17 +339,14 @@ def test_shared_noise_starts_a_groups_rows_from_one_noise_and_draws_their_sde_st
 
     import numpy as np
 
-    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
     from unified_vla.rl.rollout import act
     from unified_vla.rl.value import ValueHead
 
     policy = _policy(sft_run)
-    envs = make_vector_env(ENV, 1, mode="async", chunk_size=4)
-    try:
-        obs, _ = reset_envs(envs, np.ones(1, dtype=bool), [5])
-        observation = policy_observation(obs, 0, "sim_base", "nav")
-    finally:
-        envs.close()
+    rng = np.random.default_rng(0)  # any frame will do: the test is about where the noise comes from
+    observation = {"embodiment": "sim_base", "dataset": "nav", "instruction": "go to the red door",
+                   "images": {"ego": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)},
+                   "state": np.zeros(3, dtype=np.float32)}
     value_head = ValueHead(policy.model.vlm.config.text_config.hidden_size)
 
     def first_step(noise_group: int):
