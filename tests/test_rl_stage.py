@@ -202,16 +202,20 @@ def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, 
 
 
 def test_rl_resume_after_sigkill_is_bit_identical(sft_run, tmp_path):
-    sets = [f"--set={k}={v}" for k, v in {**QUICK, "eval_every": 10}.items() if k not in ("env", "num_envs")]
+    overrides = {**QUICK, "eval_every": 10, "eval_episodes": 1, "eval_num_envs": 1}
+    sets = [f"--set={k}={v}" for k, v in overrides.items() if k not in ("env", "num_envs")]
     command = [sys.executable, str(STAGES_DIR / "rl.py"), "--env", ENV, "--num-envs", "2", "--init", str(sft_run), *sets]
+    # the uninterrupted run goes beside the killed-then-resumed one (the suite runs one test at a time on 2 cores)
+    straight = subprocess.Popen([*command, "--out", str(tmp_path / "b")], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
     env = {**os.environ, "UVLA_FAULT_KILL_AFTER_STEP": "2"}
     killed = subprocess.run([*command, "--out", str(tmp_path / "a")], env=env, capture_output=True, text=True)
     assert killed.returncode == -9, killed.stderr[-2000:]
     assert [p.name for p in list_checkpoints(tmp_path / "a")] == ["step_00000001", "step_00000002"]
     resumed = subprocess.run([*command, "--out", str(tmp_path / "a"), "--resume"], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    straight = subprocess.run([*command, "--out", str(tmp_path / "b")], capture_output=True, text=True)
-    assert straight.returncode == 0, straight.stderr[-2000:]
+    _, straight_err = straight.communicate(timeout=600)
+    assert straight.returncode == 0, straight_err[-2000:]
     for name in ("model.safetensors", "value_head.safetensors"):
         a = load_file(str(list_checkpoints(tmp_path / "a")[-1] / name))
         b = load_file(str(list_checkpoints(tmp_path / "b")[-1] / name))
