@@ -38,13 +38,10 @@ def chunk_bearing(chunk: np.ndarray) -> float:
     return float(np.arctan2(y, x))
 
 
-def angle_gap(a: float, b: float) -> float:
-    return abs((a - b + np.pi) % (2 * np.pi) - np.pi)
-
-
 def score(checkpoint: str, frames: int, samples: int, seed: int) -> dict:
     import gymnasium as gym
 
+    from unified_vla.envs.mobile_nav import wrap_angle
     from unified_vla.envs.registration import register_all
     from unified_vla.evaluation.runner import EVAL_SEED_BASE, dataset_for_embodiment, load_policy
 
@@ -61,7 +58,7 @@ def score(checkpoint: str, frames: int, samples: int, seed: int) -> dict:
         observation = {"embodiment": env.embodiment_name, "dataset": dataset, "instruction": obs["instruction"],
                        "images": dict(obs["images"]), "state": obs["state"]}
         chunks = policy.predict_batch([observation] * samples)  # [samples] x [H, c] native
-        choices = [int(np.argmin([angle_gap(chunk_bearing(np.asarray(c)), b) for b in bearings])) for c in chunks]
+        choices = [int(np.argmin([abs(wrap_angle(chunk_bearing(np.asarray(c)) - b)) for b in bearings])) for c in chunks]
         toward.append(float(np.mean([c == env.target for c in choices])))
         top_share.append(float(np.bincount(choices, minlength=len(bearings)).max() / samples))
     env.close()

@@ -9,6 +9,7 @@ import socket
 import pytest
 import torch
 from torch import nn
+from toy_training import ToyBatches, ToyModel
 
 from unified_vla.errors import ConfigError
 from unified_vla.training.checkpoint import CheckpointManager, load_checkpoint, parent_record, resolve_checkpoint
@@ -288,36 +289,6 @@ def test_resume_refuses_a_changed_config_and_names_the_fields(tmp_path):
 # ---- the time limit (StageConfig.max_seconds) on a toy model, the loop's clock stepped by the test --------------
 
 
-class _Line(nn.Module):
-    def __init__(self) -> None:
-        super().__init__()
-        torch.manual_seed(0)
-        self.net = nn.Linear(4, 1)
-
-    def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-        loss = (self.net(batch["x"]) - batch["y"]).pow(2).mean()
-        return loss, {"loss": float(loss.detach())}
-
-
-class _Batches:
-    """A resumable stream of 4-sample batches, batch i drawn from seed i (a resume continues the sequence)."""
-
-    def __init__(self) -> None:
-        self.position = 0
-
-    def stream(self, convert=None):
-        while True:
-            x = torch.randn(4, 4, generator=torch.Generator().manual_seed(self.position))
-            self.position += 1
-            yield {"x": x, "y": x.sum(dim=1, keepdim=True), "action_mask": torch.ones(4, 1, 1)}
-
-    def state_dict(self) -> dict:
-        return {"position": self.position}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.position = state["position"]
-
-
 def _limited_config(**changes):
     from unified_vla.training.config import validate_stage_config
 
@@ -330,11 +301,11 @@ def _run_limited(run_dir, config, resume=False):
     from unified_vla.training.distributed import DistContext
     from unified_vla.training.run import train_supervised
 
-    model, lineage = _Line(), _lineage()
+    model, lineage = ToyModel(), _lineage()
     lineage.config = config.model_dump()  # as Lineage.for_run records it
     run_dir.mkdir(parents=True, exist_ok=True)
     result = train_supervised(stage="t2a", config=config, run_dir=run_dir, model=model, wrapped=model,
-                              batches=_Batches(), to_model_batch=lambda b: b, lineage=lineage, ctx=DistContext(),
+                              batches=ToyBatches(), to_model_batch=lambda b: b, lineage=lineage, ctx=DistContext(),
                               resume=resume, progress=False)
     return result, model
 
@@ -358,7 +329,7 @@ def test_the_time_limit_stops_at_a_complete_checkpoint_and_records_the_step(tmp_
     assert [p.name for p in list_checkpoints(tmp_path)] == ["step_00000003", "step_00000004"]
     assert result.checkpoint.name == "step_00000004"
     assert "stopped at the time limit (max_seconds 3.5, 4.0 s trained) at step 4 of 10" in capsys.readouterr().out
-    loaded = _Line()
+    loaded = ToyModel()
     meta, _ = load_checkpoint(tmp_path, loaded)  # complete and loadable: the weights at the stop
     assert meta.step == 4 and meta.trainer_state["stopped_at_time_limit"] is True
     assert meta.trainer_state["train_seconds"] == 4.0 and meta.lineage.config["max_seconds"] == 3.5
