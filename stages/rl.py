@@ -47,6 +47,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
     from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy
+    from unified_vla.rl.noise_actor import noise_actor_for
     from unified_vla.rl.ppo import gae, group_advantages
     from unified_vla.rl.rollout import collect_rollout, select_rows
     from unified_vla.rl.update import ppo_update
@@ -83,9 +84,17 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     num_steps = config.num_inference_steps or model.preset.flow.num_inference_steps
     chunks = config.rollout_chunks or -(-spec.max_episode_steps // execute_steps)  # default: one whole episode
 
-    # 3. the critic and one optimiser with two groups (critic at critic_lr_mult x the actor's lr)
+    # 3. the critic and one optimiser with two groups (critic at critic_lr_mult x the actor's lr);
+    #    actor: noise freezes the expert too and trains a latent-noise actor instead (unified_vla/rl/noise_actor.py)
     value_head = ValueHead(model.vlm.config.text_config.hidden_size, config.value_hidden)  # d_vlm, pooled_context's width
-    actor_params = [p for p in model.parameters() if p.requires_grad]
+    noise_actor = None
+    if config.actor == "noise":
+        model.requires_grad_(False)
+        noise_actor = noise_actor_for(model, config.noise_actor_hidden, config.noise_actor_init_std)
+        policy.noise_actor = noise_actor  # the evaluations below sample their noise from it too
+    actor_params = list(noise_actor.parameters()) if noise_actor is not None else [
+        p for p in model.parameters() if p.requires_grad]
+    extra = {"value_head": value_head, **({"noise_actor": noise_actor} if noise_actor is not None else {})}
     optimizer = build_rl_optimizer(actor_params, value_head, config.lr, config.critic_lr_mult, config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)  # constant (PPO's usual)
     lineage = Lineage(stage=STAGE, preset=model.preset.name, family=model.preset.family, size=model.preset.size,
@@ -96,7 +105,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     # 4. resume: weights, critic, optimiser, RNG and the rollout episode counter
     start, episode, evaluations, history = 0, 0, [], []
     if resume:
-        meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, extra={"value_head": value_head})
+        meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, extra=extra)
         set_rng_state(rng)
         start, episode = meta.step, meta.trainer_state["episode"]
         evaluations, history = meta.trainer_state["evaluations"], meta.trainer_state["history"]
@@ -132,7 +141,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
                 policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=chunks,
                 execute_steps=execute_steps, noise_level=config.noise_level, sde_steps=config.sde_steps,
                 num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed,
-                group_size=config.group_size, shared_noise=config.shared_noise)
+                group_size=config.group_size, shared_noise=config.shared_noise, noise_actor=noise_actor)
             rollout_s = time.perf_counter() - tick
             # 7. advantages: chunk-level GAE over [T, N], bootstrapped from the last observation's value
             #    (group_size > 1: each first episode's return minus its layout group's mean, no critic)
@@ -146,10 +155,10 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
                 returns = returns[keep]
                 rows = {k: (select_rows(v, keep) if k == "frozen" else v[keep]) for k, v in rows.items()}
             # 8. the PPO update (the actor waits while the critic warms up)
-            model.train()
+            model.train(noise_actor is None)  # actor: noise runs no expert in the update
             update = ppo_update(model, value_head, optimizer, rows, advantages, returns,
                                 config=config, num_steps=num_steps, generator=generator,
-                                train_actor=iteration >= config.value_warmup_iterations)
+                                train_actor=iteration >= config.value_warmup_iterations, noise_actor=noise_actor)
             done_iterations = iteration + 1
             finished = buffer.episodes
             row = {"rollout_success": _mean([e["success"] for e in finished if e["first"]]),  # unbiased: first episodes
@@ -172,7 +181,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
                 checkpoints.save(done_iterations, model, optimizer, scheduler, lineage,
                                  trainer_state={"episode": episode, "evaluations": evaluations, "history": history,
                                                 "loss": update.get("value_loss", float("nan"))},
-                                 rng=rng_state(), extra={"value_head": value_head})
+                                 rng=rng_state(), extra=extra)
                 if done_iterations == kill_after:
                     os.kill(os.getpid(), signal.SIGKILL)
     finally:

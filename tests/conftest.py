@@ -30,6 +30,13 @@ def one_intra_op_thread():
     torch.set_num_threads(before)
 
 
+@pytest.fixture(scope="session")
+def tiny_nav_sft(tmp_path_factory):
+    """``train_tiny_nav_sft``'s run, trained once per test session (per xdist worker) for every file that only reads
+    it (RL ``--init``, serving, evaluation): ~20-45 s each on 2 shared cores."""
+    return train_tiny_nav_sft(tmp_path_factory.mktemp("tiny-nav-sft"))
+
+
 def train_tiny_nav_sft(root):
     """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos under ``root`` (dataset "nav",
     embodiment sim_base): the cheapest real checkpoint, for tests that need one to load."""

@@ -28,11 +28,9 @@ QUICK = {"env": ENV, "num_envs": 2, "iterations": 3, "rollout_chunks": 3, "epoch
 
 
 @pytest.fixture(scope="module")
-def sft_run(tmp_path_factory) -> Path:
-    """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (the RL parent)."""
-    from conftest import train_tiny_nav_sft
-
-    return train_tiny_nav_sft(tmp_path_factory.mktemp("rl"))
+def sft_run(tiny_nav_sft) -> Path:
+    """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (conftest's, shared by the session: read only)."""
+    return tiny_nav_sft
 
 
 def _rl_config(**changes):

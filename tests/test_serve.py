@@ -41,11 +41,9 @@ H, K = 16, 32  # qwen-vla-tiny's horizon x action_dim: the noise of one request
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (dataset "nav", embodiment sim_base)."""
-    from conftest import train_tiny_nav_sft
-
-    return train_tiny_nav_sft(tmp_path_factory.mktemp("serve"))
+def checkpoint(tiny_nav_sft) -> Path:
+    """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos (conftest's, shared by the session: read only)."""
+    return tiny_nav_sft
 
 
 @pytest.fixture(scope="module")

@@ -61,7 +61,25 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True, num_steps: int | N
     # the embodiments record reads prompts/ as before)
     policy = Policy.from_stats(model, stats, num_steps=num_steps, embodiments=bodies, clip=clip)
     policy.lineage = meta.lineage
+    policy.noise_actor = _noise_actor(folder, model, meta.lineage)
     return policy, meta, stats
+
+
+def _noise_actor(folder: Path, model, lineage):
+    """The latent-noise actor of an ``actor: noise`` RL checkpoint (None for every other checkpoint)."""
+    from unified_vla.rl.noise_actor import noise_actor_for
+    from unified_vla.training.checkpoint import read_safetensors
+
+    config = lineage.config or {}
+    if lineage.stage != "rl" or config.get("actor", "flow") != "noise":
+        return None
+    path = folder / "noise_actor.safetensors"
+    if not path.exists():
+        raise ConfigError("checkpoint", str(folder), "an actor: noise RL checkpoint without noise_actor.safetensors: "
+                          "it was copied without it; copy the whole checkpoint folder")
+    actor = noise_actor_for(model, config["noise_actor_hidden"], config["noise_actor_init_std"])
+    actor.load_state_dict(read_safetensors(path))
+    return actor.eval()
 
 
 def _refuse_non_finite_weights(model, folder: Path) -> None:

@@ -223,18 +223,21 @@ class FlowVLA(nn.Module):
         num_steps: int | None = None,
         generator: torch.Generator | None = None,
         use_cache: bool = True,
+        context: Any | None = None,
     ) -> torch.Tensor:
         """Normalised chunks ``[B, H, K]`` by Euler integration from tau = 1 to 0 (default: preset steps).
 
         The context (VLM states, and with ``use_cache`` the expert's keys / values) is computed
         once per call; ``use_cache=False`` recomputes everything at every step (same result).
+        ``context``: one ``prepare_context(batch)`` already computed (the RL noise actor reads it first).
         """
         mask = batch["action_mask"]
         b = mask.shape[0]
         shape = (b, self.preset.action.horizon, self.preset.action.action_dim)
         if noise is None:
             noise = torch.randn(shape, generator=generator).to(mask.device)
-        context = self.prepare_context(batch, use_cache=use_cache)
+        if context is None:
+            context = self.prepare_context(batch, use_cache=use_cache)
         steps = num_steps or self.preset.flow.num_inference_steps
         fmask = mask.float()
         compiled = self._compiled.get("velocity")

@@ -82,6 +82,9 @@ class Policy:
         self.default_datasets = dict(default_datasets or {})
         self.clip = clip
         self.lineage = None  # set by from_checkpoint
+        # An RL checkpoint of ``actor: noise`` (unified_vla/rl/noise_actor.py): the chunk's initial flow noise is drawn
+        # from this actor (a Gaussian given the VLM's mean state) instead of N(0, I). Set by load_policy.
+        self.noise_actor = None
         self._checked_files: set[str] = set()
 
     @classmethod
@@ -158,6 +161,8 @@ class Policy:
     def to(self, device: str | torch.device) -> Policy:
         self.device = torch.device(device)
         self.model.to(self.device)
+        if self.noise_actor is not None:
+            self.noise_actor.to(self.device)
         return self
 
     def sample(self, observation: Mapping) -> VLASample:
@@ -185,7 +190,11 @@ class Policy:
     @torch.no_grad()
     def predict_batch(self, observations: list[Mapping], noise: torch.Tensor | None = None) -> list[np.ndarray]:
         batch, samples = self.model_batch(observations)
-        chunks = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps)  # [B, H, K]
+        context = None
+        if noise is None and self.noise_actor is not None:
+            context = self.model.prepare_context(batch)
+            noise = self.noise_actor.sample(self.model.pooled_context(context)).to(self.device)  # [B, H, K]
+        chunks = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps, context=context)  # [B, H, K]
         return self.to_native(chunks, observations, samples)
 
     def model_batch(self, observations: list[Mapping]) -> tuple[dict[str, torch.Tensor], list[VLASample]]:

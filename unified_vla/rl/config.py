@@ -32,6 +32,12 @@ class RLConfig(BaseModel):
     rollout_chunks: int | None = Field(default=None, ge=1, strict=True)
     execute_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the env's replan_every
     num_inference_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the preset's
+    # flow: the DiT expert is the actor, its chunk's log-probability from the Flow-SDE steps (flow_sde); noise: the
+    # expert stays frozen too and a small MLP on the VLM's mean state draws each chunk's initial flow noise, PPO on
+    # that Gaussian (DSRL; unified_vla/rl/noise_actor.py). noise_level / sde_steps apply to flow only.
+    actor: Literal["flow", "noise"] = "flow"
+    noise_actor_hidden: int = Field(default=256, ge=1, strict=True)
+    noise_actor_init_std: float = Field(default=1.0, gt=0)  # 1: iteration 0 is the SFT policy's N(0, I)
     noise_level: float = Field(default=0.5, gt=0)  # a in sigma_t = a sqrt(t / (1 - t))
     sde_steps: Literal["one", "first", "all"] = "one"  # which denoising steps are stochastic (flow_sde)
     epochs: int = Field(default=4, ge=1, strict=True)
@@ -86,6 +92,9 @@ class RLConfig(BaseModel):
     def _rules(self) -> RLConfig:
         if self.num_envs % self.group_size:
             raise ConfigError("group_size", self.group_size, f"must divide num_envs = {self.num_envs}")
+        if self.shared_noise and self.actor == "noise":
+            raise ConfigError("shared_noise", self.shared_noise, "actor: noise draws the initial noise itself (the "
+                              "action); sharing it would make a group's tries identical")
         if self.shared_noise and self.group_size < 2:
             raise ConfigError("shared_noise", self.shared_noise, "needs group_size > 1 (the noise is shared inside a group)")
         if self.value_warmup_iterations >= self.iterations:

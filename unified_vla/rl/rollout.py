@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from unified_vla.rl.flow_sde import sde_sample
+from unified_vla.rl.flow_sde import log_prob, sde_sample
 
 # Rollout episode seeds: disjoint from collection (0.., 100_000.., 200_000..) and evaluation
 # (EVAL_SEED_BASE = 1_000_000 + i): RL never trains on the layouts it is scored on.
@@ -69,7 +69,9 @@ def select_rows(frozen: dict[str, torch.Tensor], index: torch.Tensor) -> dict[st
 class RolloutBuffer:
     """``T`` chunk steps x ``N`` envs; tensors are ``[T, N, ...]`` until ``flatten``."""
 
-    frozen: list[dict[str, torch.Tensor]] = field(default_factory=list)  # per step, [N, ...]
+    frozen: list[dict[str, torch.Tensor]] = field(default_factory=list)  # per step, [N, ...] (actor: flow)
+    pooled: list[torch.Tensor] = field(default_factory=list)  # [N, d_vlm] the noise actor's input (actor: noise)
+    noise: list[torch.Tensor] = field(default_factory=list)  # [N, H, K] the initial noise it drew (actor: noise)
     action_mask: list[torch.Tensor] = field(default_factory=list)  # [N, H, K]
     logprob_mask: list[torch.Tensor] = field(default_factory=list)  # [N, H, K]
     x_t: list[torch.Tensor] = field(default_factory=list)  # [N, S, H, K]
@@ -90,29 +92,43 @@ class RolloutBuffer:
 
     def flatten(self, layout: dict[str, tuple[int, float]]) -> dict[str, torch.Tensor | dict]:
         """Everything as ``[T * N, ...]`` rows (step-major), the frozen contexts padded and joined."""
-        flat = {name: torch.cat(getattr(self, name)) for name in
-                ("action_mask", "logprob_mask", "x_t", "x_next", "t", "log_prob", "values")}
-        flat["frozen"] = concat_frozen(self.frozen, layout)
+        names = ("action_mask", "logprob_mask", "x_t", "x_next", "t", "log_prob", "values", "pooled", "noise")
+        flat = {name: torch.cat(getattr(self, name)) for name in names if getattr(self, name)}
+        if self.frozen:
+            flat["frozen"] = concat_frozen(self.frozen, layout)
         return flat
 
 
 @torch.no_grad()
 def act(policy, value_head, observations: list[dict], execute_steps: int, noise_level: float, sde_steps: str,
-        num_steps: int, generator: torch.Generator, noise_group: int = 1) -> tuple[list[np.ndarray], dict]:
+        num_steps: int, generator: torch.Generator, noise_group: int = 1,
+        noise_actor=None) -> tuple[list[np.ndarray], dict]:
     """One decision for a batch of observations: native chunks and what the buffer stores.
 
-    ``noise_group`` G > 1: rows ``G k .. G k + G - 1`` start from the same initial noise."""
+    ``noise_group`` G > 1: rows ``G k .. G k + G - 1`` start from the same initial noise.
+    ``noise_actor`` (``actor: noise``): the initial noise is its Gaussian draw, the chunk the deterministic
+    Euler ODE from it, and the log-probability that of the noise over the embodiment's cells."""
     model = policy.model
     batch, samples = policy.model_batch(observations)
     frozen = model.frozen_context(batch)
     context = model.context_from_frozen(frozen)
-    value = value_head(model.pooled_context(context))  # [N]
+    pooled = model.pooled_context(context)  # [N, d_vlm]
+    value = value_head(pooled)  # [N]
     mask = batch["action_mask"]  # what the expert is fed (all ones under loss.reduction "mean")
     channels = torch.zeros_like(mask)  # [N, H, K]: the embodiment's active channels only
     for row, sample in enumerate(samples):
         channels[row, :, : sample.embodiment.num_action_channels] = True
-    run_mask = executed_mask(mask & channels, execute_steps)  # the log-prob covers what the env executes
     shape = (mask.shape[0], model.preset.action.horizon, model.preset.action.action_dim)
+    if noise_actor is not None:
+        cells = (mask & channels).bool()  # every noise cell of the body feeds the chunk (the DiT attends across rows)
+        mean, std = noise_actor(pooled)  # [N, H, K], [H, K]
+        base = torch.randn(shape, generator=generator)  # N(0, I): cells the actor does not own keep the SFT's noise
+        noise = torch.where(cells, mean + std * base, base)
+        chunk = model.sample_actions(batch, noise=noise, num_steps=num_steps, context=context)  # [N, H, K]
+        record = {"pooled": pooled, "noise": noise, "action_mask": mask, "logprob_mask": cells,
+                  "log_prob": log_prob(noise, mean, std, cells), "values": value}
+        return policy.to_native(chunk, observations, samples), record
+    run_mask = executed_mask(mask & channels, execute_steps)  # the log-prob covers what the env executes
     groups = -(-shape[0] // noise_group)
     noise = torch.randn((groups, *shape[1:]), generator=generator).repeat_interleave(noise_group, 0)[: shape[0]]
     drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), noise, num_steps, noise_level,
@@ -126,7 +142,7 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
 def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, chunks: int, execute_steps: int,
                     noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
                     first_episode: int, config_seed: int, group_size: int = 1,
-                    shared_noise: bool = False) -> tuple[RolloutBuffer, torch.Tensor, int]:
+                    shared_noise: bool = False, noise_actor=None) -> tuple[RolloutBuffer, torch.Tensor, int]:
     """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index.
 
     ``group_size`` G > 1: the first episodes of envs ``G k .. G k + G - 1`` share one layout seed
@@ -147,7 +163,7 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
     for _ in range(chunks):
         observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
         native, record = act(policy, value_head, observations, execute_steps, noise_level, sde_steps, num_steps, generator,
-                             noise_group=group_size if shared_noise else 1)
+                             noise_group=group_size if shared_noise else 1, noise_actor=noise_actor)
         actions = np.stack([np.clip(c[:execute_steps], low, high) for c in native]).astype(np.float32)  # [N, steps, c]
         obs, reward, terminated, truncated, info = envs.step(actions)
         done = np.logical_or(terminated, truncated)

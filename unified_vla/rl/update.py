@@ -11,14 +11,21 @@ from __future__ import annotations
 import torch
 
 from unified_vla.models.modeling import repeat_rows
+from unified_vla.rl.flow_sde import log_prob as gaussian_log_prob
 from unified_vla.rl.flow_sde import transition_log_prob
 from unified_vla.rl.ppo import explained_variance, normalize_advantages, policy_loss, value_loss
 from unified_vla.rl.rollout import select_rows
 
 
 def new_log_prob_and_value(model, value_head, rows: dict, index: torch.Tensor, num_steps: int,
-                           noise_level: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(log_prob [M], value [M])`` of buffer rows ``index`` under the current weights."""
+                           noise_level: float, noise_actor=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(log_prob [M], value [M])`` of buffer rows ``index`` under the current weights.
+
+    ``noise_actor`` (``actor: noise``): the stored noise under the actor's Gaussian; the expert is not run."""
+    if noise_actor is not None:
+        pooled = rows["pooled"][index]  # [M, d_vlm]
+        mean, std = noise_actor(pooled)
+        return gaussian_log_prob(rows["noise"][index], mean, std, rows["logprob_mask"][index]), value_head(pooled)
     context = model.context_from_frozen(select_rows(rows["frozen"], index))
     stochastic_steps = rows["x_t"].shape[1]
     step_context = repeat_rows(context, stochastic_steps) if stochastic_steps > 1 else context  # step-major rows
@@ -29,11 +36,12 @@ def new_log_prob_and_value(model, value_head, rows: dict, index: torch.Tensor, n
 
 
 def ppo_update(model, value_head, optimizer, rows: dict, advantages: torch.Tensor, returns: torch.Tensor, *,
-               config, num_steps: int, generator: torch.Generator, train_actor: bool = True) -> dict[str, float]:
+               config, num_steps: int, generator: torch.Generator, train_actor: bool = True,
+               noise_actor=None) -> dict[str, float]:
     """``config.epochs`` passes of shuffled minibatches; returns the means of the diagnostics.
 
     ``rows``: ``RolloutBuffer.flatten``; ``advantages`` / ``returns``: ``[T * N]`` step-major.
-    ``train_actor=False`` (value warm-up) fits the critic alone.
+    ``train_actor=False`` (value warm-up) fits the critic alone. ``noise_actor``: ``actor: noise``'s actor.
     """
     total = advantages.shape[0]
     actor_params = [p for group in optimizer.param_groups if group.get("name") == "actor" for p in group["params"]]
@@ -44,7 +52,8 @@ def ppo_update(model, value_head, optimizer, rows: dict, advantages: torch.Tenso
         epoch_kl, epoch_batches = 0.0, 0
         order = torch.randperm(total, generator=generator)
         for index in order.split(config.minibatch_size):
-            new_log_prob, new_value = new_log_prob_and_value(model, value_head, rows, index, num_steps, config.noise_level)
+            new_log_prob, new_value = new_log_prob_and_value(model, value_head, rows, index, num_steps, config.noise_level,
+                                                              noise_actor)
             adv = advantages[index]
             if config.normalize_advantages:
                 adv = normalize_advantages(adv)

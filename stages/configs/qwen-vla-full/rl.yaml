@@ -9,6 +9,9 @@ iterations: 40
 rollout_chunks: null
 execute_steps: null
 num_inference_steps: null
+actor: flow  # noise: a latent-noise actor steers the frozen flow policy (DSRL; unified_vla/rl/noise_actor.py)
+noise_actor_hidden: 256
+noise_actor_init_std: 1.0
 noise_level: 0.5
 sde_steps: first
 epochs: 4
