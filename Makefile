@@ -56,8 +56,13 @@ results: $(STAMP)  ## the longer run behind the README's results table
 results-rl: $(STAMP)  ## the RL stage's learning result: early SFT -> RL (3 seeds) -> SB3 beside it
 	$(BIN)/uvla demo --results-rl --out runs/results-rl
 
-test: $(STAMP)  ## run the fast test suite (fails when pytest collects no test)
-	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
+# One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
+# ~2x on 2 cores. PYTEST_WORKERS=0 runs in this process (a debugger, -x, -s).
+PYTEST_WORKERS ?= auto
+PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
+
+test: $(STAMP)  ## run the fast test suite on every core (fails when pytest collects no test)
+	@$(BIN)/python -m pytest $(PYTEST_PARALLEL) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: FAILED: pytest collected no tests (exit 5); check PYTEST_ARGS (-m / -k) and tests/" >&2; exit 5; fi; \
 	exit $$rc
 

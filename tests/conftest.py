@@ -7,6 +7,11 @@ import os
 import pytest
 from hypothesis import HealthCheck, settings
 
+# pytest-xdist's workers inherit COLUMNS=80, which would cut the CLI's tables (unified_vla/cli/_common.py) where a plain
+# pytest run prints them whole: every run of the suite sees the CLI's piped-output width.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.pop("COLUMNS", None)
+
 # The mutation harness (``make mutants``) plants bugs and runs tests itself; the suite never collects it.
 collect_ignore = ["mutation"]
 

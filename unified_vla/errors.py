@@ -8,6 +8,7 @@ so a user can fix the input without reading a traceback.
 from __future__ import annotations
 
 import difflib
+import os
 import re
 from collections.abc import Iterable
 from typing import Any
@@ -71,6 +72,9 @@ class _Enough(Exception):
     """Raised inside ``_short_repr`` once the text is longer than it will show."""
 
 
+PATH_LIMIT = 1000  # a path (or a string with a "/") up to this long is shown whole, however deep its folder
+
+
 def _short_repr(value: Any, limit: int = 120) -> str:
     """``repr(value)`` cut to ``limit`` characters, computed only as far as it is shown.
 
@@ -78,6 +82,8 @@ def _short_repr(value: Any, limit: int = 120) -> str:
     containers are walked here with a character budget (shared and recursive parts included), so the
     work is bounded by ``limit`` whatever the value's expanded size. The text equals ``repr`` when it fits.
     """
+    if isinstance(value, os.PathLike) or (type(value) is str and "/" in value and len(value) <= PATH_LIMIT):
+        return repr(os.fspath(value) if isinstance(value, os.PathLike) else value)  # a path is shown whole: it is where to look
     parts: list[str] = []
     budget = [limit + 1]
 
