@@ -161,6 +161,7 @@ def test_an_interrupted_comparison_resumes_to_the_uninterrupted_result(quick, tm
     (["qwen-vla-tiny", "pi0-tiny", "--envs", "uvla/MobileNv-v0"], "unknown env"),
     (["qwen-vla-tiny", "pi0-tiny", "--recipe", "dmo"], "unknown recipe"),
     (["qwen-vla-tiny", "pi0-tiny", "--budget-steps", "2"], "one step per stage"),
+    (["qwen-vla-tiny", "pi0-tiny", "--first-seed", "-1"], "--first-seed"),
 ])
 def test_bad_input_is_one_line(args, expected, tmp_path):
     result = runner.invoke(app, ["compare", *args, "--out", str(tmp_path / "c")])
@@ -217,7 +218,7 @@ def test_seeds_pool_into_one_interval_and_a_mean_loss(tmp_path):
                          "observation_env": "uvla/MobileNav-v0",
                          "latency_ms": {"median": 5.0, "p10": 4.0, "p90": 6.0, "min": 4.0, "repeats": 3, "warmup": 2,
                                         "threads": 1, "samples_ms": [4.0, 5.0, 6.0]}})
-    results = build_results(specs, recipe, 2, runs, evaluations, measured, budget={"total_steps": None},
+    results = build_results(specs, recipe, [0, 1], runs, evaluations, measured, budget={"total_steps": None},
                             command=None, num_envs=1)
     row = results["table"][0]
     assert row["final_loss"]["sft"]["mean"] == 2.0 and row["final_loss"]["sft"]["std"] == pytest.approx(2 ** 0.5)
@@ -324,7 +325,7 @@ def test_a_time_budget_gives_each_stage_its_share_and_reports_the_steps_reached(
     for run in runs:
         for stage in run["stages"]:
             stage["curve"] = []
-    results = build_results(specs, recipe, 1, runs, evaluations, measured, budget={"total_steps": None, "seconds": 7.5},
+    results = build_results(specs, recipe, [0], runs, evaluations, measured, budget={"total_steps": None, "seconds": 7.5},
                             command=None, num_envs=1)
     budget = results["budget"]
     assert budget["kind"] == "seconds" and budget["seconds"] == 7.5
@@ -356,3 +357,30 @@ def test_budget_seconds_reaches_the_runner_and_is_fingerprinted(tmp_path, monkey
     with pytest.raises(ConfigError, match="--budget-seconds") as err:
         check_fingerprint(tmp_path, fingerprint(PRESETS, recipe, 1, 1, seconds=90.0))
     assert "made with equal steps (no --budget-seconds)" in str(err.value)
+
+
+def test_first_seed_reaches_the_runner_and_a_folder_of_other_seeds_is_refused(tmp_path, monkeypatch):
+    """Seeds 1-2 of a comparison run elsewhere (--first-seed 1 --seeds 2); a folder made with seeds 0.. refuses them,
+    and a fingerprint written before --first-seed existed reads as --first-seed 0."""
+    from unified_vla.compare import runner as compare_runner
+    from unified_vla.compare.runner import check_fingerprint, fingerprint
+
+    class Called(Exception):
+        pass
+
+    def record(*args, **kwargs):
+        raise Called(kwargs)
+
+    monkeypatch.setattr(compare_runner, "run_comparison", record)
+    result = runner.invoke(app, [*QUICK, "--first-seed", "1", "--seeds", "2", "--out", str(tmp_path / "c")])
+    assert isinstance(result.exception, Called) and result.exception.args[0]["first_seed"] == 1
+    recipe = load_recipe("quick")
+    assert "first_seed" not in fingerprint(PRESETS, recipe, 2, 1)  # seeds from 0: the fingerprint of before
+    check_fingerprint(tmp_path, fingerprint(PRESETS, recipe, 2, 1))
+    check_fingerprint(tmp_path, fingerprint(PRESETS, recipe, 2, 1, first_seed=0))
+    with pytest.raises(ConfigError, match="--first-seed"):
+        check_fingerprint(tmp_path, fingerprint(PRESETS, recipe, 2, 1, first_seed=1))
+    other = tmp_path / "seeds-1-2"
+    check_fingerprint(other, fingerprint(PRESETS, recipe, 2, 1, first_seed=1))
+    with pytest.raises(ConfigError, match="--first-seed"):
+        check_fingerprint(other, fingerprint(PRESETS, recipe, 2, 1))

@@ -26,7 +26,8 @@ def compare_command(
     recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), results (uvla demo --results' recipe, one env), quick, or a recipe YAML file."),
     budget_steps: int | None = typer.Option(None, "--budget-steps", help="Optimiser steps per preset and seed (at the recipe's batch), split in its stage proportions."),
     budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock: seconds of training per preset and seed, split in the recipe's stage proportions (its steps then an upper bound)."),
-    seeds: int = typer.Option(3, "--seeds", help="Training seeds per preset (0..N-1); evaluation seeds are shared."),
+    seeds: int = typer.Option(3, "--seeds", help="Training seeds per preset (--first-seed .. --first-seed + N - 1); evaluation seeds are shared."),
+    first_seed: int = typer.Option(0, "--first-seed", help="The first training seed: run seeds 1-2 of a 3-seed comparison elsewhere (--first-seed 1 --seeds 2) and pool the results."),
     envs: list[str] | None = typer.Option(None, "--envs", help="Evaluated env ids (repeat the option); default: the recipe's."),
     quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (one env, a few steps and episodes)."),
     out: Path = typer.Option(Path("runs/compare"), "--out", help="Folder for data, runs, evaluations and the report."),
@@ -46,6 +47,8 @@ def compare_command(
         raise ConfigError("--quick", recipe, "--quick is a recipe of its own; drop --recipe or --quick")
     if seeds < 1:
         raise ConfigError("--seeds", seeds, "at least 1")
+    if first_seed < 0:
+        raise ConfigError("--first-seed", first_seed, "a training seed is >= 0")
     if num_envs < 1:
         raise ConfigError("--num-envs", num_envs, "at least 1")
     chosen = load_recipe("quick" if quick else recipe, envs=envs)
@@ -55,7 +58,8 @@ def compare_command(
         shutil.rmtree(out)
     command = ["uvla", "compare", *sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "compare" else None
     results = run_comparison(presets, chosen, seeds, out, num_envs=num_envs,
-                             budget={"total_steps": budget_steps}, command=command, seconds=budget_seconds)
+                             budget={"total_steps": budget_steps}, command=command, seconds=budget_seconds,
+                             first_seed=first_seed)
     console.print(results_table(results))
     console.print(f"budget: {results['budget']['statement']}")
     console.print(f"results: {out / 'results.json'}, report: {out / 'report.md'}, plots: "

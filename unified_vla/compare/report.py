@@ -65,7 +65,7 @@ def _time_budget_statement(recipe: Recipe, specs, seconds: float, runs: list[dic
             f"{reached}.")
 
 
-def build_results(specs, recipe: Recipe, seeds: int, runs: list[dict], evaluations: list[dict], measured: list[dict],
+def build_results(specs, recipe: Recipe, seeds: list[int], runs: list[dict], evaluations: list[dict], measured: list[dict],
                   *, budget: dict, command: list[str] | None, num_envs: int) -> dict:
     import torch
 
@@ -90,7 +90,7 @@ def build_results(specs, recipe: Recipe, seeds: int, runs: list[dict], evaluatio
                        spec.name: {p.stage: p.seconds for p in stage_chain(spec.family, recipe, budget["seconds"])}
                        for spec in specs}})},
         "recipe": recipe.model_dump(mode="json"),
-        "training_seeds": list(range(seeds)),
+        "training_seeds": list(seeds),
         "evaluation": {"envs": list(recipe.envs), "splits": list(SPLITS), "episodes_per_split": recipe.eval_episodes,
                        "episode_seeds": [EVAL_SEED_BASE + i for i in range(recipe.eval_episodes)],
                        "num_envs": num_envs, "checkpoint": "each seed's final SFT checkpoint"},

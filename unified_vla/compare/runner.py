@@ -73,13 +73,16 @@ def check_presets(presets: list[str]) -> list[Any]:
     return out
 
 
-def fingerprint(presets: list[str], recipe: Recipe, seeds: int, num_envs: int, seconds: float | None = None) -> dict:
-    return {"presets": list(presets), "seeds": seeds, "num_envs": num_envs, "recipe": recipe.model_dump(mode="json"),
+def fingerprint(presets: list[str], recipe: Recipe, seeds: int, num_envs: int, seconds: float | None = None,
+                first_seed: int = 0) -> dict:
+    held = {"presets": list(presets), "seeds": seeds, "num_envs": num_envs, "recipe": recipe.model_dump(mode="json"),
             "budget_seconds": seconds}
+    return {**held, "first_seed": first_seed} if first_seed else held  # 0: as written before --first-seed existed
 
 
 # which argument a differing part of the fingerprint came from
-_ARGUMENT_OF = {"presets": "PRESET", "seeds": "--seeds", "num_envs": "--num-envs", "budget_seconds": "--budget-seconds"}
+_ARGUMENT_OF = {"presets": "PRESET", "seeds": "--seeds", "num_envs": "--num-envs", "budget_seconds": "--budget-seconds",
+                "first_seed": "--first-seed"}
 _RECIPE_ARGUMENT_OF = {"envs": "--envs", "steps": "--budget-steps"}
 
 
@@ -90,6 +93,8 @@ def check_fingerprint(out: Path, wanted: dict) -> None:
         write_json(path, wanted)
         return
     held = json.loads(path.read_text())
+    held.setdefault("first_seed", 0)  # written before --first-seed existed, or with seeds from 0
+    wanted = {**wanted, "first_seed": wanted.get("first_seed", 0)}
     for key in wanted:
         if held.get(key) == wanted[key]:
             continue
@@ -320,11 +325,12 @@ def fixed_observation(recipe: Recipe, out: Path) -> dict:
     return observation
 
 
-def measure_preset(preset, recipe: Recipe, out: Path) -> dict:
+def measure_preset(preset, recipe: Recipe, out: Path, seed: int = 0) -> dict:
     """Parameters (counted on the loaded model, and the component breakdown) and latency per chunk of the preset's
-    seed-0 SFT checkpoint: ``Policy.predict`` on the fixed observation, median of ``latency_repeats`` after warm-up."""
+    first seed's SFT checkpoint: ``Policy.predict`` on the fixed observation, median of ``latency_repeats`` after
+    warm-up."""
     path = out / "latency" / f"{preset.name}.json"
-    trained = trained_stamp(run_dir_of(out, preset.name, 0, "sft"))
+    trained = trained_stamp(run_dir_of(out, preset.name, seed, "sft"))
     if path.exists() and json.loads(path.read_text()).get("trained") == trained:
         _say(f"{preset.name} params / latency: measured in {path}, kept")
         return json.loads(path.read_text())
@@ -335,7 +341,7 @@ def measure_preset(preset, recipe: Recipe, out: Path) -> dict:
 
     observation = fixed_observation(recipe, out)
     torch.set_num_threads(1)  # as evaluation runs it, and the same for every preset
-    policy = Policy.from_checkpoint(run_dir_of(out, preset.name, 0, "sft"))
+    policy = Policy.from_checkpoint(run_dir_of(out, preset.name, seed, "sft"))
     # no "dataset" key: the policy un-normalises with its one dataset of this embodiment, as evaluation does
     obs = {k: v for k, v in observation.items() if k not in ("env", "dataset")}
     with torch.random.fork_rng(devices=[]):
@@ -368,29 +374,34 @@ def _quantile(sorted_values: list[float], q: float) -> float:
 
 # ---------------------------------------------------------------- the whole comparison
 def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, num_envs: int = 2,
-                   budget: dict | None = None, command: list[str] | None = None, seconds: float | None = None) -> dict:
+                   budget: dict | None = None, command: list[str] | None = None, seconds: float | None = None,
+                   first_seed: int = 0) -> dict:
     """Run (or continue) the comparison in ``out``; returns the results (also written as results.json,
     report.md and the plots). ``seconds``: equal wall-clock, that many seconds of training per preset and seed
-    (``train_preset_seed``); None: the recipe's equal steps."""
+    (``train_preset_seed``); None: the recipe's equal steps. ``first_seed``: training seeds ``first_seed ..
+    first_seed + seeds - 1``, so the seeds of one comparison can run on several machines (or sessions) and be pooled."""
     from unified_vla.compare.report import build_results, write_report
 
     specs = check_presets(presets)
     if seeds < 1:
         raise ConfigError("--seeds", seeds, "at least 1")
+    if first_seed < 0:
+        raise ConfigError("--first-seed", first_seed, "a training seed is >= 0")
     check_budget_seconds(seconds)
     out.mkdir(parents=True, exist_ok=True)
-    check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs, seconds))
+    check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs, seconds, first_seed))
+    training_seeds = list(range(first_seed, first_seed + seeds))
     mixtures, data_root = prepare_shared_data(recipe, out, num_envs)
     runs, evaluations, measured = [], [], []
     for preset in specs:
-        for seed in range(seeds):
+        for seed in training_seeds:
             stages = train_preset_seed(preset, seed, recipe, mixtures, data_root, out, seconds)
             for row in stages:
                 row["curve"] = loss_curve(out, preset.name, seed, row["stage"])
             runs.append({"preset": preset.name, "seed": seed, "stages": stages})
             evaluations += evaluate_preset_seed(preset.name, seed, recipe, out, num_envs)
-        measured.append(measure_preset(preset, recipe, out))
-    results = build_results(specs, recipe, seeds, runs, evaluations, measured,
+        measured.append(measure_preset(preset, recipe, out, training_seeds[0]))
+    results = build_results(specs, recipe, training_seeds, runs, evaluations, measured,
                             budget={**(budget or {}), "seconds": seconds}, command=command, num_envs=num_envs)
     write_report(results, out)
     return results
