@@ -57,3 +57,17 @@ def train_tiny_nav_sft(root):
         "branch": "teleop"})
     load_stage_module("sft").main(config, root / "sft")
     return root / "sft"
+
+
+def nav_observations(count: int, seed: int = 0) -> list[dict]:
+    """``count`` MobileNav start observations (layout seeds ``seed..``), as the policy sees them (dataset "nav")."""
+    import numpy as np
+
+    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
+
+    envs = make_vector_env("uvla/MobileNav-v0", count, mode="sync")
+    try:
+        obs, _ = reset_envs(envs, np.ones(count, dtype=bool), [seed + i for i in range(count)])
+    finally:
+        envs.close()
+    return [policy_observation(obs, i, "sim_base", "nav") for i in range(count)]

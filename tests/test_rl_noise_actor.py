@@ -49,16 +49,9 @@ def _policy(sft_run, seed: int = 0):
 
 
 def _observations(count: int, seed: int = 0):
-    import numpy as np
+    from conftest import nav_observations
 
-    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
-
-    envs = make_vector_env(ENV, count, mode="sync")
-    try:
-        obs, _ = reset_envs(envs, np.ones(count, dtype=bool), [seed + i for i in range(count)])
-    finally:
-        envs.close()
-    return [policy_observation(obs, i, "sim_base", "nav") for i in range(count)]
+    return nav_observations(count, seed)
 
 
 def test_a_fresh_actor_is_the_sft_policys_noise_and_predicts_what_it_predicts(sft_run):

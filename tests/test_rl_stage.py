@@ -55,16 +55,9 @@ def _policy(sft_run):
 
 
 def _observations(count: int, seed: int = 0):
-    import numpy as np
+    from conftest import nav_observations
 
-    from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
-
-    envs = make_vector_env(ENV, count, mode="sync")
-    try:
-        obs, _ = reset_envs(envs, np.ones(count, dtype=bool), [seed + i for i in range(count)])
-    finally:
-        envs.close()
-    return [policy_observation(obs, i, "sim_base", "nav") for i in range(count)]
+    return nav_observations(count, seed)
 
 
 def test_every_shipped_rl_config_validates_and_sits_where_it_says():
