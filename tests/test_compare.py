@@ -384,3 +384,91 @@ def test_first_seed_reaches_the_runner_and_a_folder_of_other_seeds_is_refused(tm
     check_fingerprint(other, fingerprint(PRESETS, recipe, 2, 1, first_seed=1))
     with pytest.raises(ConfigError, match="--first-seed"):
         check_fingerprint(other, fingerprint(PRESETS, recipe, 2, 1))
+
+
+def test_jobs_train_runs_side_by_side_to_the_one_process_result(quick, tmp_path):
+    """--jobs 2: each (preset, seed) in its own process, logs per run; the numbers are the one-process ones."""
+    out, one_process, _ = quick
+    side_by_side = tmp_path / "jobs"
+    side_by_side.mkdir()
+    for part in ("comparison.json", "data"):  # the collected data is kept, as in a resumed comparison
+        (shutil.copytree if (out / part).is_dir() else shutil.copy2)(out / part, side_by_side / part)
+    results = run_comparison(PRESETS, load_recipe("quick"), 1, side_by_side, num_envs=1, jobs=2)
+    assert _deterministic(results) == _deterministic(one_process)
+    assert results["budget"]["jobs"] == 2 and "2 runs trained at once" in (side_by_side / "report.md").read_text()
+    for preset in PRESETS:
+        log = (side_by_side / "logs" / f"{preset}-seed0.log").read_text()
+        assert f"{preset} seed 0 sft" in log  # each run's own output went to its log
+    with pytest.raises(ConfigError, match="--jobs"):
+        run_comparison(PRESETS, load_recipe("quick"), 1, tmp_path / "timed", num_envs=1, jobs=2, seconds=30.0)
+    with pytest.raises(ConfigError, match="--jobs"):
+        run_comparison(PRESETS, load_recipe("quick"), 1, tmp_path / "none", num_envs=1, jobs=0)
+    assert not (tmp_path / "timed").exists() and not (tmp_path / "none").exists()
+
+
+def _as_seed(results: dict, seed: int) -> dict:
+    """The quick comparison's results relabelled as another training seed's, with one more train-split success
+    for every preset (what a folder run with --first-seed would hold)."""
+    other = json.loads(json.dumps(results))
+    other["training_seeds"] = [seed]
+    for run in other["runs"]:
+        run["seed"] = seed
+        for stage in run["stages"]:
+            stage["seed"], stage["final_loss"] = seed, stage["final_loss"] + 1.0
+    for evaluation in other["evaluations"]:
+        evaluation["seed"] = seed
+        if evaluation["split"] == "train" and evaluation["successes"] < evaluation["episodes"]:
+            evaluation["successes"] += 1
+            evaluation["success_rate"] = evaluation["successes"] / evaluation["episodes"]
+    return other
+
+
+def test_pool_joins_folders_of_other_seeds_into_one_report(quick, tmp_path):
+    from unified_vla.evaluation.stats import wilson_interval
+
+    out, seed0, _ = quick
+    seeds12 = tmp_path / "seeds-1-2"
+    seeds12.mkdir()
+    seed1, seed2 = _as_seed(seed0, 1), _as_seed(seed0, 2)
+    pair = {**seed1, "training_seeds": [1, 2], "runs": seed1["runs"] + seed2["runs"],
+            "evaluations": seed1["evaluations"] + seed2["evaluations"]}
+    (seeds12 / "results.json").write_text(json.dumps(pair))
+    pooled_dir = tmp_path / "pooled"
+    result = runner.invoke(app, ["compare", "--pool", str(seeds12), "--pool", str(out), "--out", str(pooled_dir)],
+                           env={"COLUMNS": "250"})
+    assert result.exit_code == 0, result.output
+    pooled = json.loads((pooled_dir / "results.json").read_text())
+    assert pooled["training_seeds"] == [0, 1, 2]
+    assert [p["training_seeds"] for p in pooled["pooled_from"]] == [[0], [1, 2]]  # by first seed
+    assert [(r["preset"], r["seed"]) for r in pooled["runs"]] == [(p, s) for p in PRESETS for s in (0, 1, 2)]
+    for i, preset in enumerate(PRESETS):
+        row = pooled["table"][i]
+        for split in ("train", "heldout"):
+            cells = [e for e in seed0["evaluations"] + pair["evaluations"]
+                     if e["preset"] == preset and e["split"] == split]
+            k, n = sum(e["successes"] for e in cells), sum(e["episodes"] for e in cells)
+            cell = row["success"]["uvla/MobileNav-v0"][split]
+            assert (cell["successes"], cell["episodes"], cell["ci95"]) == (k, n, list(wilson_interval(k, n)))
+        sft = [s["final_loss"] for r in pooled["runs"] if r["preset"] == preset for s in r["stages"] if s["stage"] == "sft"]
+        assert row["final_loss"]["sft"]["mean"] == pytest.approx(sum(sft) / 3) and len(set(sft)) == 2
+        assert row["params"] == seed0["table"][i]["params"] and row["latency_ms"] == seed0["table"][i]["latency_ms"]
+    assert "**Pooled** from" in (pooled_dir / "report.md").read_text()
+    for path in ("losses.png", "success.png", "latency.png"):
+        with Image.open(pooled_dir / path) as image:
+            image.load()
+    # what cannot be pooled is refused, naming the folder
+    from unified_vla.compare.pool import pool_results
+
+    with pytest.raises(ConfigError, match="training seed 0"):
+        pool_results([out, pooled_dir], tmp_path / "twice")
+    other_recipe = tmp_path / "other-recipe"
+    other_recipe.mkdir()
+    (other_recipe / "results.json").write_text(json.dumps({**seed1, "recipe": {**seed1["recipe"], "batch_size": 8}}))
+    with pytest.raises(ConfigError, match="recipe") as err:
+        pool_results([out, other_recipe], tmp_path / "mixed")
+    assert str(other_recipe) in str(err.value)
+    with pytest.raises(ConfigError, match="no results.json"):
+        pool_results([out, tmp_path / "missing"], tmp_path / "x")
+    with pytest.raises(ConfigError, match="the pooled folders compare"):
+        pool_results([out, seeds12], tmp_path / "y", presets=["pi0-tiny", "qwen-vla-tiny"])
+    assert not any((tmp_path / name).exists() for name in ("twice", "mixed", "x", "y"))

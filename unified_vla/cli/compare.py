@@ -22,7 +22,7 @@ from unified_vla.errors import ConfigError
 
 @user_errors
 def compare_command(
-    presets: list[str] = typer.Argument(..., metavar="PRESET", help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny."),
+    presets: list[str] = typer.Argument(None, metavar="PRESET", help="Two or more presets (uvla presets), e.g. qwen-vla-tiny pi0-tiny (none with --pool)."),
     recipe: str = typer.Option("demo", "--recipe", help="demo (uvla demo's budget on the shipped mixtures), results (uvla demo --results' recipe, one env), quick, or a recipe YAML file."),
     budget_steps: int | None = typer.Option(None, "--budget-steps", help="Optimiser steps per preset and seed (at the recipe's batch), split in its stage proportions."),
     budget_seconds: float | None = typer.Option(None, "--budget-seconds", help="Equal wall-clock: seconds of training per preset and seed, split in the recipe's stage proportions (its steps then an upper bound)."),
@@ -33,12 +33,19 @@ def compare_command(
     out: Path = typer.Option(Path("runs/compare"), "--out", help="Folder for data, runs, evaluations and the report."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete --out first and start over."),
+    jobs: int = typer.Option(1, "--jobs", help="Train and evaluate N (preset, seed) runs at once, one process each (one per core); equal-steps budgets only."),
+    pool: list[Path] | None = typer.Option(None, "--pool", help="Pool finished comparisons of other seeds (repeat: --pool A --pool B) into one report under --out; trains nothing."),
 ) -> None:
     """Compare presets on the same data, budget and evaluation; writes results.json, report.md and plots."""
     from unified_vla.compare.recipe import load_recipe
     from unified_vla.compare.runner import check_budget_seconds, check_presets, run_comparison
 
-    check_presets(presets)
+    if pool:
+        from unified_vla.compare.pool import pool_results
+
+        _print_results(pool_results(list(pool), out, command=_command(), presets=presets or None), out)
+        return
+    check_presets(presets or [])
     if budget_steps is not None and budget_seconds is not None:
         raise ConfigError("--budget-steps/--budget-seconds", f"{budget_steps} steps and {budget_seconds} s",
                           "choose one budget: equal training steps or equal wall-clock")
@@ -56,10 +63,17 @@ def compare_command(
         chosen = chosen.with_total_steps(budget_steps)
     if fresh and out.exists():
         shutil.rmtree(out)
-    command = ["uvla", "compare", *sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "compare" else None
     results = run_comparison(presets, chosen, seeds, out, num_envs=num_envs,
-                             budget={"total_steps": budget_steps}, command=command, seconds=budget_seconds,
-                             first_seed=first_seed)
+                             budget={"total_steps": budget_steps}, command=_command(), seconds=budget_seconds,
+                             first_seed=first_seed, jobs=jobs)
+    _print_results(results, out)
+
+
+def _command() -> list[str] | None:
+    return ["uvla", "compare", *sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "compare" else None
+
+
+def _print_results(results: dict, out: Path) -> None:
     console.print(results_table(results))
     console.print(f"budget: {results['budget']['statement']}")
     console.print(f"results: {out / 'results.json'}, report: {out / 'report.md'}, plots: "

@@ -193,6 +193,16 @@ def table_rows(results: dict) -> list[list[str]]:
     return out
 
 
+def _pooled_lines(results: dict) -> list[str]:
+    """A pooled report (``uvla compare --pool``) names its folders, their seeds and machines."""
+    if not results.get("pooled_from"):
+        return []
+    parts = [f"`{Path(p['results']).parent}` (seeds {', '.join(map(str, p['training_seeds']))}; "
+             f"{p['machine']['processor']}, {p['machine']['cpus']} CPUs; {p['created_utc']})"
+             for p in results["pooled_from"]]
+    return [f"- **Pooled** from {'; '.join(parts)}. Params and latency: the first folder's."]
+
+
 def markdown(results: dict) -> str:
     from unified_vla.evaluation.runner import EVAL_SEED_BASE
 
@@ -212,7 +222,10 @@ def markdown(results: dict) -> str:
         f"(train, held-out) in {', '.join(ev['envs'])}; episode seeds {EVAL_SEED_BASE}..{EVAL_SEED_BASE + ev['episodes_per_split'] - 1} "
         f"for every preset and seed (recorded per evaluation in results.json), `--num-envs {ev['num_envs']}`.",
         f"- **Machine**: {results['machine']['processor']}, {results['machine']['cpus']} CPUs, "
-        f"torch {results['machine']['torch']}, {results['machine']['platform']}.",
+        f"torch {results['machine']['torch']}, {results['machine']['platform']}"
+        + (f"; {results['budget']['jobs']} runs trained at once (`--jobs`), one process each."
+           if results["budget"].get("jobs", 1) > 1 else "."),
+        *_pooled_lines(results),
         "",
         "| " + " | ".join(columns) + " |",
         "|" + "---|" * len(columns),

@@ -16,10 +16,13 @@ with the same arguments keeps what is complete and continues: a stage run resume
 Seeds differ only in the training seed (``seed=k`` in the stage config); every preset and seed is evaluated on the
 same episode seeds (``EVAL_SEED_BASE + i``), splits and envs.
 
-Everything runs in this one process, one thing at a time (``run_comparison``'s loop: a preset's seeds, each seed's
-stages, then its evaluations and latency, then the next preset): no two runs ever share the cores, which an equal
-wall-clock budget (``--budget-seconds``, each stage's ``max_seconds``) needs to be equal. Nothing else should run
-on the machine meanwhile; each stage records the load average it started at (``load_1min``).
+By default everything runs in this one process, one thing at a time (``run_comparison``'s loop: a preset's seeds,
+each seed's stages, then its evaluations and latency, then the next preset): no two runs ever share the cores, which
+an equal wall-clock budget (``--budget-seconds``, each stage's ``max_seconds``) needs to be equal. Nothing else
+should run on the machine meanwhile; each stage records the load average it started at (``load_1min``). Under an
+equal-steps budget ``--jobs N`` trains and evaluates N (preset, seed) runs at once, one process each (a tiny model
+gains little from a second thread, much from a second process): the results are the same numbers, only the train
+times then include the runs' contention.
 """
 
 from __future__ import annotations
@@ -375,11 +378,13 @@ def _quantile(sorted_values: list[float], q: float) -> float:
 # ---------------------------------------------------------------- the whole comparison
 def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, num_envs: int = 2,
                    budget: dict | None = None, command: list[str] | None = None, seconds: float | None = None,
-                   first_seed: int = 0) -> dict:
+                   first_seed: int = 0, jobs: int = 1) -> dict:
     """Run (or continue) the comparison in ``out``; returns the results (also written as results.json,
     report.md and the plots). ``seconds``: equal wall-clock, that many seconds of training per preset and seed
     (``train_preset_seed``); None: the recipe's equal steps. ``first_seed``: training seeds ``first_seed ..
-    first_seed + seeds - 1``, so the seeds of one comparison can run on several machines (or sessions) and be pooled."""
+    first_seed + seeds - 1``, so the seeds of one comparison can run on several machines (or sessions) and be pooled.
+    ``jobs``: train and evaluate that many (preset, seed) runs at once, one process each (``train_in_parallel``);
+    the loop below then finds them complete and only reads them."""
     from unified_vla.compare.report import build_results, write_report
 
     specs = check_presets(presets)
@@ -388,10 +393,18 @@ def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, nu
     if first_seed < 0:
         raise ConfigError("--first-seed", first_seed, "a training seed is >= 0")
     check_budget_seconds(seconds)
+    if jobs < 1:
+        raise ConfigError("--jobs", jobs, "at least 1 (runs trained at once, one process each)")
+    if jobs > 1 and seconds is not None:
+        raise ConfigError("--jobs", jobs, "an equal wall-clock budget (--budget-seconds) trains one run at a time so "
+                          "that no two runs share the cores; drop --jobs or the time budget")
     out.mkdir(parents=True, exist_ok=True)
     check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs, seconds, first_seed))
     training_seeds = list(range(first_seed, first_seed + seeds))
     mixtures, data_root = prepare_shared_data(recipe, out, num_envs)
+    if jobs > 1:
+        train_in_parallel([(preset.name, seed) for preset in specs for seed in training_seeds], jobs, recipe,
+                          mixtures, data_root, out, num_envs)
     runs, evaluations, measured = [], [], []
     for preset in specs:
         for seed in training_seeds:
@@ -402,6 +415,82 @@ def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, nu
             evaluations += evaluate_preset_seed(preset.name, seed, recipe, out, num_envs)
         measured.append(measure_preset(preset, recipe, out, training_seeds[0]))
     results = build_results(specs, recipe, training_seeds, runs, evaluations, measured,
-                            budget={**(budget or {}), "seconds": seconds}, command=command, num_envs=num_envs)
+                            budget={**(budget or {}), "seconds": seconds, "jobs": jobs}, command=command,
+                            num_envs=num_envs)
     write_report(results, out)
     return results
+
+
+# ---------------------------------------------------------------- several runs at once (--jobs)
+def _train_and_evaluate_worker(tasks, done, recipe_json: dict, mixtures: dict[str, str], data_root: str, out: str,
+                               num_envs: int) -> None:
+    """One process of ``train_in_parallel``: takes (preset, seed) tasks until the None sentinel; each task's output
+    goes to OUT/logs/<preset>-seed<k>.log (file descriptors 1 and 2, so its env processes write there too)."""
+    import traceback
+
+    from unified_vla.presets import get_preset
+
+    recipe, root = Recipe.model_validate(recipe_json), Path(out)
+    while (task := tasks.get()) is not None:
+        name, seed = task
+        log = root / "logs" / f"{name}-seed{seed}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a") as stream:
+            os.dup2(stream.fileno(), 1)
+            os.dup2(stream.fileno(), 2)
+            try:
+                train_preset_seed(get_preset(name), seed, recipe, mixtures, Path(data_root), root)
+                evaluate_preset_seed(name, seed, recipe, root, num_envs)
+            except BaseException:  # noqa: BLE001 - reported to the parent, which stops the comparison
+                traceback.print_exc()
+                done.put((name, seed, str(log), False))
+                return
+        done.put((name, seed, str(log), True))
+
+
+def train_in_parallel(tasks: list[tuple[str, int]], jobs: int, recipe: Recipe, mixtures: dict[str, str],
+                      data_root: Path, out: Path, num_envs: int) -> None:
+    """Train and evaluate every (preset, seed) in ``tasks`` with ``jobs`` processes (spawned; each run keeps its
+    config's one torch thread), in the order given (the longest chains first balance best: presets in the command's
+    order). What is complete is kept, as in the one-process loop; a failed run stops the comparison naming its log."""
+    import multiprocessing
+    import queue
+
+    context = multiprocessing.get_context("spawn")
+    pending, done = context.Queue(), context.Queue()
+    for task in tasks:
+        pending.put(task)
+    workers = [context.Process(target=_train_and_evaluate_worker, args=(pending, done, recipe.model_dump(mode="json"),
+                                                                         mixtures, str(data_root), str(out), num_envs))
+               for _ in range(min(jobs, len(tasks)))]
+    for _ in workers:
+        pending.put(None)
+    _say(f"training {len(tasks)} runs, {len(workers)} at a time (one process each); logs in {out / 'logs'}")
+    for worker in workers:
+        worker.start()
+    failed = None
+    try:
+        for _ in tasks:
+            while True:
+                try:
+                    name, seed, log, ok = done.get(timeout=5)
+                    break
+                except queue.Empty:  # check that the workers still live
+                    if not any(w.is_alive() for w in workers) and done.empty():
+                        raise RuntimeError(f"the --jobs workers exited before finishing; see the logs in "
+                                           f"{out / 'logs'}") from None
+            if not ok:
+                failed = (name, seed, log)
+                break
+            _say(f"{name} seed {seed}: trained and evaluated (log {log})")
+    finally:
+        if failed is not None:
+            for worker in workers:
+                worker.terminate()
+        for worker in workers:
+            worker.join()
+    if failed is not None:
+        name, seed, log = failed
+        tail = "".join(Path(log).read_text().splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"{name} seed {seed} failed (its log: {log}); the comparison stopped, its complete runs "
+                           f"are kept. The log's end:\n{tail}")
