@@ -51,15 +51,17 @@ class RLResultsBudget:
     sft_min_lr_ratio: float = 0.1
 
 
-# The SFT stops at 1400 steps of a constant 1e-3: 67% [57, 75], the first checkpoint of that run whose first
-# decisions read the instruction (earlier ones, 43-57%, sit at the instruction-blind level, which RL could not
-# move: docs/results.md, "RL: why the 44% start could not gain"). The RL settings are the last measured ones:
-# GRPO pairs sharing layout and initial noise, lr 2e-5, 32 envs, 60 iterations.
+# The SFT stops after 25 steps of a constant 1e-3 (warm-up 20) on the start-frame stage: a policy that has begun to
+# drive whole episodes but not yet to finish them (26-40% on 50 episodes; 48% at step 100, 67% at 1400). RL with
+# GRPO pairs sharing layout and initial noise, lr 5e-5, 32 envs, raised a pilot of this start from 40% to 60% on its
+# 50-episode evaluations in 30 iterations (docs/results.md, "RL from an early SFT checkpoint"). From grounded starts
+# (SFT 1400, 61-66%) the same machinery gained +3 to +6 points, inside the noise: what RL adds here is finishing the
+# drives, not reading the instruction.
 RL_RESULTS_BUDGET = RLResultsBudget(
-    "results-rl", episodes=1000, start_steps=800, sft_steps=1400, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
-    warmup_steps=50, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
-    rl_overrides={"num_envs": 32, "group_size": 2, "shared_noise": True, "lr": 2e-5, "value_warmup_iterations": 0,
-                  "iterations": 60, "eval_every": 15, "save_every": 15})
+    "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
+    warmup_steps=20, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
+    rl_overrides={"num_envs": 32, "group_size": 2, "shared_noise": True, "lr": 5e-5, "value_warmup_iterations": 0,
+                  "iterations": 40, "eval_every": 10, "save_every": 10})
 
 
 def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
