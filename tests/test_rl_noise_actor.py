@@ -19,6 +19,7 @@ from unified_vla.rl.config import load_rl_config
 from unified_vla.rl.noise_actor import NoiseActor, noise_actor_for
 from unified_vla.training.checkpoint import list_checkpoints
 from unified_vla.training.config import default_config_path
+from conftest import nav_observations
 
 ENV = "uvla/MobileNav-v0"
 QUICK = {"env": ENV, "num_envs": 2, "iterations": 1, "rollout_chunks": 2, "epochs": 2, "minibatch_size": 4,
@@ -48,19 +49,13 @@ def _policy(sft_run, seed: int = 0):
     return policy
 
 
-def _observations(count: int, seed: int = 0):
-    from conftest import nav_observations
-
-    return nav_observations(count, seed)
-
-
 def test_a_fresh_actor_is_the_sft_policys_noise_and_predicts_what_it_predicts(sft_run):
     policy = _policy(sft_run)
     actor = noise_actor_for(policy.model, hidden_width=32, init_std=1.0)
     mean, std = actor(torch.randn(5, policy.model.vlm.config.text_config.hidden_size))
     assert mean.shape == (5, policy.model.preset.action.horizon, policy.model.preset.action.action_dim)
     assert torch.equal(mean, torch.zeros_like(mean)) and torch.equal(std, torch.ones_like(std))
-    observations = _observations(2)
+    observations = nav_observations(2)
     torch.manual_seed(7)
     plain = policy.predict_batch(observations)
     policy.noise_actor = actor
@@ -85,7 +80,7 @@ def test_the_rollout_log_prob_is_the_gaussian_of_the_drawn_noise_over_the_bodys_
     with torch.no_grad():
         for param in actor.parameters():
             param.add_(0.1 * torch.randn(param.shape))
-    native, record = act(policy, ValueHead(width), _observations(3), 4, 0.5, "first", 10,
+    native, record = act(policy, ValueHead(width), nav_observations(3), 4, 0.5, "first", 10,
                          torch.Generator().manual_seed(0), noise_actor=actor)
     assert len(native) == 3 and native[0].shape[1] == 3  # sim_base: dx, dy, dtheta
     cells = record["logprob_mask"]
@@ -115,7 +110,7 @@ def test_ppo_on_the_noise_moves_the_actor_only_ratio_one_first_and_learns_a_band
     actor, value_head = noise_actor_for(model, 64, 1.0), ValueHead(width)
     actor_before = {k: v.clone() for k, v in actor.state_dict().items()}
     optimizer = build_rl_optimizer(list(actor.parameters()), value_head, 3e-3, 20.0)
-    observations = _observations(1) * 32
+    observations = nav_observations(1) * 32
     generator = torch.Generator().manual_seed(0)
     threshold, rewards, first = None, [], None
     for _ in range(12):

@@ -20,6 +20,7 @@ from unified_vla.errors import ConfigError
 from unified_vla.rl.config import load_rl_config
 from unified_vla.training.checkpoint import list_checkpoints
 from unified_vla.training.config import default_config_path, shipped_rl_configs
+from conftest import nav_observations
 
 runner = CliRunner()
 ENV = "uvla/MobileNav-v0"
@@ -54,12 +55,6 @@ def _policy(sft_run):
     return policy
 
 
-def _observations(count: int, seed: int = 0):
-    from conftest import nav_observations
-
-    return nav_observations(count, seed)
-
-
 def test_every_shipped_rl_config_validates_and_sits_where_it_says():
     paths = shipped_rl_configs()
     assert {p.parent.name for p in paths} == {p.parent.name for p in default_config_path("rl", "x").parent.parent.glob("*/sft.yaml")}
@@ -87,7 +82,7 @@ def test_a_frozen_context_padded_and_reused_gives_the_recomputed_velocity_and_va
 
     policy = _policy(sft_run)
     model = policy.model
-    observations = _observations(2)
+    observations = nav_observations(2)
     observations[1]["instruction"] = "go to the red door, then wait there quietly for a while"  # a longer prompt
     batches = [policy.model_batch([obs])[0] for obs in observations]
     with torch.no_grad():
@@ -142,7 +137,7 @@ def test_the_value_loss_moves_neither_the_vlm_nor_the_actor(sft_run):
         param.requires_grad_(True)
     value_head = ValueHead(model.vlm.config.text_config.hidden_size)
     _randomise(value_head)
-    batch, _ = policy.model_batch(_observations(2))
+    batch, _ = policy.model_batch(nav_observations(2))
     model.backbone_frozen = False  # let the backbone build a graph, so a missing stop-gradient would show
     context = model.prepare_context(batch)
     loss = (value_head(model.pooled_context(context)) - 1.0).pow(2).mean()
@@ -269,7 +264,7 @@ def test_ppo_through_the_real_sampler_and_update_learns_a_bandit(sft_run):
     model = policy.model
     value_head = ValueHead(model.vlm.config.text_config.hidden_size)
     optimizer = build_rl_optimizer([p for p in model.parameters() if p.requires_grad], value_head, 1e-4, 20.0)
-    batch, _ = policy.model_batch(_observations(1) * 32)
+    batch, _ = policy.model_batch(nav_observations(1) * 32)
     generator = torch.Generator().manual_seed(0)
     config = SimpleNamespace(epochs=4, minibatch_size=32, noise_level=0.5, normalize_advantages=True, clip_eps=0.2,
                              value_clip_eps=0.2, value_coef=0.5, grad_clip=1.0, target_kl=None)
