@@ -59,7 +59,8 @@ def pool_results(sources: list[Path], out: Path, command: list[str] | None = Non
     loaded = dict(read_results(source) for source in sources)
     if len(loaded) < len(sources):
         raise ConfigError("--pool", " ".join(map(str, sources)), "names one folder twice")
-    _must_agree("presets", "presets", {p: [x["name"] for x in r["presets"]] for p, r in loaded.items()})
+    names = {p: [x["name"] for x in r["presets"]] for p, r in loaded.items()}
+    _must_agree("presets", "presets", names)
     _must_agree("recipe", "recipe", {p: r["recipe"] for p, r in loaded.items()})
     _must_agree("budget", "budget.kind, stage_steps, seconds",
                 {p: (r["budget"]["kind"], r["budget"]["stage_steps"], r["budget"].get("seconds"))
@@ -67,7 +68,7 @@ def pool_results(sources: list[Path], out: Path, command: list[str] | None = Non
     _must_agree("evaluation", "evaluation", {p: r["evaluation"] for p, r in loaded.items()})
     _must_agree("parameter counts", "presets[].params",
                 {p: [x["params"] for x in r["presets"]] for p, r in loaded.items()})
-    held = [x["name"] for x in next(iter(loaded.values()))["presets"]]
+    held = next(iter(names.values()))
     if presets is not None and list(presets) != held:
         raise ConfigError("PRESET", " ".join(presets), f"the pooled folders compare {' '.join(held)}; name none "
                           "(--pool takes the folders' presets) or those, in that order")
@@ -80,7 +81,7 @@ def pool_results(sources: list[Path], out: Path, command: list[str] | None = Non
             seen[seed] = path
     by_first_seed = sorted(loaded.items(), key=lambda item: min(item[1]["training_seeds"]))
     first = by_first_seed[0][1]
-    specs = check_presets([p["name"] for p in first["presets"]])
+    specs = check_presets(held)
     order = {spec.name: i for i, spec in enumerate(specs)}
     runs = sorted((run for _, r in by_first_seed for run in r["runs"]), key=lambda run: (order[run["preset"]], run["seed"]))
     evaluations = sorted((e for _, r in by_first_seed for e in r["evaluations"]),
