@@ -52,18 +52,26 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     from unified_vla.rl.rollout import collect_rollout, select_rows
     from unified_vla.rl.update import ppo_update
     from unified_vla.rl.value import ValueHead, build_rl_optimizer
-    from unified_vla.training.checkpoint import CheckpointManager, load_checkpoint, parent_record
+    from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, load_checkpoint, parent_record
     from unified_vla.training.distributed import DistContext
     from unified_vla.training.lineage import Lineage, check_init
     from unified_vla.training.metrics import MetricsLogger
-    from unified_vla.training.run import prepare_run_dir
+    from unified_vla.training.run import RESUME_MAY_CHANGE, prepare_run_dir
     from unified_vla.training.seeding import rng_state, seed_everything, set_rng_state
 
-    # 1. threads, seeds, the run folder (refuses to overwrite; --resume checks the config is the same)
+    # 1. threads, seeds, the run folder (refuses to overwrite; --resume checks the config is the same, but for
+    #    a larger `iterations`: the learning rate is constant, so a run extended on resume is the run that had
+    #    asked for those iterations from the start)
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     seed_everything(config.seed)
-    run_dir = prepare_run_dir(out, config, resume, DistContext(), validate=validate_rl_config)
+    saved = list_checkpoints(out) if resume and Path(out).is_dir() else []
+    saved_iterations = int(saved[-1].name.removeprefix("step_")) if saved else 0
+    if saved_iterations > config.iterations:
+        raise ConfigError("iterations", config.iterations, f"the run in {out} has already done {saved_iterations}: "
+                          "--resume may extend a run, not shorten it")
+    run_dir = prepare_run_dir(out, config, resume, DistContext(), validate=validate_rl_config,
+                              may_change=RESUME_MAY_CHANGE | {"iterations"})
     checkpoints = CheckpointManager(run_dir, keep_last=config.keep_last)
 
     # 2. the actor: the parent's policy (weights + the normalisation stats it was trained with), VLM frozen

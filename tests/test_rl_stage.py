@@ -185,6 +185,20 @@ def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, 
     assert policy.model.preset.name == "qwen-vla-tiny"
     with pytest.raises(ConfigError, match="already holds a run"):
         load_stage_module("rl").main(_rl_config(), tmp_path / "rl", init=str(sft_run), progress=False)
+    # --resume with more iterations extends a run into the one that had asked for them (constant lr) ...
+    rl = load_stage_module("rl").main
+    rl(_rl_config(iterations=2), tmp_path / "short", init=str(sft_run), progress=False)
+    extended = rl(_rl_config(), tmp_path / "short", init=str(sft_run), resume=True, progress=False)
+    longer = load_file(str(list_checkpoints(tmp_path / "short")[-1] / "model.safetensors"))
+    assert list_checkpoints(tmp_path / "short")[-1].name == checkpoint.name
+    assert all(torch.equal(longer[k], child[k]) for k in child)
+    assert [e["iteration"] for e in extended.evaluations] == [0, 2, 3]
+    # ... and refuses to shorten one, naming the field, its saved config untouched
+    saved_config = (tmp_path / "short" / "config.yaml").read_text()
+    with pytest.raises(ConfigError) as err:
+        rl(_rl_config(iterations=2), tmp_path / "short", init=str(sft_run), resume=True, progress=False)
+    assert (err.value.field, err.value.value) == ("iterations", 2) and "already done 3" in str(err.value)
+    assert (tmp_path / "short" / "config.yaml").read_text() == saved_config
 
 
 def test_rl_resume_after_sigkill_is_bit_identical(sft_run, tmp_path):

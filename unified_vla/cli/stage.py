@@ -153,7 +153,8 @@ def _rl_command():
         preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets); must be the --init checkpoint's."),
         config: Path | None = typer.Option(None, "--config", help="RL config YAML (default: stages/configs/PRESET/rl.yaml)."),
         num_envs: int | None = typer.Option(None, "--num-envs", min=1, help="Parallel rollout envs (default: the config's num_envs)."),
-        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint "
+                                    "(with a larger --set iterations=N: extend it to N)."),
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set lr=1e-5 --set noise_level=0.3 (repeatable; fields in the config YAML)."),
     ) -> None:
         """RL: PPO on the flow policy in sim (VLM frozen; DiT actor + stop-gradient value head), from an SFT checkpoint."""

@@ -57,7 +57,8 @@ ABORTED_DIR = "aborted_starts"
 
 
 def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext,
-                    validate: Callable[[Any, str], Any] = validate_stage_config) -> Path:
+                    validate: Callable[[Any, str], Any] = validate_stage_config,
+                    may_change: frozenset[str] = RESUME_MAY_CHANGE) -> Path:
     """Create ``out`` (or check it for ``--resume``); never overwrite a previous run's checkpoints.
 
     ``config`` is a stage config (``StageConfig``, or ``RLConfig`` with its own ``validate``). A folder
@@ -65,7 +66,8 @@ def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext
     that start's files are moved aside into ``ABORTED_DIR/`` first, so nothing is lost or mixed in.
 
     The folder is locked (``lock_run_dir``) for the life of this process, or until ``release_run_dir``:
-    a second process writing the same run is refused, naming the holder."""
+    a second process writing the same run is refused, naming the holder. ``--resume`` refuses a config that differs
+    from the saved one except in ``may_change`` (the new values are then saved as the ones in force)."""
     out = Path(out)
     saved = out / CONFIG_FILE
     if not ctx.is_main:  # rank 0 alone checks and writes; the others would race its first metrics line
@@ -75,13 +77,14 @@ def prepare_run_dir(out: str | Path, config: Any, resume: bool, ctx: DistContext
                           "start a run there without --resume")
     lock_run_dir(out)  # before looking inside: another writer's files are never judged or moved
     try:
-        return _prepare_locked(out, saved, config, resume, validate)
+        return _prepare_locked(out, saved, config, resume, validate, may_change)
     except BaseException:
         release_run_dir(out)
         raise
 
 
-def _prepare_locked(out: Path, saved: Path, config: Any, resume: bool, validate: Callable[[Any, str], Any]) -> Path:
+def _prepare_locked(out: Path, saved: Path, config: Any, resume: bool, validate: Callable[[Any, str], Any],
+                    may_change: frozenset[str]) -> Path:
     from unified_vla.yaml_files import read_yaml_mapping
 
     leftovers = [out / name for name in START_FILES if (out / name).exists()]
@@ -93,10 +96,10 @@ def _prepare_locked(out: Path, saved: Path, config: Any, resume: bool, validate:
             raise ConfigError("--resume", str(out), f"no complete checkpoint to resume from there; {what}")
         previous = validate(read_yaml_mapping(saved, "a run's saved config"), str(saved))
         changed = {k for k, v in config.model_dump().items() if previous.model_dump().get(k) != v}
-        if changed - RESUME_MAY_CHANGE:
-            raise ConfigError("--resume", sorted(changed - RESUME_MAY_CHANGE),
+        if changed - may_change:
+            raise ConfigError("--resume", sorted(changed - may_change),
                               f"differ from the run's saved {saved}; resume with the same config")
-        if changed:  # a new time limit: the saved config says the one in force
+        if changed:  # a new time limit (or RL's longer run): the saved config says the one in force
             saved.write_text(yaml.safe_dump(config.model_dump(), sort_keys=False))
         return out
     if list_checkpoints(out):
