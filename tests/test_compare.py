@@ -433,8 +433,10 @@ def test_pool_joins_folders_of_other_seeds_into_one_report(quick, tmp_path):
     pair = {**seed1, "training_seeds": [1, 2], "runs": seed1["runs"] + seed2["runs"],
             "evaluations": seed1["evaluations"] + seed2["evaluations"]}
     (seeds12 / "results.json").write_text(json.dumps(pair))
+    kept = tmp_path / "results_seeds12.json"  # a results file kept on its own (docs/compare/) pools like its folder
+    kept.write_text(json.dumps(pair))
     pooled_dir = tmp_path / "pooled"
-    result = runner.invoke(app, ["compare", "--pool", str(seeds12), "--pool", str(out), "--out", str(pooled_dir)],
+    result = runner.invoke(app, ["compare", "--pool", str(kept), "--pool", str(out), "--out", str(pooled_dir)],
                            env={"COLUMNS": "250"})
     assert result.exit_code == 0, result.output
     pooled = json.loads((pooled_dir / "results.json").read_text())
@@ -452,7 +454,8 @@ def test_pool_joins_folders_of_other_seeds_into_one_report(quick, tmp_path):
         sft = [s["final_loss"] for r in pooled["runs"] if r["preset"] == preset for s in r["stages"] if s["stage"] == "sft"]
         assert row["final_loss"]["sft"]["mean"] == pytest.approx(sum(sft) / 3) and len(set(sft)) == 2
         assert row["params"] == seed0["table"][i]["params"] and row["latency_ms"] == seed0["table"][i]["latency_ms"]
-    assert "**Pooled** from" in (pooled_dir / "report.md").read_text()
+    pooled_line = next(line for line in (pooled_dir / "report.md").read_text().splitlines() if "**Pooled** from" in line)
+    assert f"`{out}` (seeds 0;" in pooled_line and f"`{kept}` (seeds 1, 2;" in pooled_line
     for path in ("losses.png", "success.png", "latency.png"):
         with Image.open(pooled_dir / path) as image:
             image.load()

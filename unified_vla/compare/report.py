@@ -194,10 +194,13 @@ def table_rows(results: dict) -> list[list[str]]:
 
 
 def _pooled_lines(results: dict) -> list[str]:
-    """A pooled report (``uvla compare --pool``) names its folders, their seeds and machines."""
+    """A pooled report (``uvla compare --pool``) names its folders (or files), their seeds and machines."""
     if not results.get("pooled_from"):
         return []
-    parts = [f"`{Path(p['results']).parent}` (seeds {', '.join(map(str, p['training_seeds']))}; "
+    def source(path: Path) -> Path:  # the folder, or the file where it was pooled from a kept results file
+        return path.parent if path.name == "results.json" else path
+
+    parts = [f"`{source(Path(p['results']))}` (seeds {', '.join(map(str, p['training_seeds']))}; "
              f"{p['machine']['processor']}, {p['machine']['cpus']} CPUs; {p['created_utc']})"
              for p in results["pooled_from"]]
     return [f"- **Pooled** from {'; '.join(parts)}. Params and latency: the first folder's."]
