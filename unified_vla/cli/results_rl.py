@@ -56,13 +56,13 @@ class RLResultsBudget:
 # GRPO pairs sharing layout and initial noise, lr 5e-5, 32 envs, raised a pilot of this start from 40% to 60% on its
 # 50-episode evaluations in 30 iterations (docs/results.md, "RL from an early SFT checkpoint"). From grounded starts
 # (SFT 1400, 61-66%) the same machinery gained +3 to +6 points, inside the noise: what RL adds here is finishing the
-# drives, not reading the instruction. 40 iterations gained +11 (3 seeds); 80 (a folder of 40-iteration runs is
-# extended by `--resume`, the learning rate being constant) is the recipe (docs/results.md).
+# drives, not reading the instruction. 40 iterations gained +11.3 (3 seeds); neither 80 iterations (+10.7) nor lr 1e-4
+# (+10.0) gained more (docs/results.md, "RL: longer, or a larger step").
 RL_RESULTS_BUDGET = RLResultsBudget(
     "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
     warmup_steps=20, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
     rl_overrides={"num_envs": 32, "group_size": 2, "shared_noise": True, "lr": 5e-5, "value_warmup_iterations": 0,
-                  "iterations": 80, "eval_every": 10, "save_every": 10})
+                  "iterations": 40, "eval_every": 10, "save_every": 10})
 
 
 def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
