@@ -61,7 +61,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
 
     # 1. threads, seeds, the run folder (refuses to overwrite; --resume checks the config is the same, but for
     #    a larger `iterations`: the learning rate is constant, so a run extended on resume is the run that had
-    #    asked for those iterations from the start)
+    #    asked for those iterations from the start, exactly so when its old end was an eval_every step)
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     seed_everything(config.seed)
