@@ -52,7 +52,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     from unified_vla.rl.rollout import collect_rollout, select_rows
     from unified_vla.rl.update import ppo_update
     from unified_vla.rl.value import ValueHead, build_rl_optimizer
-    from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, load_checkpoint, parent_record
+    from unified_vla.training.checkpoint import (CheckpointManager, checkpoint_step, list_checkpoints, load_checkpoint,
+                                                 parent_record)
     from unified_vla.training.distributed import DistContext
     from unified_vla.training.lineage import Lineage, check_init
     from unified_vla.training.metrics import MetricsLogger
@@ -65,8 +66,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     seed_everything(config.seed)
-    saved = list_checkpoints(out) if resume and Path(out).is_dir() else []
-    saved_iterations = int(saved[-1].name.removeprefix("step_")) if saved else 0
+    saved = list_checkpoints(out) if resume else []
+    saved_iterations = checkpoint_step(saved[-1]) if saved else 0
     if saved_iterations > config.iterations:
         raise ConfigError("iterations", config.iterations, f"the run in {out} has already done {saved_iterations}: "
                           "--resume may extend a run, not shorten it")

@@ -260,7 +260,9 @@ def _collected(root: Path, episodes: int) -> bool:
 
 def _finished(checkpoints: list[Path], steps: int) -> bool:
     """Whether a run's newest complete checkpoint (``list_checkpoints`` order) is its last step."""
-    return bool(checkpoints) and int(checkpoints[-1].name.removeprefix("step_")) == steps
+    from unified_vla.training.checkpoint import checkpoint_step
+
+    return bool(checkpoints) and checkpoint_step(checkpoints[-1]) == steps
 
 
 def _final_loss(checkpoint: Path) -> float:

@@ -188,7 +188,7 @@ def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str
     (``stage_chain``) and ``steps`` = the recipe's as the bound; a resumed stage goes on toward the same share (the
     trainer counts a run's seconds over its resumes), so an interruption does not buy it more training."""
     from unified_vla.cli.demo import train_stage
-    from unified_vla.training.checkpoint import list_checkpoints
+    from unified_vla.training.checkpoint import checkpoint_step, list_checkpoints
     from unified_vla.training.metrics import read_metrics
 
     rows = []
@@ -212,7 +212,7 @@ def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str
             overrides["branch"] = "teleop"  # one embodiment's whole episodes
         init = None if plan.init is None else str(run_dir_of(out, preset.name, seed, plan.init))
         before = list_checkpoints(run_dir)
-        resumed_from = int(before[-1].name.removeprefix("step_")) if before else 0
+        resumed_from = checkpoint_step(before[-1]) if before else 0
         budget = f"{plan.steps} steps" if plan.seconds is None else f"{plan.seconds:.4g} s, at most {plan.steps} steps"
         _say(f"{label}: {budget}" + (f", resuming from step {resumed_from}" if resumed_from else ""))
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None

@@ -174,12 +174,17 @@ def _refuse_non_finite(step: int, parts: dict[str, Any], last_finite: Callable[[
                                f"({kept}); start again with a lower lr or grad_clip")
 
 
+def checkpoint_step(checkpoint: str | Path) -> int:
+    """The step a checkpoint folder (``RUN/checkpoints/step_N``) was saved at, read from its name."""
+    return int(Path(checkpoint).name.removeprefix(_PREFIX))
+
+
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
     folder = Path(run_dir) / CHECKPOINTS
     if not folder.is_dir():
         return []
     found = [p for p in folder.glob(f"{_PREFIX}*") if p.is_dir() and all((p / f).exists() for f in _REQUIRED)]
-    return sorted(found, key=lambda p: int(p.name.removeprefix(_PREFIX)))
+    return sorted(found, key=checkpoint_step)
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
