@@ -70,6 +70,16 @@ def test_quick_comparison_writes_results_report_and_plots(quick):
     _finite_numbers(results["table"], "table")
     _finite_numbers([r["stages"] for r in results["runs"]], "runs")
     _finite_numbers([p["latency_ms"] for p in results["presets"]], "latency")
+    # both families at both sizes, measured in this run; the tiny ones have the trained presets' parameter count
+    sizes = {row["preset"]: row for row in results["sizes"]}
+    assert list(sizes) == ["qwen-vla-tiny", "qwen-vla-small", "pi0-tiny", "pi0-small"]
+    _finite_numbers(results["sizes"], "sizes")
+    for family in ("qwen-vla", "pi0"):
+        tiny, small = sizes[f"{family}-tiny"], sizes[f"{family}-small"]
+        trained = next(p for p in results["presets"] if p["name"] == f"{family}-tiny")
+        assert tiny["params"] == trained["params"] and small["params"] > 4 * tiny["params"]
+        assert tiny["chunk_shape"] == small["chunk_shape"] == trained["chunk_shape"]
+        assert all(row["latency_ms"]["median"] > 0 and len(row["latency_ms"]["samples_ms"]) == 5 for row in (tiny, small))
     # each family's own chain at the same budget: Qwen-VLA T2A -> CPT -> SFT, pi0 CPT (T2A's steps too) -> SFT
     chains = {r["preset"]: [(s["stage"], s["steps"], s["init"]) for s in r["stages"]] for r in results["runs"]}
     assert chains == {"qwen-vla-tiny": [("t2a", 4, None), ("cpt", 4, "t2a"), ("sft", 4, "cpt")],
@@ -86,6 +96,7 @@ def test_quick_comparison_writes_results_report_and_plots(quick):
     report = (out / "report.md").read_text()
     assert "| preset | params | train time | samples/s |" in report and "MobileNav held-out" in report
     assert all(name in report for name in PRESETS) and "Budget" in report
+    assert "| qwen-vla-small |" in report and "| pi0-small |" in report
     assert "qwen-vla-tiny" in printed and "pi0-tiny" in printed and "latency / chunk" in printed
 
 
@@ -442,6 +453,7 @@ def test_pool_joins_folders_of_other_seeds_into_one_report(quick, tmp_path):
     pooled = json.loads((pooled_dir / "results.json").read_text())
     assert pooled["training_seeds"] == [0, 1, 2]
     assert [p["training_seeds"] for p in pooled["pooled_from"]] == [[0], [1, 2]]  # by first seed
+    assert pooled["sizes"] == seed0["sizes"]  # the tiny / small table: the lowest seed's folder's, as latency
     assert [(r["preset"], r["seed"]) for r in pooled["runs"]] == [(p, s) for p in PRESETS for s in (0, 1, 2)]
     for i, preset in enumerate(PRESETS):
         row = pooled["table"][i]

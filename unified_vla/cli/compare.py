@@ -75,6 +75,10 @@ def _command() -> list[str] | None:
 
 def _print_results(results: dict, out: Path) -> None:
     console.print(results_table(results))
+    if results.get("sizes"):
+        console.print("sizes (random init, this run): " + "; ".join(
+            f"{row['preset']} {row['params']:,} params, {row['latency_ms']['median']:.1f} ms / chunk"
+            for row in results["sizes"]))
     console.print(f"budget: {results['budget']['statement']}")
     console.print(f"results: {out / 'results.json'}, report: {out / 'report.md'}, plots: "
                   f"{out / 'losses.png'}, {out / 'success.png'}, {out / 'latency.png'}")

@@ -4,7 +4,7 @@ Three seeds of the results recipe take longer than a session or one machine's ni
 ``uvla compare ... --seeds 1`` here and ``--first-seed 1 --seeds 2`` there; ``uvla compare --pool A --pool B --out C``
 then writes C's results.json, report.md and plots from A's and B's results.json. Pooling is only allowed where it
 means something: the same presets, recipe, budget and evaluation (envs, splits, episode seeds, ``--num-envs``), the
-same parameter counts, and no training seed twice. Latency is taken from the folder holding the lowest seed (each
+same parameter counts, and no training seed twice. Latency (and the tiny / small sizes table) is taken from the folder holding the lowest seed (each
 folder measured it on its own seed's checkpoint and machine; ``pooled_from`` in results.json keeps every folder's
 machine and seeds).
 """
@@ -89,7 +89,8 @@ def pool_results(sources: list[Path], out: Path, command: list[str] | None = Non
     measured = [{"preset": p["name"], **{k: p[k] for k in MEASURED_KEYS}} for p in first["presets"]]
     budget = {"total_steps": first["budget"].get("total_steps"), "seconds": first["budget"].get("seconds")}
     pooled = build_results(specs, Recipe.model_validate(first["recipe"]), sorted(seen), runs, evaluations, measured,
-                           budget=budget, command=command, num_envs=first["evaluation"]["num_envs"])
+                           budget=budget, command=command, num_envs=first["evaluation"]["num_envs"],
+                           sizes=first.get("sizes"))
     pooled["machine"] = first["machine"]
     pooled["pooled_from"] = [{"results": str(path), "training_seeds": r["training_seeds"], "command": r["command"],
                               "machine": r["machine"], "created_utc": r["created_utc"]} for path, r in by_first_seed]

@@ -66,7 +66,9 @@ def _time_budget_statement(recipe: Recipe, specs, seconds: float, runs: list[dic
 
 
 def build_results(specs, recipe: Recipe, seeds: list[int], runs: list[dict], evaluations: list[dict], measured: list[dict],
-                  *, budget: dict, command: list[str] | None, num_envs: int) -> dict:
+                  *, budget: dict, command: list[str] | None, num_envs: int, sizes: list[dict] | None = None) -> dict:
+    """``sizes``: ``runner.measure_sizes``' rows (params and latency of each compared family at sizes tiny and
+    small, random init), measured in the same run; None for results that predate it."""
     import torch
 
     from unified_vla.evaluation.runner import EVAL_SEED_BASE
@@ -103,6 +105,7 @@ def build_results(specs, recipe: Recipe, seeds: list[int], runs: list[dict], eva
         "runs": runs,
         "evaluations": evaluations,
         "table": table,
+        **({} if sizes is None else {"sizes": sizes}),
     }
 
 
@@ -206,6 +209,26 @@ def _pooled_lines(results: dict) -> list[str]:
     return [f"- **Pooled** from {'; '.join(parts)}. Params and latency: the first folder's."]
 
 
+def _size_lines(results: dict) -> list[str]:
+    """The sizes table: each compared family at tiny and small, measured one after another in this run."""
+    sizes = results.get("sizes")
+    if not sizes:
+        return []
+    first = sizes[0]
+    lines = ["## Sizes: params and latency per chunk, tiny and small", "",
+             f"Measured in this run, one after another, like the table's latency ({first['latency_ms']['repeats']} "
+             f"timed `predict` calls after {first['latency_ms']['warmup']} warm-up, the same observation of "
+             f"{first['observation_env']}, {first['latency_ms']['threads']} torch thread(s)). The models are "
+             "random-init (a parameter count and a forward pass's time do not depend on the weights) behind the "
+             "normalisation stats of the family's compared preset; only the presets in the table above were trained.",
+             "", "| preset | params | latency / chunk, median | p10–p90 | chunk |", "|---|---|---|---|---|"]
+    for row in sizes:
+        latency = row["latency_ms"]
+        lines.append(f"| {row['preset']} | {_params(row['params'])} | {latency['median']:.1f} ms | "
+                     f"{latency['p10']:.1f}–{latency['p90']:.1f} ms | {' x '.join(map(str, row['chunk_shape']))} |")
+    return [*lines, ""]
+
+
 def markdown(results: dict) -> str:
     from unified_vla.evaluation.runner import EVAL_SEED_BASE
 
@@ -254,6 +277,7 @@ def markdown(results: dict) -> str:
         f"{latency['threads']} torch thread(s), this machine (p10–p90 in the plot).",
         "- **params**: counted on the loaded model, tied tensors once; the breakdown per component is in results.json.",
         "",
+        *_size_lines(results),
         "![loss vs step per stage](losses.png)",
         "",
         "![success per env with 95% intervals](success.png)",

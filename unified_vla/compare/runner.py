@@ -337,14 +337,74 @@ def measure_preset(preset, recipe: Recipe, out: Path, seed: int = 0) -> dict:
     if path.exists() and json.loads(path.read_text()).get("trained") == trained:
         _say(f"{preset.name} params / latency: measured in {path}, kept")
         return json.loads(path.read_text())
-    import torch
-
     from unified_vla.models.param_report import count, parameter_breakdown
     from unified_vla.models.policy import Policy
 
     observation = fixed_observation(recipe, out)
-    torch.set_num_threads(1)  # as evaluation runs it, and the same for every preset
     policy = Policy.from_checkpoint(run_dir_of(out, preset.name, seed, "sft"))
+    latency, chunk = time_predict(policy, observation, recipe.latency_repeats)
+    record = {"preset": preset.name, "family": preset.family, "size": preset.size,
+              "params": count([policy.model]),
+              "param_breakdown": [{"component": r.component, "params": r.ours} for r in parameter_breakdown(preset)],
+              "latency_ms": latency, "chunk_shape": list(chunk.shape), "observation_env": observation["env"],
+              "trained": trained}
+    write_json(path, record)
+    return record
+
+
+SIZES = ("tiny", "small")
+
+
+def measure_sizes(specs, recipe: Recipe, out: Path, seed: int = 0) -> list[dict]:
+    """Parameters and latency per chunk of each compared family at every size in ``SIZES``, one after another in
+    this process on the same observation and thread count, so the sizes compare with each other and with the table.
+    The models are random-init (nothing trains a small preset here; a parameter count and a forward pass's time do
+    not depend on the weights) behind the normalisation stats and prompts of the family's first compared preset's
+    SFT checkpoint. Kept in ``latency/sizes.json`` once measured for these families."""
+    import torch
+
+    from unified_vla.models.modeling import build_model
+    from unified_vla.models.param_report import count
+    from unified_vla.models.policy import Policy
+    from unified_vla.presets import get_preset
+
+    path = out / "latency" / "sizes.json"
+    names = [f"{family}-{size}" for family in dict.fromkeys(spec.family for spec in specs) for size in SIZES]
+    if path.exists():
+        kept = json.loads(path.read_text())
+        if [row["preset"] for row in kept] == names:
+            _say(f"params / latency of {', '.join(names)}: measured in {path}, kept")
+            return kept
+    observation = fixed_observation(recipe, out)
+    references = {}
+    for spec in specs:
+        if spec.family not in references:
+            references[spec.family] = (spec.name, Policy.from_checkpoint(run_dir_of(out, spec.name, seed, "sft")))
+    rows = []
+    for name in names:
+        preset = get_preset(name)
+        reference_name, reference = references[preset.family]
+        _say(f"{name} params / latency (random init, the stats of {reference_name})")
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(0)
+            model = build_model(preset)
+        policy = Policy(model, action_stats=reference.action_stats, state_stats=reference.state_stats,
+                        fps=reference.fps, embodiments=reference.embodiments,
+                        default_datasets=reference.default_datasets)
+        latency, chunk = time_predict(policy, observation, recipe.latency_repeats)
+        rows.append({"preset": name, "family": preset.family, "size": preset.size, "weights": "random init",
+                     "stats_from": reference_name, "params": count([model]), "latency_ms": latency,
+                     "chunk_shape": list(chunk.shape), "observation_env": observation["env"]})
+    write_json(path, rows)
+    return rows
+
+
+def time_predict(policy, observation: dict, repeats: int) -> tuple[dict, Any]:
+    """Latency per chunk: ``policy.predict`` on ``observation``, ``LATENCY_WARMUP`` calls then ``repeats`` timed ones,
+    one torch thread (as evaluation runs it, and the same for every preset), the flow noise seeded."""
+    import torch
+
+    torch.set_num_threads(1)
     # no "dataset" key: the policy un-normalises with its one dataset of this embodiment, as evaluation does
     obs = {k: v for k, v in observation.items() if k not in ("env", "dataset")}
     with torch.random.fork_rng(devices=[]):
@@ -352,21 +412,14 @@ def measure_preset(preset, recipe: Recipe, out: Path, seed: int = 0) -> dict:
         for _ in range(LATENCY_WARMUP):
             chunk = policy.predict(obs)
         times = []
-        for _ in range(recipe.latency_repeats):
+        for _ in range(repeats):
             tick = time.perf_counter()
             chunk = policy.predict(obs)
             times.append((time.perf_counter() - tick) * 1000.0)
     times_sorted = sorted(times)
-    record = {"preset": preset.name, "family": preset.family, "size": preset.size,
-              "params": count([policy.model]),
-              "param_breakdown": [{"component": r.component, "params": r.ours} for r in parameter_breakdown(preset)],
-              "latency_ms": {"median": statistics.median(times), "p10": _quantile(times_sorted, 0.1),
-                             "p90": _quantile(times_sorted, 0.9), "min": times_sorted[0], "repeats": len(times),
-                             "warmup": LATENCY_WARMUP, "threads": torch.get_num_threads(),
-                             "samples_ms": times},
-              "chunk_shape": list(chunk.shape), "observation_env": observation["env"], "trained": trained}
-    write_json(path, record)
-    return record
+    return ({"median": statistics.median(times), "p10": _quantile(times_sorted, 0.1),
+             "p90": _quantile(times_sorted, 0.9), "min": times_sorted[0], "repeats": len(times),
+             "warmup": LATENCY_WARMUP, "threads": torch.get_num_threads(), "samples_ms": times}, chunk)
 
 
 def _quantile(sorted_values: list[float], q: float) -> float:
@@ -414,9 +467,10 @@ def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, nu
             runs.append({"preset": preset.name, "seed": seed, "stages": stages})
             evaluations += evaluate_preset_seed(preset.name, seed, recipe, out, num_envs)
         measured.append(measure_preset(preset, recipe, out, training_seeds[0]))
+    sizes = measure_sizes(specs, recipe, out, training_seeds[0])
     results = build_results(specs, recipe, training_seeds, runs, evaluations, measured,
                             budget={**(budget or {}), "seconds": seconds, "jobs": jobs}, command=command,
-                            num_envs=num_envs)
+                            num_envs=num_envs, sizes=sizes)
     write_report(results, out)
     return results
 
