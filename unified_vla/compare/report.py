@@ -206,7 +206,7 @@ def _pooled_lines(results: dict) -> list[str]:
     parts = [f"`{source(Path(p['results']))}` (seeds {', '.join(map(str, p['training_seeds']))}; "
              f"{p['machine']['processor']}, {p['machine']['cpus']} CPUs; {p['created_utc']})"
              for p in results["pooled_from"]]
-    return [f"- **Pooled** from {'; '.join(parts)}. Params and latency: the first folder's."]
+    return [f"- **Pooled** from {'; '.join(parts)}. Params, latency and the sizes table: the first folder's."]
 
 
 def _size_lines(results: dict) -> list[str]:
