@@ -253,6 +253,7 @@ def test_seeds_pool_into_one_interval_and_a_mean_loss(tmp_path):
 def test_the_results_recipe_is_uvla_demo_results_for_one_env():
     from unified_vla.cli.demo import RESULTS_BUDGET, RESULTS_DEMOS
     from unified_vla.compare.recipe import stage_chain
+    from unified_vla.presets import get_preset
 
     for env_id in RESULTS_DEMOS:
         recipe = load_recipe("results", envs=[env_id])
@@ -260,9 +261,24 @@ def test_the_results_recipe_is_uvla_demo_results_for_one_env():
                                              "sft": RESULTS_BUDGET.steps[env_id]}
         assert (recipe.demo_noise, recipe.demo_seed) == (RESULTS_DEMOS[env_id]["noise"], RESULTS_DEMOS[env_id]["seed"])
         assert recipe.lr == {"cpt": RESULTS_BUDGET.start_lr, "sft": RESULTS_BUDGET.lr}
-        assert stage_chain("qwen-vla", recipe) == stage_chain("pi0", recipe)  # no T2A: the same chain for both
+        assert stage_chain(get_preset("qwen-vla-tiny"), recipe) == stage_chain(get_preset("pi0-tiny"), recipe)  # no T2A
     with pytest.raises(ConfigError, match="one of"):
         load_recipe("results", envs=["uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"])
+
+
+def test_the_no_t2a_ablation_runs_the_pi0_chain_at_the_same_budget():
+    """T2A warm start vs none is one compare call: qwen-vla-tiny-no-t2a spends the T2A steps on CPT from scratch."""
+    from unified_vla.compare.recipe import StagePlan, stage_chain
+    from unified_vla.presets import get_preset
+
+    recipe = load_recipe("demo")
+    steps = recipe.steps
+    assert steps.t2a > 0
+    assert stage_chain(get_preset("qwen-vla-tiny"), recipe) == [
+        StagePlan("t2a", steps.t2a, None), StagePlan("cpt", steps.cpt, "t2a"), StagePlan("sft", steps.sft, "cpt")]
+    no_t2a = stage_chain(get_preset("qwen-vla-tiny-no-t2a"), recipe)
+    assert no_t2a == [StagePlan("cpt", steps.t2a + steps.cpt, None), StagePlan("sft", steps.sft, "cpt")]
+    assert no_t2a == stage_chain(get_preset("pi0-tiny"), recipe)
 
 
 def test_a_start_frame_recipe_trains_the_same_chain_for_both_families(tmp_path):

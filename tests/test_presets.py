@@ -154,3 +154,12 @@ def test_name_must_match_family_and_size():
     with pytest.raises(ConfigError) as err:
         validate_preset(data, source="my.yaml")
     assert err.value.field == "name" and err.value.source == "my.yaml"
+
+
+def test_a_preset_saved_before_the_chain_field_gets_its_familys_chain():
+    """Model folders written before ``chain`` existed hold a preset.json without it: each family's own recipe."""
+    for name, t2a in (("qwen-vla-tiny", True), ("pi0-tiny", False)):
+        data = get_preset(name).model_dump()
+        del data["chain"]
+        assert validate_preset(data, source="old preset.json").chain.t2a is t2a
+    assert get_preset("qwen-vla-tiny-no-t2a").chain.t2a is False

@@ -148,6 +148,14 @@ class LossConfig(_Frozen):
     reduction: Literal["masked", "mean"] = "masked"
 
 
+class ChainConfig(_Frozen):
+    """The preset's own stage chain before SFT (what ``uvla compare`` runs for it, README "Stage by stage"). ``t2a``:
+    Qwen-VLA warm-starts the expert on text-to-action before CPT; openpi's pi0 recipe has no such stage and spends
+    those steps on CPT from scratch."""
+
+    t2a: bool
+
+
 class Preset(_Frozen):
     name: str
     family: Family
@@ -159,6 +167,15 @@ class Preset(_Frozen):
     action: ActionConfig
     flow: FlowConfig
     loss: LossConfig
+    chain: ChainConfig
+
+    @model_validator(mode="before")
+    @classmethod
+    def _family_chain_by_default(cls, data: Any) -> Any:
+        """A preset saved before ``chain`` existed (a model folder's preset.json) gets its family's own chain."""
+        if isinstance(data, dict) and "chain" not in data and data.get("family") in ("qwen-vla", "pi0"):
+            data = {**data, "chain": {"t2a": data["family"] == "qwen-vla"}}
+        return data
 
     @model_validator(mode="after")
     def _cross_field_rules(self) -> Preset:
@@ -269,7 +286,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
         "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256,
                    "spatial_readout_views": 3, "context_cached": True},
         "action": _QWEN_VLA_ACTION, "flow": {**_QWEN_VLA_FLOW, "noise_samples": 8},
-        "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+        "loss": {"lambda_act": 1.0, "lambda_vl": 0.1}, "chain": {"t2a": True},
     },
     "qwen-vla-small": {
         "description": "Qwen-VLA design, random init, for benchmarks.",
@@ -278,7 +295,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
                      "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
         "expert": {"architecture": "dit", "width": 256, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 1024},
-        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1}, "chain": {"t2a": True},
     },
     "qwen-vla-full": {
         "description": "Qwen-VLA at published size: Qwen3.5 (2560-wide) backbone + ~1.15B single-stream DiT.",
@@ -288,7 +305,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_intermediate_size": 4096, "patch_size": 16, "image_size": 224,
                      "rope_theta": 10_000_000.0},
         "expert": {"architecture": "dit", "width": 1536, "depth": 16, "num_heads": 24, "head_dim": 64, "mlp_dim": 10240},
-        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1}, "chain": {"t2a": True},
     },
     "pi0-tiny": {
         "description": "pi0 design (PaliGemma + Gemma-style expert, shared attention), random init, CPU-sized.",
@@ -297,7 +314,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
                      "vision_intermediate_size": 128, "patch_size": 16, "image_size": 64},
         "expert": {"architecture": "gemma_expert", "width": 32, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 128},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS, "chain": {"t2a": False},
     },
     "pi0-small": {
         "description": "pi0 design, random init, for benchmarks.",
@@ -306,7 +323,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
                      "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
         "expert": {"architecture": "gemma_expert", "width": 128, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 512},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS, "chain": {"t2a": False},
     },
     "pi0-full": {
         "description": "pi0 at published size: PaliGemma (SigLIP so400m + Gemma 2B) + ~300M Gemma-style expert.",
@@ -316,7 +333,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_intermediate_size": 4304, "patch_size": 14, "image_size": 224,
                      "vocab_size": 257152},
         "expert": {"architecture": "gemma_expert", "width": 1024, "depth": 18, "num_heads": 8, "head_dim": 256, "mlp_dim": 4096},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS, "chain": {"t2a": False},
     },
 }
 
@@ -349,6 +366,11 @@ ABLATIONS: dict[str, dict[str, Any]] = {
         "parent": "qwen-vla-tiny",
         "description": "openpi's plain mean over all H x K cells (padding fed and supervised) for the two-level masked loss",
         "overrides": {"loss.reduction": "mean"},
+    },
+    "qwen-vla-tiny-no-t2a": {
+        "parent": "qwen-vla-tiny",
+        "description": "no T2A warm start: its steps go to CPT from scratch, as pi0's recipe",
+        "overrides": {"chain.t2a": False},
     },
     "qwen-vla-tiny-zscore": {
         "parent": "qwen-vla-tiny",

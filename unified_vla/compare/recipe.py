@@ -186,12 +186,13 @@ class StagePlan:
     seconds: float | None = None  # its share of a time budget (the run's max_seconds); None: steps only
 
 
-def stage_chain(family: str, recipe: Recipe, seconds: float | None = None) -> list[StagePlan]:
-    """A preset family's own chain at the recipe's budget (equal pre-SFT and SFT steps for every family); with
+def stage_chain(preset, recipe: Recipe, seconds: float | None = None) -> list[StagePlan]:
+    """A preset's own chain (``preset.chain``: T2A before CPT or not) at the recipe's budget (equal pre-SFT and SFT
+    steps for every preset); with
     ``seconds`` (--budget-seconds) each stage's share of them, in its steps' proportion of the chain's, so every
     family spends the same seconds before SFT and on SFT, as it does steps."""
     steps = recipe.steps
-    if family == "pi0" or steps.t2a == 0:
+    if not preset.chain.t2a or steps.t2a == 0:
         chain = [StagePlan("cpt", steps.t2a + steps.cpt, None), StagePlan("sft", steps.sft, "cpt")]
     else:
         chain = [StagePlan("t2a", steps.t2a, None), StagePlan("cpt", steps.cpt, "t2a"),

@@ -36,7 +36,7 @@ def budget_statement(recipe: Recipe, specs, budget: dict, runs: list[dict]) -> s
     steps = recipe.steps
     pre = steps.t2a + steps.cpt
     chains = "; ".join(
-        f"{spec.name}: " + " -> ".join(f"{p.stage.upper()} {p.steps}" for p in stage_chain(spec.family, recipe))
+        f"{spec.name}: " + " -> ".join(f"{p.stage.upper()} {p.steps}" for p in stage_chain(spec, recipe))
         for spec in specs)
     text = (f"equal training steps at equal batch: {pre + steps.sft} optimiser steps per preset and seed at batch "
             f"{recipe.batch_size} ({pre} before SFT, {steps.sft} SFT) — {chains}. Not equal wall-clock: each preset's "
@@ -49,7 +49,7 @@ def budget_statement(recipe: Recipe, specs, budget: dict, runs: list[dict]) -> s
 def _time_budget_statement(recipe: Recipe, specs, seconds: float, runs: list[dict]) -> str:
     chains = "; ".join(
         f"{spec.name}: " + " -> ".join(f"{p.stage.upper()} {p.seconds:.4g} s (at most {p.steps} steps)"
-                                       for p in stage_chain(spec.family, recipe, seconds))
+                                       for p in stage_chain(spec, recipe, seconds))
         for spec in specs)
     reached = "; ".join(
         f"{run['preset']} seed {run['seed']}: " + ", ".join(
@@ -85,11 +85,11 @@ def build_results(specs, recipe: Recipe, seeds: list[int], runs: list[dict], eva
         "command": command,
         "budget": {**budget, "kind": "steps" if budget.get("seconds") is None else "seconds",
                    "batch_size": recipe.batch_size, "statement": budget_statement(recipe, specs, budget, runs),
-                   "stage_steps": {spec.name: {p.stage: p.steps for p in stage_chain(spec.family, recipe)}
+                   "stage_steps": {spec.name: {p.stage: p.steps for p in stage_chain(spec, recipe)}
                                    for spec in specs},
                    # a time budget's share of each stage (its max_seconds; the steps it reached: runs' reached_steps)
                    **({} if budget.get("seconds") is None else {"stage_seconds": {
-                       spec.name: {p.stage: p.seconds for p in stage_chain(spec.family, recipe, budget["seconds"])}
+                       spec.name: {p.stage: p.seconds for p in stage_chain(spec, recipe, budget["seconds"])}
                        for spec in specs}})},
         "recipe": recipe.model_dump(mode="json"),
         "training_seeds": list(seeds),
@@ -99,7 +99,7 @@ def build_results(specs, recipe: Recipe, seeds: list[int], runs: list[dict], eva
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                     "cpus": os.cpu_count(), "python": sys.version.split()[0], "torch": torch.__version__},
         "presets": [{"name": spec.name, "family": spec.family, "size": spec.size,
-                     "chain": [p.stage for p in stage_chain(spec.family, recipe)],
+                     "chain": [p.stage for p in stage_chain(spec, recipe)],
                      **{k: by_name[spec.name][k] for k in ("params", "param_breakdown", "latency_ms", "chunk_shape", "observation_env")}}
                     for spec in specs],
         "runs": runs,

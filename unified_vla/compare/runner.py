@@ -192,7 +192,7 @@ def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str
     from unified_vla.training.metrics import read_metrics
 
     rows = []
-    for plan in stage_chain(preset.family, recipe, seconds):
+    for plan in stage_chain(preset, recipe, seconds):
         run_dir = run_dir_of(out, preset.name, seed, plan.stage)
         label = f"{preset.name} seed {seed} {plan.stage}"
         mark = done_mark(run_dir)
