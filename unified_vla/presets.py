@@ -172,7 +172,8 @@ class Preset(_Frozen):
     @model_validator(mode="before")
     @classmethod
     def _family_chain_by_default(cls, data: Any) -> Any:
-        """A preset saved before ``chain`` existed (a model folder's preset.json) gets its family's own chain."""
+        """A preset that names no ``chain`` (every shipped one, and a model folder's preset.json saved before the
+        field existed) gets its family's own: Qwen-VLA warm-starts with T2A, pi0 does not."""
         if isinstance(data, dict) and "chain" not in data and data.get("family") in ("qwen-vla", "pi0"):
             data = {**data, "chain": {"t2a": data["family"] == "qwen-vla"}}
         return data
@@ -286,7 +287,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
         "expert": {"architecture": "dit", "width": 64, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 256,
                    "spatial_readout_views": 3, "context_cached": True},
         "action": _QWEN_VLA_ACTION, "flow": {**_QWEN_VLA_FLOW, "noise_samples": 8},
-        "loss": {"lambda_act": 1.0, "lambda_vl": 0.1}, "chain": {"t2a": True},
+        "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
     },
     "qwen-vla-small": {
         "description": "Qwen-VLA design, random init, for benchmarks.",
@@ -295,7 +296,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
                      "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
         "expert": {"architecture": "dit", "width": 256, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 1024},
-        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1}, "chain": {"t2a": True},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
     },
     "qwen-vla-full": {
         "description": "Qwen-VLA at published size: Qwen3.5 (2560-wide) backbone + ~1.15B single-stream DiT.",
@@ -305,7 +306,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_intermediate_size": 4096, "patch_size": 16, "image_size": 224,
                      "rope_theta": 10_000_000.0},
         "expert": {"architecture": "dit", "width": 1536, "depth": 16, "num_heads": 24, "head_dim": 64, "mlp_dim": 10240},
-        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1}, "chain": {"t2a": True},
+        "action": _QWEN_VLA_ACTION, "flow": _QWEN_VLA_FLOW, "loss": {"lambda_act": 1.0, "lambda_vl": 0.1},
     },
     "pi0-tiny": {
         "description": "pi0 design (PaliGemma + Gemma-style expert, shared attention), random init, CPU-sized.",
@@ -314,7 +315,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_hidden_size": 64, "vision_layers": 2, "vision_heads": 4,
                      "vision_intermediate_size": 128, "patch_size": 16, "image_size": 64},
         "expert": {"architecture": "gemma_expert", "width": 32, "depth": 4, "num_heads": 4, "head_dim": 16, "mlp_dim": 128},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS, "chain": {"t2a": False},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
     },
     "pi0-small": {
         "description": "pi0 design, random init, for benchmarks.",
@@ -323,7 +324,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_hidden_size": 256, "vision_layers": 4, "vision_heads": 8,
                      "vision_intermediate_size": 768, "patch_size": 16, "image_size": 128},
         "expert": {"architecture": "gemma_expert", "width": 128, "depth": 8, "num_heads": 8, "head_dim": 32, "mlp_dim": 512},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS, "chain": {"t2a": False},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
     },
     "pi0-full": {
         "description": "pi0 at published size: PaliGemma (SigLIP so400m + Gemma 2B) + ~300M Gemma-style expert.",
@@ -333,7 +334,7 @@ _RAW_PRESETS: dict[str, dict[str, Any]] = {
                      "vision_intermediate_size": 4304, "patch_size": 14, "image_size": 224,
                      "vocab_size": 257152},
         "expert": {"architecture": "gemma_expert", "width": 1024, "depth": 18, "num_heads": 8, "head_dim": 256, "mlp_dim": 4096},
-        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS, "chain": {"t2a": False},
+        "action": _PI0_ACTION, "flow": _PI0_FLOW, "loss": _PI0_LOSS,
     },
 }
 
