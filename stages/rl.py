@@ -4,7 +4,8 @@ The actor is the SFT model's DiT expert; its chunks get a log-probability by tur
 step into a Gaussian (``unified_vla/rl/flow_sde.py``). The VLM is frozen: its share of each
 observation's context is computed once in the rollout and reused by every PPO epoch. The critic
 is an MLP on the VLM's mean state behind a stop-gradient, at ``critic_lr_mult`` x the actor's
-learning rate. One executed chunk is one PPO step; the reward is 1 on success, else 0.
+learning rate. One executed chunk is one PPO step; the reward is 1 on success, else 0 (plus, with
+``progress_reward`` > 0, that many times the chunk's decrease of the distance to the named goal).
 
     uvla stage rl --init runs/nav/sft --env uvla/MobileNav-v0 --out runs/nav/rl [--num-envs 8] [--set k=v]
 
@@ -134,7 +135,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
 
     # 5. the envs: async (one process each for MuJoCo / libsumo); one step executes one chunk
     mode = "async" if spec.vector_mode == "async" else "sync"
-    envs = make_vector_env(config.env, config.num_envs, mode=mode, chunk_size=execute_steps, split=config.split)
+    envs = make_vector_env(config.env, config.num_envs, mode=mode, chunk_size=execute_steps, split=config.split,
+                           progress_reward=config.progress_reward)
     bar = _progress(start, config.iterations) if progress else None
     started, wall_offset = time.perf_counter(), (history[-1]["wall_s"] if history else 0.0)  # wall-clock of the run
     try:
@@ -172,6 +174,10 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
             finished = buffer.episodes
             row = {"rollout_success": _mean([e["success"] for e in finished if e["first"]]),  # unbiased: first episodes
                    "rollout_return": _mean([e["return"] for e in finished]), "episodes": len(finished),
+                   # where the first episodes ended (envs that report a distance to their goal): failures that end
+                   # near the goal are near-misses, far ones drove elsewhere
+                   **({"rollout_distance": _mean([e["distance"] for e in finished if e["first"]])}
+                      if finished and "distance" in finished[0] else {}),
                    "rollout_s": rollout_s, "update_s": time.perf_counter() - tick - rollout_s,
                    "wall_s": wall_offset + time.perf_counter() - started,
                    **update}

@@ -17,7 +17,7 @@ import unified_vla.envs  # noqa: F401
 from unified_vla.embodiment import load_embodiment_file
 from unified_vla.envs import SUITE, available_envs, suite_spec
 from unified_vla.envs.base import ASSETS_DIR
-from unified_vla.envs.vector import ChunkedActions, make_vector_env, reset_envs
+from unified_vla.envs.vector import ChunkedActions, ProgressReward, make_vector_env, reset_envs
 from unified_vla.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,6 +93,43 @@ def test_chunked_actions_run_a_chunk_per_step():
     with pytest.raises(ConfigError):
         ChunkedActions(gym.make("uvla/MobileNav-v0"), chunk_size=0)
     env.close()
+
+
+def test_progress_reward_adds_the_distance_decrease_and_keeps_success():
+    """Each chunk's reward is the sparse one plus coef x (distance before - after), summed over the
+    chunk's steps (so it telescopes); info["success"] is the env's own, and the same actions give the
+    same trajectory with or without the term."""
+    coef = 0.5
+    shaped = ChunkedActions(ProgressReward(gym.make("uvla/MobileNav-v0"), coef), chunk_size=4)
+    sparse = ChunkedActions(gym.make("uvla/MobileNav-v0"), chunk_size=4)
+    _, info = shaped.reset(seed=5)
+    _, sparse_info = sparse.reset(seed=5)
+    before, total, sparse_total = info["distance"], 0.0, 0.0
+    rng = np.random.default_rng(0)
+    moved = False
+    for _ in range(6):
+        chunk = rng.uniform(-0.1, 0.2, size=(4, 3)).astype(np.float32)
+        _, reward, terminated, truncated, info = shaped.step(chunk)
+        _, sparse_reward, *_, sparse_info = sparse.step(chunk)
+        assert info["success"] == sparse_info["success"] and info["distance"] == pytest.approx(sparse_info["distance"])
+        assert reward == pytest.approx(sparse_reward + coef * (before - info["distance"]), abs=1e-9)
+        moved |= abs(before - info["distance"]) > 1e-3
+        total, sparse_total, before = total + reward, sparse_total + sparse_reward, info["distance"]
+        if terminated or truncated:
+            break
+    assert moved  # the term was not zero all along
+    start = shaped.unwrapped.reset(seed=5)[1]["distance"]
+    assert total == pytest.approx(sparse_total + coef * (start - before), abs=1e-9)
+    shaped.close(), sparse.close()
+
+
+def test_progress_reward_refuses_an_env_without_a_distance_and_a_bad_coefficient():
+    with pytest.raises(ConfigError, match="progress_reward.*distance"):
+        ProgressReward(gym.make("uvla/HighwayParking-v0"), 0.5).reset(seed=0)
+    with pytest.raises(ConfigError, match="progress_reward"):
+        ProgressReward(gym.make("uvla/MobileNav-v0"), 0.0)
+    with pytest.raises(ConfigError, match="progress_reward"):
+        make_vector_env("uvla/MobileNav-v0", 1, mode="sync", progress_reward=-1.0)
 
 
 def test_vector_env_resets_by_seed_and_carries_expert_actions():

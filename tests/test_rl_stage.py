@@ -69,7 +69,7 @@ def test_every_shipped_rl_config_validates_and_sits_where_it_says():
     ({"noise_level": 0.0}, "noise_level", 0.0), ({"sde_steps": "some"}, "sde_steps", "some"),
     ({"env": "uvla/Nowhere-v0"}, "env", "uvla/Nowhere-v0"), ({"iterations": 2, "value_warmup_iterations": 2},
                                                               "value_warmup_iterations", 2),
-    ({"lr_actor": 1e-5}, "lr_actor", 1e-5)])
+    ({"lr_actor": 1e-5}, "lr_actor", 1e-5), ({"progress_reward": -0.5}, "progress_reward", -0.5)])
 def test_bad_rl_config_names_the_field_and_value(changes, field, value):
     with pytest.raises(ConfigError) as err:
         _rl_config(**changes)
@@ -334,6 +334,39 @@ def test_grouped_rollouts_share_layout_seeds_and_train_on_first_episodes_only(sf
     in_first = torch.stack(buffer.in_first)  # [T, N]
     assert in_first.shape == (10, 2) and bool(in_first[0].all())
     assert sorted(buffer.first_returns.tolist()) == sorted(float(e["success"]) for e in firsts)  # sparse reward
+
+
+def test_progress_reward_reaches_the_rollouts_and_keeps_success_the_score(sft_run, tmp_path):
+    """With ``progress_reward`` c an episode's return is success + c x (start distance - end distance), through
+    the stage's config; the same iteration with the sparse reward has the same rollouts and successes."""
+    import gymnasium as gym
+
+    from unified_vla.envs.vector import make_vector_env
+    from unified_vla.rl.rollout import collect_rollout
+    from unified_vla.rl.value import ValueHead
+
+    coef = 0.5
+    policy = _policy(sft_run)
+    envs = make_vector_env(ENV, 2, mode="async", chunk_size=4, progress_reward=coef)
+    try:
+        buffer, _, _ = collect_rollout(
+            policy, ValueHead(policy.model.vlm.config.text_config.hidden_size), envs, embodiment="sim_base",
+            dataset="nav", chunks=10, execute_steps=4, noise_level=0.5, sde_steps="first", num_steps=10,
+            generator=torch.Generator().manual_seed(0), first_episode=0, config_seed=0)
+    finally:
+        envs.close()
+    single = gym.make(ENV)
+    for episode in buffer.episodes:
+        start = single.reset(seed=episode["seed"])[1]["distance"]
+        assert episode["return"] == pytest.approx(float(episode["success"]) + coef * (start - episode["distance"]),
+                                                  abs=1e-5)
+    single.close()
+    runs = {c: load_stage_module("rl").main(_rl_config(iterations=1, value_warmup_iterations=0, eval_every=5, rollout_chunks=None,
+                                                       progress_reward=c), tmp_path / f"rl-{c}", init=str(sft_run),
+                                            progress=False).history[0] for c in (0.0, coef)}
+    assert runs[coef]["rollout_success"] == runs[0.0]["rollout_success"]
+    assert runs[coef]["rollout_distance"] == pytest.approx(runs[0.0]["rollout_distance"])  # the same drives
+    assert runs[coef]["rollout_return"] != pytest.approx(runs[0.0]["rollout_return"])  # scored with the term
 
 
 def test_shared_noise_starts_a_groups_rows_from_one_noise_and_draws_their_sde_steps_apart(sft_run):

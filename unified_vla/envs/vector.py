@@ -52,6 +52,42 @@ class ExpertActionInInfo(gym.Wrapper):
         return {**info, "expert_action": plan[0], "expert_plan": plan}
 
 
+class ProgressReward(gym.Wrapper):
+    """Adds ``coef x (d_before - d_after)`` to each step's reward, ``d`` = ``info["distance"]`` to the named goal.
+
+    The sparse task reward (1 on success) is kept and ``info["success"]`` is untouched, so success
+    is scored as before; the term only tells a failed drive that ended near its goal from one that
+    went elsewhere. An episode's undiscounted return is ``success + coef x (d_0 - d_end)``: episodes
+    from one layout (GRPO's groups) rank by success first as long as ``coef x success_radius < 1``
+    (the closest a failure ends is the radius), then by how close they ended.
+    """
+
+    def __init__(self, env: gym.Env, coef: float) -> None:
+        super().__init__(env)
+        if not coef > 0:
+            raise ConfigError("progress_reward", coef, "the coefficient of the distance term must be > 0")
+        self.coef = coef
+        self._distance = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._distance = self._read(info)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        distance = self._read(info)
+        reward = float(reward) + self.coef * (self._distance - distance)
+        self._distance = distance
+        return obs, reward, terminated, truncated, info
+
+    def _read(self, info: dict) -> float:
+        if "distance" not in info:
+            raise ConfigError("progress_reward", self.coef, f"{self.env.spec.id if self.env.spec else self.env} "
+                              "reports no info['distance'] to its goal, so it has no progress term")
+        return float(info["distance"])
+
+
 class ChunkedActions(gym.Wrapper):
     """One ``step`` executes a whole chunk ``[n, c]`` (one PPO step = one chunk, DESIGN.md §7).
 
@@ -75,12 +111,14 @@ class ChunkedActions(gym.Wrapper):
         return obs, reward, terminated, truncated, {**info, "chunk_steps": steps}
 
 
-def _factory(env_id: str, expert: bool, chunk_size: int | None, env_kwargs: dict[str, Any]):
+def _factory(env_id: str, expert: bool, chunk_size: int | None, progress_reward: float, env_kwargs: dict[str, Any]):
     def make() -> gym.Env:
         register_all()  # a fresh subprocess has not imported unified_vla.envs yet
         env = gym.make(env_id, **env_kwargs)
         if expert:
             env = ExpertActionInInfo(env)
+        if progress_reward:
+            env = ProgressReward(env, progress_reward)  # per low-level step, so a chunk's sum telescopes
         if chunk_size is not None:
             env = ChunkedActions(env, chunk_size)
         return env
@@ -94,9 +132,12 @@ def make_vector_env(
     mode: str = "auto",
     expert: bool = False,
     chunk_size: int | None = None,
+    progress_reward: float = 0.0,
     **env_kwargs: Any,
 ) -> gym.vector.VectorEnv:
-    """``num_envs`` copies of a suite env, with autoreset disabled (see ``reset_envs``)."""
+    """``num_envs`` copies of a suite env, with autoreset disabled (see ``reset_envs``).
+
+    ``progress_reward`` > 0 adds the distance-progress term of ``ProgressReward`` (RL's option)."""
     spec = suite_spec(env_id)
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ConfigError("num_envs", num_envs, "at least 1")
@@ -104,7 +145,9 @@ def make_vector_env(
         raise ConfigError("mode", mode, f"allowed: {', '.join(VECTOR_MODES)}")
     if mode == "auto":
         mode = "async" if num_envs > 1 and spec.vector_mode == "async" else "sync"
-    factories = [_factory(env_id, expert, chunk_size, dict(env_kwargs)) for _ in range(num_envs)]
+    if progress_reward < 0:
+        raise ConfigError("progress_reward", progress_reward, "must be >= 0 (0: the sparse task reward alone)")
+    factories = [_factory(env_id, expert, chunk_size, progress_reward, dict(env_kwargs)) for _ in range(num_envs)]
     if mode == "async":
         return AsyncVectorEnv(factories, shared_memory=False, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
     return SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)

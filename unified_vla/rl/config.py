@@ -38,6 +38,9 @@ class RLConfig(BaseModel):
     actor: Literal["flow", "noise"] = "flow"
     noise_actor_hidden: int = Field(default=256, ge=1, strict=True)
     noise_actor_init_std: float = Field(default=1.0, gt=0)  # 1: iteration 0 is the SFT policy's N(0, I)
+    # > 0: each chunk's reward also gets progress_reward x (distance to the named goal before - after), the
+    # sparse success reward kept (envs.vector.ProgressReward; the env must report info["distance"]). 0: sparse only.
+    progress_reward: float = Field(default=0.0, ge=0)
     noise_level: float = Field(default=0.5, gt=0)  # a in sigma_t = a sqrt(t / (1 - t))
     sde_steps: Literal["one", "first", "all"] = "one"  # which denoising steps are stochastic (flow_sde)
     epochs: int = Field(default=4, ge=1, strict=True)

@@ -178,7 +178,8 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
             new_seeds = []
             for i in np.flatnonzero(done):
                 buffer.episodes.append({"seed": running_seed[i], "success": bool(info["success"][i]),
-                                        "return": float(returns[i]), "chunks": int(lengths[i]), "first": bool(first[i])})
+                                        "return": float(returns[i]), "chunks": int(lengths[i]), "first": bool(first[i]),
+                                        **({"distance": float(info["distance"][i])} if "distance" in info else {})})
                 if first[i]:
                     first_returns[i] = float(returns[i])
                 first[i] = False

@@ -13,6 +13,7 @@ num_inference_steps: null
 actor: flow  # noise: a latent-noise actor steers the frozen flow policy (DSRL; unified_vla/rl/noise_actor.py)
 noise_actor_hidden: 256
 noise_actor_init_std: 1.0
+progress_reward: 0.0  # > 0: + that x the chunk's decrease of the distance to the goal (sparse reward kept)
 noise_level: 0.5
 sde_steps: first
 epochs: 4
