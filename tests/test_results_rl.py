@@ -56,3 +56,13 @@ def test_a_rerun_keeps_every_finished_run(rl_results):
     again = results_rl.run_results_rl(SMOKE, "qwen-vla-tiny", out, num_envs=1)
     assert {p: p.stat().st_mtime_ns for p in weights} == weights
     assert again["rl_mean_success"] == first["rl_mean_success"]
+
+
+def test_a_changed_budget_refuses_the_kept_runs_instead_of_reusing_them(rl_results):
+    out, _ = rl_results
+    weights = {p: p.stat().st_mtime_ns for p in out.glob("rl-seed*/checkpoints/*/model.safetensors")}
+    changed = results_rl.RLResultsBudget(**{**SMOKE.__dict__, "rl_overrides": {**SMOKE.rl_overrides, "lr": 3e-5}})
+    with pytest.raises(results_rl.ConfigError) as err:
+        results_rl.run_results_rl(changed, "qwen-vla-tiny", out, num_envs=1)
+    assert err.value.field == "--out" and "rl-seed0" in str(err.value.value) and "lr" in str(err.value)
+    assert {p: p.stat().st_mtime_ns for p in weights} == weights  # nothing replaced

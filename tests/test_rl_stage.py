@@ -397,3 +397,23 @@ def test_shared_noise_starts_a_groups_rows_from_one_noise_and_draws_their_sde_st
     assert not torch.allclose(drawn[0], drawn[1])  # the credited SDE draws stay independent
     alone, _ = first_step(noise_group=1)
     assert not torch.equal(alone[0], alone[1])
+
+
+def test_results_rl_refuses_a_kept_run_of_other_settings_but_extends_one_of_fewer_iterations(tmp_path):
+    import yaml
+
+    from unified_vla.cli.results_rl import _check_kept_run
+
+    expected = _rl_config(progress_reward=0.5).model_dump()
+    run = tmp_path / "rl-seed0"
+    run.mkdir()
+    _check_kept_run(run, expected)  # no run yet
+    older = {k: v for k, v in {**expected, "iterations": 2}.items()
+             if k != "progress_reward"}  # saved before the field existed: its default (0), not 0.5
+    (run / "config.yaml").write_text(yaml.safe_dump(older))
+    with pytest.raises(ConfigError) as err:
+        _check_kept_run(run, expected)
+    assert err.value.field == "--out" and "progress_reward: 0.0 there, 0.5 now" in str(err.value)
+    assert "iterations:" not in str(err.value).replace("value_warmup_iterations", "")
+    (run / "config.yaml").write_text(yaml.safe_dump({**expected, "iterations": 2}))
+    _check_kept_run(run, expected)  # only iterations differ: the run is extended on resume

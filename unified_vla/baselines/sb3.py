@@ -4,7 +4,8 @@ The VLA's RL stage fine-tunes a flow policy that sees camera pixels and the inst
 reference point here is the textbook answer to the same control problem: a Gaussian-MLP PPO
 (``stable_baselines3.PPO("MlpPolicy")``) that sees the simulator's ground truth through
 ``StateObservation``, acts one native action per env step (no chunks), explores with gSDE
-(see ``DEFAULT_PPO_KWARGS``) and is rewarded by the env's own sparse success reward, unshaped.
+(see ``DEFAULT_PPO_KWARGS``) and is rewarded by the env's own sparse success reward (plus, with
+``progress_reward`` > 0, the RL stage's distance-progress term, ``envs.vector.ProgressReward``).
 The training envs step in this process (``DummyVecEnv``): an MLP step is far cheaper than a
 subprocess round trip, and the baseline is meant to take one core. It is evaluated on the very episodes ``uvla eval`` runs (seeds
 ``EVAL_SEED_BASE + i``) and writes the same results JSON, so the two land in one table.
@@ -248,8 +249,11 @@ class EpisodeSeeds(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def make_state_env(env_id: str, split: str = "train", render_cameras: bool = False) -> gym.Env:
+def make_state_env(env_id: str, split: str = "train", render_cameras: bool = False,
+                   progress_reward: float = 0.0) -> gym.Env:
     """The suite env seen through ``StateObservation``, actions rescaled to [-1, 1].
+
+    ``progress_reward`` > 0 adds the RL stage's distance-progress term to the reward (success unchanged).
 
     The rescaling is linear and exact (``a`` in [-1, 1] executes ``low + (a + 1) / 2 * (high -
     low)``), so the same native actions are reachable; it keeps SB3's Gaussian (initial std 1)
@@ -258,7 +262,12 @@ def make_state_env(env_id: str, split: str = "train", render_cameras: bool = Fal
     state_layout(env_id)
     check_split(split)
     register_all()
-    env = StateObservation(gym.make(env_id, split=split), render_cameras=render_cameras)
+    env = gym.make(env_id, split=split)
+    if progress_reward:
+        from unified_vla.envs.vector import ProgressReward
+
+        env = ProgressReward(env, progress_reward)
+    env = StateObservation(env, render_cameras=render_cameras)
     unit = np.ones(env.action_space.shape, np.float32)  # [c]
     return gym.wrappers.RescaleAction(env, -unit, unit)
 
@@ -383,13 +392,15 @@ def train_sb3(
     threads: int = 1,
     render_cameras: bool = False,
     progress: bool = True,
+    progress_reward: float = 0.0,
 ) -> dict:
     """Train SB3 PPO on the state env, evaluate ``episodes`` episodes, write ``out``; the summary.
 
     ``seed`` seeds PPO (torch, numpy) and the training layouts (``seed, seed + 1, ...``, below
     the evaluation seeds). Training always uses the ``train`` split, as the VLA's demonstrations
     do; ``split`` is the evaluation split. ``curve_every`` (default: a 20th of ``timesteps``)
-    spaces the learning-curve evaluations of ``curve_episodes`` episodes each.
+    spaces the learning-curve evaluations of ``curve_episodes`` episodes each. ``progress_reward``:
+    the training reward's distance-progress coefficient (0: the sparse success reward alone).
     """
     import torch
     from stable_baselines3 import PPO
@@ -403,6 +414,8 @@ def train_sb3(
     _check_positive("--episodes", episodes)
     _check_positive("--num-envs", num_envs)
     _check_positive("--curve-episodes", curve_episodes)
+    if progress_reward < 0:
+        raise ConfigError("--progress-reward", progress_reward, "must be >= 0 (0: the sparse success reward alone)")
     kwargs = {**DEFAULT_PPO_KWARGS, **(ppo_kwargs or {})}
     rollout = kwargs["n_steps"] * num_envs
     kwargs["batch_size"] = min(kwargs["batch_size"], rollout)  # SB3 would train on a truncated minibatch
@@ -419,7 +432,8 @@ def train_sb3(
     out.mkdir(parents=True, exist_ok=True)
 
     def training_env(rank: int) -> Callable[[], gym.Env]:
-        return lambda: Monitor(EpisodeSeeds(make_state_env(env_id, "train", render_cameras), seed + rank, num_envs))
+        return lambda: Monitor(EpisodeSeeds(make_state_env(env_id, "train", render_cameras, progress_reward),
+                                            seed + rank, num_envs))
 
     train_envs = DummyVecEnv([training_env(rank) for rank in range(num_envs)])  # one core: no subprocesses
     eval_env = make_eval_env(env_id, split, render_cameras)
@@ -452,6 +466,7 @@ def train_sb3(
         method=METHOD, timesteps=int(model.num_timesteps), requested_timesteps=timesteps, train_seed=seed,
         num_envs=num_envs, wall_clock_s=round(wall_clock_s, 2), curve_eval_s=round(curve.eval_seconds, 2),
         eval_wall_clock_s=round(eval_wall_clock_s, 2), threads=threads, render_cameras=render_cameras,
+        progress_reward=progress_reward,
         observation=[f.name for f in state_layout(env_id).features],
         ppo=json.loads(json.dumps(kwargs, default=str)),
         model=str(out / "model.zip"), curve=str(out / "curve.json"),

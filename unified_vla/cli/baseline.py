@@ -31,12 +31,14 @@ def sb3_command(
     curve_episodes: int = typer.Option(20, "--curve-episodes", help="Episodes per learning-curve point (the first evaluation seeds, the same each time)."),
     threads: int = typer.Option(1, "--threads", min=1, help="torch threads (1: the MLP gains nothing from more on a shared CPU)."),
     render_cameras: bool = typer.Option(False, "--render-cameras/--no-render-cameras", help="Render the env's cameras anyway (the state observation never reads them; off is ~4x faster)."),
+    progress_reward: float = typer.Option(0.0, "--progress-reward", help="Add this x each step's decrease of the distance to the goal to the sparse success reward (uvla stage rl's progress_reward; 0: sparse only)."),
 ) -> None:
     """Train stable-baselines3 PPO (MLP on privileged state, sparse success reward) and evaluate it like uvla eval."""
     from unified_vla.baselines.sb3 import train_sb3
 
     summary = train_sb3(env, timesteps, seed, out, num_envs, episodes=episodes, split=split, curve_every=curve_every,
-                        curve_episodes=curve_episodes, threads=threads, render_cameras=render_cameras)
+                        curve_episodes=curve_episodes, threads=threads, render_cameras=render_cameras,
+                        progress_reward=progress_reward)
     console.print(results_table({**summary, "preset": summary["method"], "stage": f"{summary['timesteps']:,} steps"}))
     low, high = summary["ci95"]
     console.print(f"success {summary['success_rate']:.0%} [{low:.0%}, {high:.0%}] over {summary['episodes']} episodes; "

@@ -57,11 +57,15 @@ class RLResultsBudget:
 # 50-episode evaluations in 30 iterations (docs/results.md, "RL from an early SFT checkpoint"). From grounded starts
 # (SFT 1400, 61-66%) the same machinery gained +3 to +6 points, inside the noise: what RL adds here is finishing the
 # drives, not reading the instruction. 40 iterations gained +11.3 (3 seeds); neither 80 iterations (+10.7) nor lr 1e-4
-# (+10.0) gained more (docs/results.md, "RL: longer, or a larger step").
+# (+10.0) gained more (docs/results.md, "RL: longer, or a larger step"), nor did the SDE noise (1.0: +13, 2.0: +14).
+# What passed the bar: GAE with the critic (group_size 1) on the sparse reward plus a distance-progress term
+# (progress_reward 0.5: each chunk also scores 0.5 x its decrease of the distance to the named landmark), +22.3 on
+# 3 seeds of 15 min each (docs/results.md, "RL: a progress term in the reward"); the same term with GRPO pairs
+# gained +13: the per-chunk credit of GAE is what the term feeds.
 RL_RESULTS_BUDGET = RLResultsBudget(
     "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
     warmup_steps=20, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
-    rl_overrides={"num_envs": 32, "group_size": 2, "shared_noise": True, "lr": 5e-5, "value_warmup_iterations": 0,
+    rl_overrides={"num_envs": 32, "lr": 5e-5, "value_warmup_iterations": 2, "progress_reward": 0.5,
                   "iterations": 40, "eval_every": 10, "save_every": 10})
 
 
@@ -104,6 +108,9 @@ def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: in
                                         [*stage, "rl", "--preset", preset, "--init", str(sft_checkpoint), "--env", ENV,
                                          "--out", str(out / f"rl-seed{s}"), *sets, "--set", f"seed={s}"])]
               for s in budget.seeds}
+    for s in budget.seeds:
+        expected = load_rl_config(default_config_path("rl", preset), {**budget.rl_overrides, "env": ENV, "seed": s})
+        _check_kept_run(out / f"rl-seed{s}", expected.model_dump())
     _train_chains(chains)
     rl_rows = []
     for s in budget.seeds:
@@ -112,11 +119,12 @@ def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: in
         history = json.loads((run / "evaluations.json").read_text())
         rl_rows.append({"seed": s, **final, "wall_s": history[-1]["wall_s"], "curve": history})
     # 4. the SB3 baseline on privileged state, same env, reward and evaluation episodes
-    sb3_dir = out / "sb3"
+    progress_reward = float(budget.rl_overrides.get("progress_reward", 0.0))  # SB3 gets the RL runs' reward
+    sb3_dir = out / ("sb3" if not progress_reward else f"sb3-progress{progress_reward:g}")
     if not (sb3_dir / "results.json").exists():
         code = subprocess.call([sys.executable, "-m", "unified_vla.cli.main", "baseline", "sb3", "--env", ENV,
                                 "--timesteps", str(budget.sb3_timesteps), "--episodes", str(budget.eval_episodes),
-                                "--out", str(sb3_dir)])
+                                "--progress-reward", str(progress_reward), "--out", str(sb3_dir)])
         if code != 0:
             raise ConfigError("--results-rl", "sb3", f"the baseline run failed (exit {code})")
     sb3 = json.loads((sb3_dir / "results.json").read_text())
@@ -148,6 +156,25 @@ def _evaluate(checkpoint: Path, episodes: int, num_envs: int, path: Path) -> dic
     summary = evaluate(policy, ENV, episodes, dataset=dataset, num_envs=num_envs)
     save_results({**summary, "checkpoint": str(checkpoint)}, path)
     return {k: summary[k] for k in ("episodes", "successes", "success_rate", "ci95")}
+
+
+def _check_kept_run(run: Path, settings: dict) -> None:
+    """A run folder left by an earlier budget is refused, not reused under this one (nor overwritten).
+
+    ``settings``: the full RL config the budget asks for; ``iterations`` may differ (a kept run is extended)."""
+    config_path = run / "config.yaml"
+    if not config_path.exists():
+        return
+    import yaml
+
+    from unified_vla.rl.config import validate_rl_config
+
+    saved = validate_rl_config(yaml.safe_load(config_path.read_text()), str(config_path)).model_dump()  # + new defaults
+    changed = {k: (saved.get(k), v) for k, v in settings.items() if saved.get(k) != v and k != "iterations"}
+    if changed:
+        diff = ", ".join(f"{k}: {old!r} there, {new!r} now" for k, (old, new) in changed.items())
+        raise ConfigError("--out", str(run), f"holds an RL run with other settings ({diff}); move it aside or pass "
+                          "another --out (a kept run is never replaced)")
 
 
 def _read_json(path: Path):
