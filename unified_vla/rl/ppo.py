@@ -4,7 +4,9 @@ Pure functions over tensors, in the order CleanRL's ``ppo_continuous_action.py``
 ``gae`` after the rollout, then per minibatch ``policy_loss`` (clipped ratio), ``value_loss``
 (clipped), and the diagnostics (approximate KL, clip fraction, explained variance).
 
-Rewards are sparse: 1 on the chunk whose execution succeeded (which ends the episode), else 0.
+Rewards are sparse: 1 on the chunk whose execution succeeded (which ends the episode), else 0;
+``progress_reward`` > 0 adds that many times the chunk's decrease of the distance to the goal
+(``envs.vector.ProgressReward``), a dense term GAE credits chunk by chunk.
 A time-limit truncation is a failure of the task and ends the episode without a bootstrap, as
 in CleanRL: the episode's return is what the task scored.
 """

@@ -2,7 +2,7 @@
 
 One PPO step is one executed chunk: the policy samples a chunk ``[H, K]`` with one stochastic
 denoising step (``flow_sde``), the env executes its first ``execute_steps`` actions (the receding
-horizon of ``uvla eval``) and returns the summed sparse reward. What the update needs per step:
+horizon of ``uvla eval``) and returns the summed reward (sparse, or with the progress term). What the update needs per step:
 
 * the frozen backbone's share of the context (``model.frozen_context``), stored once, so no PPO
   epoch re-runs the VLM; tokens right-padded to a common length (``frozen_layout``);
