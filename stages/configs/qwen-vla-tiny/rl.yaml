@@ -1,5 +1,6 @@
 # qwen-vla-tiny RL: PPO on the flow policy (VLM frozen; DiT actor + stop-gradient value head). Sized for 2 CPU cores.
 # sde_steps first, lr 1e-4, noise 0.5: the one setting of ten tuning runs that moved MobileNav success (docs/results.md, RL).
+# The measured RL result (make results-rl, +22 points) adds --set num_envs=32 lr=5e-5 progress_reward=0.5 on MobileNav.
 stage: rl
 preset: qwen-vla-tiny
 env: uvla/MobileNav-v0
