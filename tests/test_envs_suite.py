@@ -123,13 +123,29 @@ def test_progress_reward_adds_the_distance_decrease_and_keeps_success():
     shaped.close(), sparse.close()
 
 
+@pytest.mark.parametrize("env_id", sorted(SUITE))
+def test_an_env_reports_a_goal_distance_exactly_when_its_spec_says_so(env_id):
+    """``EnvSpec.goal_distance`` is what lets the progress term be refused before env processes start."""
+    env = gym.make(env_id)
+    try:
+        _, info = env.reset(seed=0)
+        _, _, _, _, stepped = env.step(env.action_space.sample())
+        assert ("distance" in info, "distance" in stepped) == (suite_spec(env_id).goal_distance,) * 2
+    finally:
+        env.close()
+
+
 def test_progress_reward_refuses_an_env_without_a_distance_and_a_bad_coefficient():
     with pytest.raises(ConfigError, match="progress_reward.*distance"):
         ProgressReward(gym.make("uvla/HighwayParking-v0"), 0.5).reset(seed=0)
     with pytest.raises(ConfigError, match="progress_reward"):
         ProgressReward(gym.make("uvla/MobileNav-v0"), 0.0)
-    with pytest.raises(ConfigError, match="progress_reward"):
+    with pytest.raises(ConfigError) as err:
         make_vector_env("uvla/MobileNav-v0", 1, mode="sync", progress_reward=-1.0)
+    assert (err.value.field, err.value.value) == ("progress_reward", -1.0)
+    with pytest.raises(ConfigError) as err:  # refused before any env process starts
+        make_vector_env("uvla/TabletopPickPlace-v0", 2, mode="async", progress_reward=0.5)
+    assert err.value.field == "progress_reward" and "uvla/MobileNav-v0" in str(err.value)
 
 
 def test_vector_env_resets_by_seed_and_carries_expert_actions():

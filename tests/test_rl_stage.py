@@ -69,7 +69,8 @@ def test_every_shipped_rl_config_validates_and_sits_where_it_says():
     ({"noise_level": 0.0}, "noise_level", 0.0), ({"sde_steps": "some"}, "sde_steps", "some"),
     ({"env": "uvla/Nowhere-v0"}, "env", "uvla/Nowhere-v0"), ({"iterations": 2, "value_warmup_iterations": 2},
                                                               "value_warmup_iterations", 2),
-    ({"lr_actor": 1e-5}, "lr_actor", 1e-5), ({"progress_reward": -0.5}, "progress_reward", -0.5)])
+    ({"lr_actor": 1e-5}, "lr_actor", 1e-5), ({"progress_reward": -0.5}, "progress_reward", -0.5),
+    ({"env": "uvla/TabletopPickPlace-v0", "progress_reward": 0.5}, "progress_reward", 0.5)])
 def test_bad_rl_config_names_the_field_and_value(changes, field, value):
     with pytest.raises(ConfigError) as err:
         _rl_config(**changes)

@@ -29,6 +29,7 @@ import numpy as np
 
 from unified_vla.envs.base import SPLITS, check_split
 from unified_vla.envs.registration import SUITE, register_all
+from unified_vla.envs.vector import ProgressReward, check_progress_reward
 from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE, save_results
 from unified_vla.evaluation.stats import summarize, wilson_interval
@@ -264,8 +265,6 @@ def make_state_env(env_id: str, split: str = "train", render_cameras: bool = Fal
     register_all()
     env = gym.make(env_id, split=split)
     if progress_reward:
-        from unified_vla.envs.vector import ProgressReward
-
         env = ProgressReward(env, progress_reward)
     env = StateObservation(env, render_cameras=render_cameras)
     unit = np.ones(env.action_space.shape, np.float32)  # [c]
@@ -414,8 +413,7 @@ def train_sb3(
     _check_positive("--episodes", episodes)
     _check_positive("--num-envs", num_envs)
     _check_positive("--curve-episodes", curve_episodes)
-    if progress_reward < 0:
-        raise ConfigError("--progress-reward", progress_reward, "must be >= 0 (0: the sparse success reward alone)")
+    check_progress_reward(env_id, progress_reward)
     kwargs = {**DEFAULT_PPO_KWARGS, **(ppo_kwargs or {})}
     rollout = kwargs["n_steps"] * num_envs
     kwargs["batch_size"] = min(kwargs["batch_size"], rollout)  # SB3 would train on a truncated minibatch

@@ -25,6 +25,9 @@ class EnvSpec:
     # checkpoints (README, Results): the tabletop at SFT step 2000 succeeded in 11 / 16 / 21 / 11
     # of the same 30 episodes executing 8 / 4 / 2 / 1 of its 16 steps; navigation executes 4 of 8.
     replan_every: int | None = None
+    # info["distance"] (metres to the instruction's goal) at reset and every step: what the RL stage's
+    # progress_reward reads (envs.vector.ProgressReward)
+    goal_distance: bool = False
 
     def execute_steps(self, chunk_steps: int) -> int:
         """The default number of actions to execute per predicted chunk of ``chunk_steps``."""
@@ -38,7 +41,7 @@ SUITE: dict[str, EnvSpec] = {
         EnvSpec("uvla/TabletopPickPlace-v0", "unified_vla.envs.tabletop:TabletopPickPlaceEnv", "sim_arm", "manipulation", 60, "async", replan_every=2),
         EnvSpec("uvla/BimanualHandover-v0", "unified_vla.envs.bimanual:BimanualHandoverEnv", "sim_dual_arm", "manipulation", 80, "async"),
         EnvSpec("uvla/BimanualLiftBar-v0", "unified_vla.envs.bimanual:BimanualLiftBarEnv", "sim_dual_arm", "manipulation", 60, "async"),
-        EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async", replan_every=4),
+        EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async", replan_every=4, goal_distance=True),
         EnvSpec("uvla/HighwayParking-v0", "unified_vla.envs.highway:HighwayParkingEnv", "sim_car", "navigation", 150, "sync"),
         EnvSpec("uvla/SumoDrive-v0", "unified_vla.envs.sumo:SumoDriveEnv", "sumo_car", "navigation", 120, "async"),
     )

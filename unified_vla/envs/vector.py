@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from unified_vla.envs.base import execute_chunk
-from unified_vla.envs.registration import register_all, suite_spec
+from unified_vla.envs.registration import SUITE, register_all, suite_spec
 from unified_vla.errors import ConfigError
 
 VECTOR_MODES = ("auto", "sync", "async")
@@ -88,6 +88,16 @@ class ProgressReward(gym.Wrapper):
         return float(info["distance"])
 
 
+def check_progress_reward(env_id: str, progress_reward: float) -> None:
+    """Refuse a progress term the env cannot give, before any env process starts (RL config, SB3, vector envs)."""
+    if progress_reward < 0:
+        raise ConfigError("progress_reward", progress_reward, "must be >= 0 (0: the sparse task reward alone)")
+    if progress_reward and not suite_spec(env_id).goal_distance:
+        with_distance = [spec.id for spec in SUITE.values() if spec.goal_distance]
+        raise ConfigError("progress_reward", progress_reward, f"{env_id} reports no distance to its goal; the "
+                          f"progress term needs one of {', '.join(with_distance)} (or 0: the sparse reward alone)")
+
+
 class ChunkedActions(gym.Wrapper):
     """One ``step`` executes a whole chunk ``[n, c]`` (one PPO step = one chunk, DESIGN.md §7).
 
@@ -145,8 +155,7 @@ def make_vector_env(
         raise ConfigError("mode", mode, f"allowed: {', '.join(VECTOR_MODES)}")
     if mode == "auto":
         mode = "async" if num_envs > 1 and spec.vector_mode == "async" else "sync"
-    if progress_reward < 0:
-        raise ConfigError("progress_reward", progress_reward, "must be >= 0 (0: the sparse task reward alone)")
+    check_progress_reward(env_id, progress_reward)
     factories = [_factory(env_id, expert, chunk_size, progress_reward, dict(env_kwargs)) for _ in range(num_envs)]
     if mode == "async":
         return AsyncVectorEnv(factories, shared_memory=False, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
