@@ -69,9 +69,9 @@ def main() -> None:
     policy_time, batches = [0.0], []
     real_act = rollout.act
 
-    def timed_act(policy_, value_head_, observations, *rest):
+    def timed_act(policy_, value_head_, observations, *rest, **options):
         tick = time.perf_counter()
-        out = real_act(policy_, value_head_, observations, *rest)
+        out = real_act(policy_, value_head_, observations, *rest, **options)
         policy_time[0] += time.perf_counter() - tick
         batches.append(policy_.model_batch(observations)[0])
         return out

@@ -418,3 +418,15 @@ def test_results_rl_refuses_a_kept_run_of_other_settings_but_extends_one_of_fewe
     assert "iterations:" not in str(err.value).replace("value_warmup_iterations", "")
     (run / "config.yaml").write_text(yaml.safe_dump({**expected, "iterations": 2}))
     _check_kept_run(run, expected)  # only iterations differ: the run is extended on resume
+
+
+def test_the_rl_bench_prints_its_time_split_as_json():
+    """bench/rl.py (the issue's time split of a PPO iteration) runs against the current rollout API."""
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "bench" / "rl.py"), "--num-envs", "1", "--chunks", "2", "--epochs", "1",
+                          "--minibatch", "2"], capture_output=True, text=True, timeout=300, cwd=root)
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads(out.stdout)
+    assert report["decisions"] == 2 and report["rollout_policy_s"] > 0 and report["update_s"] > 0
+    assert report["rollout_s"] == pytest.approx(report["rollout_policy_s"] + report["rollout_env_s"], abs=2e-3)
+    assert report["context_per_decision_batch_ms"]["reuse_stored"] > 0
