@@ -28,8 +28,8 @@ import gymnasium as gym
 import numpy as np
 
 from unified_vla.envs.base import SPLITS, check_split
-from unified_vla.envs.registration import SUITE, register_all
-from unified_vla.envs.vector import ProgressReward, check_progress_reward
+from unified_vla.envs.registration import SUITE, check_progress_reward, register_all
+from unified_vla.envs.vector import ProgressReward
 from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE, save_results
 from unified_vla.evaluation.stats import summarize, wilson_interval

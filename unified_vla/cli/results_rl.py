@@ -102,15 +102,15 @@ def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: in
     from unified_vla.rl.config import load_rl_config
     from unified_vla.training.config import default_config_path
 
-    iterations = load_rl_config(default_config_path("rl", preset), budget.rl_overrides).iterations
+    rl_config = load_rl_config(default_config_path("rl", preset), {**budget.rl_overrides, "env": ENV})  # all seeds but seed
+    iterations = rl_config.iterations
     sets = [arg for key, value in budget.rl_overrides.items() for arg in ("--set", f"{key}={value}")]
     chains = {f"rl seed {s}": [TrainJob(f"rl seed {s}", out / f"rl-seed{s}", iterations,
                                         [*stage, "rl", "--preset", preset, "--init", str(sft_checkpoint), "--env", ENV,
                                          "--out", str(out / f"rl-seed{s}"), *sets, "--set", f"seed={s}"])]
               for s in budget.seeds}
     for s in budget.seeds:
-        expected = load_rl_config(default_config_path("rl", preset), {**budget.rl_overrides, "env": ENV, "seed": s})
-        _check_kept_run(out / f"rl-seed{s}", expected.model_dump())
+        _check_kept_run(out / f"rl-seed{s}", {**rl_config.model_dump(), "seed": s})
     _train_chains(chains)
     rl_rows = []
     for s in budget.seeds:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 
-from unified_vla.errors import unknown_name_error
+from unified_vla.errors import ConfigError, unknown_name_error
 
 
 @dataclass(frozen=True)
@@ -71,3 +71,13 @@ def available_envs() -> list[str]:
         if importlib.util.find_spec(module) is not None:
             out.append(spec.id)
     return out
+
+
+def check_progress_reward(env_id: str, progress_reward: float) -> None:
+    """Refuse a progress term the env cannot give, before any env process starts (RL config, SB3, vector envs)."""
+    if progress_reward < 0:
+        raise ConfigError("progress_reward", progress_reward, "must be >= 0 (0: the sparse task reward alone)")
+    if progress_reward and not suite_spec(env_id).goal_distance:
+        with_distance = [spec.id for spec in SUITE.values() if spec.goal_distance]
+        raise ConfigError("progress_reward", progress_reward, f"{env_id} reports no distance to its goal; the "
+                          f"progress term needs one of {', '.join(with_distance)} (or 0: the sparse reward alone)")

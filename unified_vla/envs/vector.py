@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from unified_vla.envs.base import execute_chunk
-from unified_vla.envs.registration import SUITE, register_all, suite_spec
+from unified_vla.envs.registration import check_progress_reward, register_all, suite_spec
 from unified_vla.errors import ConfigError
 
 VECTOR_MODES = ("auto", "sync", "async")
@@ -86,16 +86,6 @@ class ProgressReward(gym.Wrapper):
             raise ConfigError("progress_reward", self.coef, f"{self.env.spec.id if self.env.spec else self.env} "
                               "reports no info['distance'] to its goal, so it has no progress term")
         return float(info["distance"])
-
-
-def check_progress_reward(env_id: str, progress_reward: float) -> None:
-    """Refuse a progress term the env cannot give, before any env process starts (RL config, SB3, vector envs)."""
-    if progress_reward < 0:
-        raise ConfigError("progress_reward", progress_reward, "must be >= 0 (0: the sparse task reward alone)")
-    if progress_reward and not suite_spec(env_id).goal_distance:
-        with_distance = [spec.id for spec in SUITE.values() if spec.goal_distance]
-        raise ConfigError("progress_reward", progress_reward, f"{env_id} reports no distance to its goal; the "
-                          f"progress term needs one of {', '.join(with_distance)} (or 0: the sparse reward alone)")
 
 
 class ChunkedActions(gym.Wrapper):

@@ -101,7 +101,7 @@ class RLConfig(BaseModel):
         if self.shared_noise and self.group_size < 2:
             raise ConfigError("shared_noise", self.shared_noise, "needs group_size > 1 (the noise is shared inside a group)")
         if self.progress_reward:
-            from unified_vla.envs.vector import check_progress_reward
+            from unified_vla.envs.registration import check_progress_reward
 
             check_progress_reward(self.env, self.progress_reward)
         if self.value_warmup_iterations >= self.iterations:
