@@ -35,25 +35,40 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -c "import torch, torchvision, transformers, mujoco, gymnasium, highway_env, stable_baselines3, rerun, libsumo; from lerobot.datasets.lerobot_dataset import LeRobotDataset; print('uvla env ok: torch', torch.__version__)"
 	@touch $@
 
-setup: $(STAMP)  ## create .venv and install the pinned dependencies
-
-# torchcodec (LeRobot's video decoder) loads FFmpeg's shared libraries from the system; Debian 12 names.
+# The system libraries the Python packages load at run time (Debian 12 names): MuJoCo's offscreen
+# EGL rendering (Mesa's CPU renderer; on a stock machine already) and FFmpeg 5's shared libraries,
+# which torchcodec (LeRobot's video decoder) needs for mp4 datasets. Installed with apt when missing
+# and root; otherwise one line names the command. `make setup` (so `make test` / `make demo`) runs
+# it: .ci/run installs nothing of its own (tests/test_ci_install.py checks that).
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
 FFMPEG_PACKAGES := libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4
+SYSTEM_PACKAGES := $(GL_PACKAGES) $(FFMPEG_PACKAGES)
 
-setup-video:  ## install the FFmpeg libraries video (mp4) LeRobot datasets decode with (apt, needs root)
-	@dpkg -s $(FFMPEG_PACKAGES) >/dev/null 2>&1 && echo "FFmpeg libraries present" || \
-	  (apt-get update -qq && apt-get install -y -qq --no-install-recommends $(FFMPEG_PACKAGES))
+setup-system:  ## install the system libraries (EGL rendering, FFmpeg for video datasets) with apt if missing
+	@if dpkg -s $(SYSTEM_PACKAGES) >/dev/null 2>&1; then :; \
+	elif ! command -v dpkg >/dev/null 2>&1; then \
+	  echo "note: not a Debian system; install EGL (Mesa) and FFmpeg 5's shared libraries yourself (video datasets need them)" >&2; \
+	elif [ "$$(id -u)" -ne 0 ]; then \
+	  echo "warning: missing system libraries (rendering / video datasets need them); run: sudo apt-get install -y --no-install-recommends $(SYSTEM_PACKAGES)" >&2; \
+	else \
+	  echo "installing the system libraries: $(SYSTEM_PACKAGES)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(SYSTEM_PACKAGES) >/dev/null; \
+	fi
 
-demo: $(STAMP)  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (~10 min on 2 cores)
+setup: setup-system $(STAMP)  ## create .venv, install the pinned dependencies and the system libraries
+
+setup-video: setup-system  ## kept for old instructions: the same as setup-system
+
+demo: setup  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (~10 min on 2 cores)
 	$(BIN)/uvla demo --out runs/demo
 
-demo-quick: $(STAMP)  ## the same recipe on the CI budget (a few minutes)
+demo-quick: setup  ## the same recipe on the CI budget (a few minutes)
 	$(BIN)/uvla demo --quick --fresh --out runs/demo-quick
 
-results: $(STAMP)  ## the longer run behind the README's results table
+results: setup  ## the longer run behind the README's results table
 	$(BIN)/uvla demo --results --out runs/results
 
-results-rl: $(STAMP)  ## the RL stage's learning result: early SFT -> RL (3 seeds) -> SB3 beside it
+results-rl: setup  ## the RL stage's learning result: early SFT -> RL (3 seeds) -> SB3 beside it
 	$(BIN)/uvla demo --results-rl --out runs/results-rl
 
 # One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
@@ -61,29 +76,29 @@ results-rl: $(STAMP)  ## the RL stage's learning result: early SFT -> RL (3 seed
 PYTEST_WORKERS ?= auto
 PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
-test: $(STAMP)  ## run the fast test suite on every core (fails when pytest collects no test)
+test: setup  ## run the fast test suite on every core (fails when pytest collects no test)
 	@$(BIN)/python -m pytest $(PYTEST_PARALLEL) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: FAILED: pytest collected no tests (exit 5); check PYTEST_ARGS (-m / -k) and tests/" >&2; exit 5; fi; \
 	exit $$rc
 
-test-slow: $(STAMP)  ## run the slow tests too
+test-slow: setup  ## run the slow tests too
 	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m 'slow or not slow' $(PYTEST_ARGS)"
 
 # The mutation harness (tests/mutation/run_mutants.py): each planted bug in a copy of the tree, the tests that
 # should catch it, a caught / survived table; fails if one survives. MUTANTS_ARGS="--only ID,ID" runs a few.
 MUTANTS_ARGS ?=
 
-mutants: $(STAMP)  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~7 min)
+mutants: setup  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~7 min)
 	$(BIN)/python tests/mutation/run_mutants.py $(MUTANTS_ARGS)
 
 # The speed benchmarks. The three learning diagnostics are run by hand with their arguments (each
 # file's docstring gives the command): grounding.py needs a checkpoint, the two probes train for minutes.
 BENCHES := bench/action_space.py bench/data.py bench/envs.py bench/models.py bench/rl.py bench/serve.py bench/precision_ops.py
 
-bench: $(STAMP)  ## run the speed benchmarks (JSON on stdout)
+bench: setup  ## run the speed benchmarks (JSON on stdout)
 	@set -e; for b in $(BENCHES); do $(BIN)/python $$b; done
 
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup setup-video demo demo-quick results results-rl test test-slow mutants bench clean-venv
+.PHONY: help setup setup-system setup-video demo demo-quick results results-rl test test-slow mutants bench clean-venv

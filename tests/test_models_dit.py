@@ -8,7 +8,7 @@ import torch
 
 from unified_vla.errors import ConfigError
 from unified_vla.models.dit_expert import DiTActionExpert, DiTBlock
-from unified_vla.models.modeling import visual_token_index
+from unified_vla.models.flow_vla import visual_token_index
 from unified_vla.presets import get_preset
 
 B, T, D_VLM = 3, 7, 24

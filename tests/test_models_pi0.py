@@ -8,7 +8,7 @@ import torch
 
 from unified_vla.models.fake import fake_samples
 from unified_vla.models.modeling import build_model
-from unified_vla.models.pi0_expert import Pi0Model, posemb_sincos
+from unified_vla.models.pi0_model import Pi0Model, posemb_sincos
 from unified_vla.models.sampling import sample_time
 from unified_vla.presets import get_preset
 

@@ -10,7 +10,8 @@ from unified_vla.action_space import ChannelStats
 from unified_vla.embodiment import load_embodiment
 from unified_vla.errors import ConfigError
 from unified_vla.models.fake import fake_samples
-from unified_vla.models.modeling import FlowVLA, build_model
+from unified_vla.models.flow_vla import FlowVLA
+from unified_vla.models.modeling import build_model, from_pretrained
 from unified_vla.models.policy import Policy
 from unified_vla.models.processing import VLASample
 from unified_vla.presets import get_preset
@@ -135,7 +136,7 @@ def test_save_and_from_pretrained_give_identical_outputs(name, tmp_path):
     randomize_expert_(model)
     model.eval()
     model.save_pretrained(tmp_path / "ckpt")
-    again = FlowVLA.from_pretrained(tmp_path / "ckpt").eval()
+    again = from_pretrained(tmp_path / "ckpt").eval()
     assert type(again) is type(model) and again.preset == model.preset
     with torch.no_grad():
         assert torch.equal(model.compute_loss(batch)[0], again.compute_loss(batch)[0])

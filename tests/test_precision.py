@@ -69,7 +69,7 @@ def test_islands_are_the_plain_ops_without_autocast(name, monkeypatch):
         module.__class__ = type(module).__mro__[1]
     monkeypatch.setattr(precision, "attention", F.scaled_dot_product_attention)
     monkeypatch.setattr("unified_vla.models.dit_expert.attention", F.scaled_dot_product_attention)
-    monkeypatch.setattr("unified_vla.models.pi0_expert.attention", F.scaled_dot_product_attention)
+    monkeypatch.setattr("unified_vla.models.pi0_model.attention", F.scaled_dot_product_attention)
     from transformers.modeling_utils import ALL_ATTENTION_FUNCTIONS
     from transformers.integrations.sdpa_attention import sdpa_attention_forward
 

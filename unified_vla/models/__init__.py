@@ -1,7 +1,8 @@
 """The models: a prompted VLM backbone + a flow-matching action expert, in two designs.
 
 LeRobot's trio is kept apart: ``configuration`` (preset -> ``transformers`` configs),
-``modeling`` / ``dit_expert`` / ``pi0_expert`` (the networks), ``processing`` (samples -> batch).
+``flow_vla`` (the flow-matching logic both designs share), ``qwen_vla_model`` + ``dit_expert`` and
+``pi0_model`` (the two designs), ``modeling`` (build or load one), ``processing`` (samples -> batch).
 ``backbone`` builds or loads the VLM, ``tokenizer`` ships the project's own tokenizer for the
 random-init sizes, ``sampling`` holds the flow-matching time density and the Euler sampler,
 ``policy`` turns an observation into a native action chunk, ``param_report`` counts parameters

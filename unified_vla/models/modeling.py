@@ -1,4 +1,4 @@
-"""The two VLA models behind one API, and how to build, save and load them.
+"""The two VLA models behind one API, and how to build and load them.
 
 API (what the data, training, RL and eval code call)::
 
@@ -10,7 +10,7 @@ API (what the data, training, RL and eval code call)::
     context = model.prepare_context(batch)             # once per chunk (RL: reuse across steps)
     v = model.velocity(context, x_tau, tau)            # the flow field, [B, H, K]
     model.pooled_context(context)                      # [B, d_vlm] mean VLM state (RL value head)
-    model.save_pretrained(dir); FlowVLA.from_pretrained(dir)         # safetensors + preset + tokenizer
+    model.save_pretrained(dir); from_pretrained(dir)                 # safetensors + preset + tokenizer
 
 Padding is invisible to the model: the noisy chunk is multiplied by ``action_mask`` before it
 enters the expert (and the state by ``state_mask``), and the loss ignores mask = 0 cells, so
@@ -23,357 +23,16 @@ from __future__ import annotations
 import json
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any
 
 import torch
-import torch.nn as nn
 
 from unified_vla.errors import ConfigError
-from unified_vla.losses import IGNORE_INDEX, masked_flow_matching_loss, next_token_loss, total_loss
 from unified_vla.models.backbone import build_backbone
-from unified_vla.models.dit_expert import DiTActionExpert, DiTContext
+from unified_vla.models.flow_vla import PRESET_FILE, WEIGHTS_FILE, FlowVLA
+from unified_vla.models.pi0_model import Pi0Model
 from unified_vla.models.precision import apply_precision_policy
-from unified_vla.models.processing import VLAProcessor
-from unified_vla.models.sampling import euler_sample, interpolate, sample_time
+from unified_vla.models.qwen_vla_model import QwenVLAModel
 from unified_vla.presets import Preset, validate_preset
-
-WEIGHTS_FILE = "model.safetensors"
-PRESET_FILE = "preset.json"
-
-
-class FlowVLA(nn.Module):
-    """Shared flow-matching logic; subclasses provide ``prepare_context`` and ``velocity``."""
-
-    def __init__(self, preset: Preset, tokenizer) -> None:
-        super().__init__()
-        self.preset = preset
-        self.tokenizer = tokenizer
-        self.backbone_frozen = False
-        self.text_only = False
-
-    # ---- to implement ---------------------------------------------------------------------------
-    def prepare_context(self, batch: dict[str, torch.Tensor], use_cache: bool = True) -> Any:
-        """Everything that does not depend on (Y_tau, tau); ``use_cache`` also precomputes the
-        expert's reusable keys / values (pi0 prefix, context-cached DiT)."""
-        raise NotImplementedError
-
-    def velocity(self, context: Any, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
-
-    def vl_loss(self, context: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
-        return None
-
-    def context_states(self, context: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        """VLM hidden states ``[B, T, d_vlm]`` and their validity ``[B, T]`` for one context."""
-        raise NotImplementedError
-
-    def pooled_context(self, context: Any) -> torch.Tensor:
-        """Mean of the valid VLM states, ``[B, d_vlm]``: the RL value head's input.
-
-        Not detached here: the value head applies the stop-gradient (DESIGN.md section 7).
-        """
-        hidden, valid = self.context_states(context)
-        weights = valid.to(hidden.dtype).unsqueeze(-1)  # [B, T, 1]
-        return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1)
-
-    # ---- RL: the frozen backbone's share of a context ---------------------------------------------
-    # RL keeps the VLM frozen, so what it computes for an observation never changes during PPO: the
-    # rollout stores it once and every epoch rebuilds only the trainable rest of the context.
-    def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Batch-first tensors (``[B, ...]``) the frozen backbone computes for ``batch``; see ``frozen_layout``."""
-        raise NotImplementedError
-
-    def context_from_frozen(self, frozen: dict[str, torch.Tensor]) -> Any:
-        """The context ``prepare_context(batch)`` would give, rebuilt from ``frozen_context(batch)``."""
-        raise NotImplementedError
-
-    def frozen_layout(self) -> dict[str, tuple[int, float]]:
-        """Key -> (sequence dim, padding value) for the frozen tensors that have a token axis.
-
-        Right-padding a token axis with these values (masked keys) changes nothing the expert
-        computes, so frozen contexts of prompts of different lengths can be stacked.
-        """
-        raise NotImplementedError
-
-    # ---- stage switches (subclasses hold the backbone as ``self.vlm``) -----------------------------
-    def configure_stage(self, freeze_backbone: bool, text_only: bool) -> None:
-        """T2A: ``freeze_backbone=True, text_only=True``; CPT / SFT: both False.
-
-        A frozen backbone gets no gradients and runs under ``no_grad`` in eval mode; text-only
-        refuses batches with images, so the vision tower is never called, and freezes the
-        expert's image-only parameters (the spatial readout), which would get no gradient.
-        """
-        self.backbone_frozen = freeze_backbone
-        self.text_only = text_only
-        for param in self.vlm.parameters():
-            param.requires_grad_(not freeze_backbone)
-        for param in self.image_only_parameters():  # nothing to learn from without images
-            param.requires_grad_(not text_only)
-        if freeze_backbone:
-            self.vlm.eval()
-
-    def image_only_parameters(self) -> list[nn.Parameter]:
-        """Expert parameters that read only visual tokens (frozen by ``text_only``)."""
-        return []
-
-    def train(self, mode: bool = True) -> FlowVLA:
-        super().train(mode)
-        if self.backbone_frozen:
-            self.vlm.eval()
-        return self
-
-    def _backbone_context(self):
-        return torch.no_grad() if self.backbone_frozen else nullcontext()
-
-    def _check_batch(self, batch: dict[str, torch.Tensor]) -> None:
-        if self.text_only and "pixel_values" in batch:
-            raise ConfigError("pixel_values", "present", "the model is text-only (T2A stage): build batches without images")
-
-    # ---- training -------------------------------------------------------------------------------
-    def compute_loss(
-        self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
-    ) -> tuple[torch.Tensor, dict[str, float]]:
-        """``(L, metrics)`` for one batch; ``batch`` may carry ``noise [B, H, K]`` and ``tau [B]``.
-
-        ``L = lambda_act * L_act + lambda_vl * L_vl``: ``L_act`` the two-level masked flow-matching
-        loss on ``Y_tau = (1 - tau) Y0 + tau Y1`` against ``Y1 - Y0``, over ``flow.noise_samples``
-        draws of (noise, tau) per observation (given ``noise`` / ``tau`` then have that many rows per
-        sample, draw-major); ``L_vl`` the next-token loss on ``labels`` (absent labels: no ``L_vl``).
-
-        The eager part (draws, input checks, whether there is an ``L_vl``, the metric floats) is
-        kept out of ``loss_terms``, the tensor-only part that ``enable_compile`` compiles: each of
-        them reads a tensor's value and would break the graph.
-        """
-        noise, tau = self.flow_draws(batch, generator)
-        self.check_inputs(batch)
-        with_vl = "labels" in batch and bool((batch["labels"] != IGNORE_INDEX).any())
-        compiled = self._compiled.get("loss_terms")
-        args = (batch, noise, tau, with_vl)
-        loss, l_act, l_vl = compiled(self, *args) if compiled is not None else self.loss_terms(*args)
-        metrics = {"loss": float(loss.detach()), "loss_act": float(l_act.detach())}
-        if l_vl is not None:
-            metrics["loss_vl"] = float(l_vl.detach())
-        return loss, metrics
-
-    def flow_draws(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(noise [D * B, H, K], tau [D * B])``: the batch's own, or drawn here (eager, so a compiled
-        loss consumes the same random stream as an eager one)."""
-        shape = (self.preset.flow.noise_samples * batch["actions"].shape[0], *batch["actions"].shape[1:])
-        device = batch["actions"].device
-        noise = batch.get("noise")
-        if noise is None:
-            noise = torch.randn(shape, generator=generator).to(device)
-        elif tuple(noise.shape) != shape:
-            raise ConfigError("noise.shape", tuple(noise.shape), f"must be {shape} (flow.noise_samples x batch, H, K)")
-        tau = batch.get("tau")
-        if tau is None:
-            tau = sample_time(self.preset.flow, shape[0], device, generator)
-        return noise, tau
-
-    def check_inputs(self, batch: dict[str, torch.Tensor]) -> None:
-        """The batch checks that read tensor values (run eagerly, before any compiled region)."""
-        self._check_batch(batch)
-
-    def loss_terms(self, batch: dict[str, torch.Tensor], noise: torch.Tensor, tau: torch.Tensor, with_vl: bool
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """``(L, L_act, L_vl or None)`` from the given draws; tensors only, no graph break of ours."""
-        draws = self.preset.flow.noise_samples
-        actions, mask = batch["actions"].repeat(draws, 1, 1), batch["action_mask"].repeat(draws, 1, 1)  # [D * B, H, K]
-        x_tau, target = interpolate(actions.float(), noise.float(), tau)
-        # The cached path is exact and cheaper where the context does not depend on (Y_tau, tau):
-        # a frozen backbone's prefix, and the context-cached DiT (its context stream runs once for all draws).
-        context = self.prepare_context(batch, use_cache=self.backbone_frozen or self.preset.expert.context_cached)
-        expert_context = repeat_rows(context, draws) if draws > 1 else context  # one encoding, D draws
-        pred = self.velocity(expert_context, x_tau * mask, tau)
-        l_act = masked_flow_matching_loss(pred, target, mask)
-        l_vl = self.vl_loss(context, batch) if with_vl else None
-        loss = total_loss(l_act, l_vl, self.preset.loss.lambda_act, self.preset.loss.lambda_vl)
-        return loss, l_act, l_vl
-
-    # ---- torch.compile (opt-in: StageConfig.compile) ----------------------------------------------
-    @property
-    def _compiled(self) -> dict[str, Any]:
-        return self.__dict__.setdefault("_compiled_fns", {})
-
-    def enable_compile(self, training: bool = True, sampling: bool = True, **options: Any) -> None:
-        """``torch.compile`` the tensor-only parts: ``loss_terms`` (training) and ``velocity`` (every
-        Euler step of ``sample_actions``). The unbound functions are compiled and called with the
-        model, so a copy of the model calls them with itself. The first call of each compiles
-        (minutes on CPU; inductor needs a C++ compiler); a new prompt length may recompile once
-        with dynamic shapes."""
-        if training:
-            self._compiled["loss_terms"] = torch.compile(type(self).loss_terms, **options)
-        if sampling:
-            self._compiled["velocity"] = torch.compile(type(self).velocity, **options)
-
-    def disable_compile(self) -> None:
-        self._compiled.clear()
-
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-        """``compute_loss``: DDP synchronises gradients only through ``forward``."""
-        return self.compute_loss(batch)
-
-    # ---- inference --------------------------------------------------------------------------------
-    @torch.no_grad()
-    def sample_actions(
-        self,
-        batch: dict[str, torch.Tensor],
-        noise: torch.Tensor | None = None,
-        num_steps: int | None = None,
-        generator: torch.Generator | None = None,
-        use_cache: bool = True,
-        context: Any | None = None,
-    ) -> torch.Tensor:
-        """Normalised chunks ``[B, H, K]`` by Euler integration from tau = 1 to 0 (default: preset steps).
-
-        The context (VLM states, and with ``use_cache`` the expert's keys / values) is computed
-        once per call; ``use_cache=False`` recomputes everything at every step (same result).
-        ``context``: one ``prepare_context(batch)`` already computed (the RL noise actor reads it first).
-        """
-        mask = batch["action_mask"]
-        b = mask.shape[0]
-        shape = (b, self.preset.action.horizon, self.preset.action.action_dim)
-        if noise is None:
-            noise = torch.randn(shape, generator=generator).to(mask.device)
-        if context is None:
-            context = self.prepare_context(batch, use_cache=use_cache)
-        steps = num_steps or self.preset.flow.num_inference_steps
-        fmask = mask.float()
-        compiled = self._compiled.get("velocity")
-        velocity = self.velocity if compiled is None else (lambda *args: compiled(self, *args))
-        chunk = euler_sample(lambda x, tau: velocity(context, x * fmask, tau), noise * fmask, steps)
-        return chunk * fmask
-
-    def processor(self) -> VLAProcessor:
-        if self.tokenizer is None:
-            raise ConfigError("tokenizer", None, "this model was built without a tokenizer (meta-device report)")
-        return VLAProcessor(self.preset, self.tokenizer, image_token_id=self.vlm.config.image_token_id)
-
-    # ---- persistence -------------------------------------------------------------------------------
-    def save_pretrained(self, folder: str | Path) -> Path:
-        """``preset.json`` + ``model.safetensors`` + the tokenizer, loadable by ``from_pretrained``."""
-        from safetensors.torch import save_model
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / PRESET_FILE).write_text(json.dumps(self.preset.model_dump(), indent=2))
-        save_model(self, str(folder / WEIGHTS_FILE))
-        if self.tokenizer is not None:
-            self.tokenizer.save_pretrained(str(folder / "tokenizer"))
-        return folder
-
-    @classmethod
-    def from_pretrained(cls, folder: str | Path, device: str | torch.device = "cpu") -> FlowVLA:
-        """Rebuild the model saved by ``save_pretrained`` (strict: every weight must match)."""
-        from safetensors.torch import load_model
-
-        from unified_vla.models.tokenizer import load_tokenizer
-
-        folder = Path(folder)
-        if not (folder / PRESET_FILE).is_file() or not (folder / WEIGHTS_FILE).is_file():
-            raise ConfigError("path", str(folder), f"expected {PRESET_FILE} and {WEIGHTS_FILE} from save_pretrained")
-        preset = validate_preset(json.loads((folder / PRESET_FILE).read_text()), source=str(folder / PRESET_FILE))
-        tokenizer = load_tokenizer(str(folder / "tokenizer")) if (folder / "tokenizer").is_dir() else None
-        model = build_model(preset, tokenizer=tokenizer)
-        load_model(model, str(folder / WEIGHTS_FILE), strict=True, device=str(device))
-        return model.to(device)
-
-
-class QwenVLAModel(FlowVLA):
-    """Qwen3.5 backbone -> adapter -> single-stream DiT flow expert (seed 004)."""
-
-    def __init__(self, preset: Preset, vlm: nn.Module, tokenizer) -> None:
-        super().__init__(preset, tokenizer)
-        self.vlm = vlm
-        self.expert = DiTActionExpert(preset, context_width=vlm.config.text_config.hidden_size)
-
-    def encode(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Backbone hidden states over [tagged views + prompt], ``[B, T, d_vlm]`` (after the final norm)."""
-        self._check_batch(batch)
-        kwargs = {}
-        if "pixel_values" in batch:
-            kwargs = {k: batch[k] for k in ("pixel_values", "image_grid_thw", "mm_token_type_ids")}
-        # Each call is stateless: transformers keeps the last M-RoPE deltas on the model for cached
-        # generation, which encode never does; a kept one only made a compiled loss recompile on step 2.
-        self.vlm.model.rope_deltas = None
-        with self._backbone_context():
-            out = self.vlm.model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
-                                 use_cache=False, **kwargs)
-        return out.last_hidden_state
-
-    def prepare_context(self, batch: dict[str, torch.Tensor], use_cache: bool = True) -> DiTContext:
-        hidden = self.encode(batch)
-        context = self.expert.encode_context(hidden, batch["attention_mask"].bool(), build_cache=use_cache,
-                                             visual_index=visual_token_index(batch))
-        context.backbone_hidden = hidden
-        return context
-
-    def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        return self.expert(context, noisy_actions, tau)
-
-    def check_inputs(self, batch: dict[str, torch.Tensor]) -> None:
-        super().check_inputs(batch)
-        if self.expert.readout_views:
-            self.expert.check_views(visual_token_index(batch))
-
-    def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        if not self.backbone_frozen:
-            raise ConfigError("backbone_frozen", False, "a frozen context needs configure_stage(freeze_backbone=True)")
-        frozen = {"hidden": self.encode(batch), "mask": batch["attention_mask"].bool()}
-        index = visual_token_index(batch)
-        if index is not None:
-            frozen["visual_index"] = index
-        return frozen
-
-    def context_from_frozen(self, frozen: dict[str, torch.Tensor]) -> DiTContext:
-        context = self.expert.encode_context(frozen["hidden"], frozen["mask"], build_cache=True,
-                                             visual_index=frozen.get("visual_index"))
-        context.backbone_hidden = frozen["hidden"]
-        return context
-
-    def frozen_layout(self) -> dict[str, tuple[int, float]]:
-        return {"hidden": (1, 0.0), "mask": (1, False), "visual_index": (1, -1)}
-
-    def image_only_parameters(self) -> list[nn.Parameter]:
-        if not self.expert.readout_views:
-            return []
-        return [self.expert.readout_gate, *self.expert.readout_proj.parameters()]
-
-    def context_states(self, context: DiTContext) -> tuple[torch.Tensor, torch.Tensor]:
-        return context.backbone_hidden, context.mask
-
-    def vl_loss(self, context: DiTContext, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
-        labels = batch["labels"]
-        if not torch.compiler.is_compiling() and not bool((labels != IGNORE_INDEX).any()):
-            return None  # (compute_loss decides this eagerly, before a compiled loss_terms)
-        return next_token_loss(self.vlm.lm_head(context.backbone_hidden), labels)
-
-
-def repeat_rows(context: Any, times: int) -> Any:
-    """A context dataclass with every batch-first tensor tiled ``times`` over the batch (draw-major)."""
-    import dataclasses
-
-    def tile(value):
-        if isinstance(value, torch.Tensor):
-            return value.repeat(times, *([1] * (value.dim() - 1)))
-        if isinstance(value, (list, tuple)):
-            return type(value)(tile(v) for v in value)
-        return value
-
-    return dataclasses.replace(context, **{f.name: tile(getattr(context, f.name)) for f in dataclasses.fields(context)})
-
-
-def visual_token_index(batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
-    """``[B, T]``: each visual token's rank among its sample's visual tokens, -1 elsewhere (None: no images).
-
-    Views enter in order and each fills ``cells`` tokens, so the rank is ``view slot x cells +
-    grid cell``, the spatial readout's index.
-    """
-    if "pixel_values" not in batch:
-        return None
-    is_visual = batch["mm_token_type_ids"].bool() & batch["attention_mask"].bool()  # [B, T]
-    return torch.where(is_visual, is_visual.long().cumsum(1) - 1, torch.full_like(is_visual, -1, dtype=torch.long))
 
 
 def build_model(
@@ -384,8 +43,6 @@ def build_model(
     ``backbone_path`` (or ``preset.backbone.pretrained_path``) loads the VLM with
     ``from_pretrained`` from a local folder; the expert is always random-init here.
     """
-    from unified_vla.models.pi0_expert import Pi0Model
-
     context = torch.device(device) if device is not None else nullcontext()
     with context:
         vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer)
@@ -393,3 +50,19 @@ def build_model(
         model = model_cls(preset, vlm, tokenizer)
     apply_precision_policy(model)  # fp32 islands under bf16 autocast; nothing changes in fp32
     return model
+
+
+def from_pretrained(folder: str | Path, device: str | torch.device = "cpu") -> FlowVLA:
+    """Rebuild the model saved by ``save_pretrained`` (strict: every weight must match)."""
+    from safetensors.torch import load_model
+
+    from unified_vla.models.tokenizer import load_tokenizer
+
+    folder = Path(folder)
+    if not (folder / PRESET_FILE).is_file() or not (folder / WEIGHTS_FILE).is_file():
+        raise ConfigError("path", str(folder), f"expected {PRESET_FILE} and {WEIGHTS_FILE} from save_pretrained")
+    preset = validate_preset(json.loads((folder / PRESET_FILE).read_text()), source=str(folder / PRESET_FILE))
+    tokenizer = load_tokenizer(str(folder / "tokenizer")) if (folder / "tokenizer").is_dir() else None
+    model = build_model(preset, tokenizer=tokenizer)
+    load_model(model, str(folder / WEIGHTS_FILE), strict=True, device=str(device))
+    return model.to(device)

@@ -46,7 +46,7 @@ import warnings
 from unified_vla.action_space import ChannelStats, make_normalizer, pack_state, unpack_actions
 from unified_vla.embodiment import Embodiment, embodiment_files, load_embodiment
 from unified_vla.errors import ConfigError
-from unified_vla.models.modeling import FlowVLA
+from unified_vla.models.flow_vla import FlowVLA
 from unified_vla.models.processing import VLASample, check_views
 
 

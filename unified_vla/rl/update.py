@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from unified_vla.models.modeling import repeat_rows
+from unified_vla.models.flow_vla import repeat_rows
 from unified_vla.rl.flow_sde import log_prob as gaussian_log_prob
 from unified_vla.rl.flow_sde import transition_log_prob
 from unified_vla.rl.ppo import explained_variance, normalize_advantages, policy_loss, value_loss

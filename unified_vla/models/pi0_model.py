@@ -32,7 +32,7 @@ import torch.nn.functional as F
 
 from unified_vla.errors import ConfigError
 from unified_vla.models.configuration import expert_gemma_config
-from unified_vla.models.modeling import FlowVLA
+from unified_vla.models.flow_vla import FlowVLA
 from unified_vla.models.precision import attention
 from unified_vla.presets import Preset
 
