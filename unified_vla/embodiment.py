@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from unified_vla.action_space import DEFAULT_ACTION_DIM
 from unified_vla.errors import ConfigError, unknown_name_error
+from unified_vla.resources import shipped_dir
 
 # ---- token-stream contract (DESIGN.md section 4) -------------------------------------------
 TAG_START = "<|tag_start|>"
@@ -268,7 +269,7 @@ def normalize_instruction(instruction: str) -> str:
 # Loading
 # --------------------------------------------------------------------------------------------
 
-SHIPPED_PROMPTS_DIR = Path(__file__).resolve().parent.parent / "prompts"
+SHIPPED_PROMPTS_DIR = shipped_dir("prompts")
 PROMPTS_PATH_ENV = "UVLA_PROMPTS_PATH"  # extra folders, os.pathsep-separated, searched first
 
 

@@ -18,8 +18,9 @@ import typer
 from unified_vla.cli._common import console, user_errors
 from unified_vla.errors import ConfigError
 from unified_vla.presets import DEFAULT_PRESET
+from unified_vla.resources import shipped_dir
 
-STAGES_DIR = Path(__file__).resolve().parents[2] / "stages"
+STAGES_DIR = shipped_dir("stages")
 STAGES = ("t2a", "cpt", "sft")
 
 app = typer.Typer(help="Run a training stage: t2a -> cpt -> sft -> rl.", no_args_is_help=True)

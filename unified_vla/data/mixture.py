@@ -46,12 +46,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, model_validator
 
 from unified_vla.errors import ConfigError
+from unified_vla.resources import shipped_dir
 
 STAGES = ("t2a", "cpt", "sft", "rl")
 Stage = Literal["t2a", "cpt", "sft", "rl"]
 DEFAULT_ALPHA = 0.43  # pi0's n^alpha re-weighting of datasets by frame count
 WEIGHT_RULE = re.compile(r"^n\^(alpha|\d+(\.\d+)?)$")
-SHIPPED_MIXTURES_DIR = Path(__file__).resolve().parent.parent.parent / "data_mixtures"
+SHIPPED_MIXTURES_DIR = shipped_dir("data_mixtures")
 BLOCK = 8192  # sampler block size: proportions are exact to 1 / BLOCK inside each block
 
 
@@ -250,6 +251,8 @@ def resolve_mixture_path(name_or_path: str | os.PathLike) -> Path:
     path = Path(text)
     if path.is_file():
         return path
+    if not path.is_absolute() and path.parent == Path("data_mixtures") and (SHIPPED_MIXTURES_DIR / path.name).is_file():
+        return SHIPPED_MIXTURES_DIR / path.name  # the stage configs' relative name, run outside a checkout
     shipped = SHIPPED_MIXTURES_DIR / f"{text}.yaml"
     if not text.endswith((".yaml", ".yml")) and shipped.is_file():
         return shipped

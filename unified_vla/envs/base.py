@@ -20,8 +20,9 @@ from gymnasium import spaces
 
 from unified_vla.embodiment import Embodiment, load_embodiment
 from unified_vla.errors import ConfigError
+from unified_vla.resources import shipped_dir
 
-ASSETS_DIR = Path(__file__).resolve().parent.parent.parent / "envs"
+ASSETS_DIR = shipped_dir("envs")
 SPLITS = ("train", "heldout")
 INSTRUCTION_CHARSET = string.ascii_lowercase + string.digits + " ,.'-"
 INSTRUCTION_MAX_LENGTH = 160

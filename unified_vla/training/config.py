@@ -19,8 +19,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from unified_vla.errors import ConfigError, from_pydantic
 from unified_vla.presets import preset_names
+from unified_vla.resources import shipped_dir
 
-STAGE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "stages" / "configs"
+STAGE_CONFIG_DIR = shipped_dir("stages") / "configs"
 
 Stage = Literal["t2a", "cpt", "sft", "rl"]
 
