@@ -63,9 +63,12 @@ def collected_episodes(root: str | Path) -> int | None:
     ``collect`` writes the episode seeds near the end, so a dataset without them did not finish;
     its file manifest (``MANIFEST_FILE``, written last) says whether every file is still whole.
     """
-    info = Path(root) / "meta" / "info.json"
-    seeds = json.loads(info.read_text()).get(SEEDS_INFO_KEY) if info.is_file() else None
-    return None if seeds is None else len(seeds)
+    try:
+        info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    except (OSError, ValueError):  # missing or torn: not a finished collection
+        return None
+    seeds = info.get(SEEDS_INFO_KEY) if isinstance(info, dict) else None
+    return len(seeds) if isinstance(seeds, list) else None
 
 
 def collect(
@@ -89,10 +92,10 @@ def collect(
     ``append`` is transactional: the episodes are added to a copy of the dataset beside it, which replaces
     it in one atomic rename once complete (info, seeds and stats written). Killed at any point, the
     dataset is the one before; the next collect on it removes the copy (``roll_back_interrupted_appends``).
+    The dataset folder is locked for the whole write, copy and swap included (``dataset_write_lock``): a second
+    writer is refused in one line naming the folder and the first one's PID, never left to lose episodes.
     """
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, STATE_KEY, image_key
+    from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, STATE_KEY, dataset_write_lock, image_key
     from unified_vla.embodiment import load_embodiment
     from unified_vla.envs import suite_spec
     from unified_vla.envs.base import check_split
@@ -118,11 +121,24 @@ def collect(
     features[ACTION_PLAN_KEY] = {"dtype": "float32", "shape": (body.chunk_size, body.num_action_channels), "names": None}
     features.update(FRAME_EXTRA_FEATURES)
 
+    if root.exists() and not root.is_dir():
+        raise ConfigError("--out", str(root), "is a file, not a dataset folder; choose a folder path")
+    # one writer per dataset, from the first look inside to the swap: two appends each copied the same dataset
+    # and the second swap threw the first's episodes away; two fresh collects kept only the last one
+    with dataset_write_lock(root):
+        return _collect_locked(root, env_id, episodes, seed, noise, split, height, width, num_envs, overwrite, append,
+                               keep_failures, rerun, repo_id, show_progress, features, body)
+
+
+def _collect_locked(root: Path, env_id, episodes, seed, noise, split, height, width, num_envs, overwrite, append,
+                    keep_failures, rerun, repo_id, show_progress, features, body) -> CollectSummary:
+    """``collect`` once it holds the dataset's lock: decide fresh / overwrite / append, write beside the
+    dataset, swap the result in."""
+    from unified_vla.data.dataset import check_info, open_local_lerobot
+
     previous_seeds: list[int] = []
     dataset = None
     target = root  # where the dataset ends up; an append writes a copy (root) and swaps it in at the end
-    if root.exists() and not root.is_dir():
-        raise ConfigError("--out", str(root), "is a file, not a dataset folder; choose a folder path")
     roll_back_interrupted_appends(root)
     if root.exists() and any(root.iterdir()):
         if overwrite and append:
@@ -137,13 +153,18 @@ def collect(
         if overwrite:  # the old dataset stays in place until the new one is complete
             root = _staging_folder(target)
         elif append:
+            check_info(info, info_path)
             _check_appendable(info, root, env_id, body.name, features)
             if collected_episodes(root) is None:
                 raise ConfigError("--append", str(root), f"the dataset is an interrupted collection (no {SEEDS_INFO_KEY} "
                                   "in meta/info.json): collect it again with --overwrite")
             previous_seeds = list(info.get(SEEDS_INFO_KEY, []))
             root = _staging_copy(target)
-            dataset = LeRobotDataset(repo_id, root=root)
+            try:  # the copy is read as the dataset: a missing file is named as the dataset's, never downloaded
+                dataset = open_local_lerobot(root, repo_id, info=info, field="--append", shown_as=target)
+            except BaseException:
+                shutil.rmtree(root, ignore_errors=True)
+                raise
         else:
             raise ConfigError("--out", str(root), "the dataset exists already; pass --overwrite or --append")
     else:

@@ -80,6 +80,8 @@ def stats(
     json_out: Path | None = typer.Option(None, "--json", help="Also write the rows and per-dataset stats as JSON."),
 ) -> None:
     """Table of the mixture: dataset, embodiment, frames, episodes, weight, effective share."""
+    if json_out is not None:  # before the datasets are opened: a bad target fails at once, not after the table
+        _check_json_target(json_out)
     opened = _open(mixture, stage, preset, data_root, with_images=False)
     table = Table(title=f"Mixture {opened.spec.name} ({escape(opened.source)})", title_justify="left")
     for column in ("dataset", "embodiment", "loss", "group", "frames", "episodes", "weight", "share", "stages"):
@@ -101,8 +103,24 @@ def stats(
     if json_out is not None:
         import json
 
-        json_out.write_text(json.dumps({"mixture": opened.spec.name, "rows": rows, "stats": opened.stats_dict()}, indent=2))
+        from unified_vla.errors import ConfigError
+
+        try:
+            json_out.write_text(json.dumps({"mixture": opened.spec.name, "rows": rows, "stats": opened.stats_dict()}, indent=2))
+        except OSError as err:
+            raise ConfigError("--json", str(json_out), f"cannot be written ({err.strerror})") from None
         console.print(f"wrote {escape(str(json_out))}")
+
+
+def _check_json_target(path: Path) -> None:
+    """``--json`` names a file to (over)write in a folder that exists: a folder, or a missing one, was a traceback."""
+    from unified_vla.errors import ConfigError
+
+    if path.is_dir():
+        raise ConfigError("--json", str(path), "is a folder; name a file, e.g. stats.json inside it")
+    if not path.parent.is_dir():
+        raise ConfigError("--json", str(path), f"its folder {path.parent} does not exist; create it first or name a "
+                          "file in an existing folder")
 
 
 @app.command()
@@ -169,11 +187,13 @@ def creation_mark_missing(path: Path, create) -> str | None:
         if collected_episodes(path) is None:
             return f"no {SEEDS_INFO_KEY} in meta/info.json"
         return manifest_mismatch(path)  # a file torn or lost after the collection finished
-    info_path = path / "meta" / "info.json"
-    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    try:
+        info = json.loads((path / "meta" / "info.json").read_text())
+    except (OSError, ValueError):  # missing or torn: the generator did not finish
+        info = {}
     from unified_vla.data.human_hands import GENERATOR_INFO_KEY
 
-    return None if GENERATOR_INFO_KEY in info else f"no {GENERATOR_INFO_KEY} in meta/info.json"
+    return None if isinstance(info, dict) and GENERATOR_INFO_KEY in info else f"no {GENERATOR_INFO_KEY} in meta/info.json"
 
 
 @app.command()

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import threading
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -49,7 +51,7 @@ TASK_PLACEHOLDER = "{task}"
 
 
 def read_info(path: str | os.PathLike, source: str | None = None, field: str = "path") -> dict:
-    """``meta/info.json`` of a LeRobot dataset, or a ConfigError naming the path."""
+    """``meta/info.json`` of a LeRobot dataset, checked (``check_info``), or a ConfigError naming the file."""
     info_path = Path(path) / "meta" / "info.json"
     if not info_path.is_file():
         raise ConfigError(
@@ -57,7 +59,165 @@ def read_info(path: str | os.PathLike, source: str | None = None, field: str = "
             "no LeRobot dataset there (meta/info.json missing); create it first, e.g. with `uvla collect ... --out PATH`",
             source=source,
         )
-    return json.loads(info_path.read_text())
+    try:
+        info = json.loads(info_path.read_text())
+    except UnicodeDecodeError as err:
+        raise ConfigError(field, str(info_path), f"is not UTF-8 text ({err.reason} at byte {err.start}); "
+                          "write the dataset again", source=source) from None
+    except ValueError as err:  # json.JSONDecodeError
+        raise ConfigError(field, str(info_path), f"is not valid JSON ({err}); write the dataset again", source=source) from None
+    except OSError as err:
+        raise ConfigError(field, str(info_path), f"does not read ({err.strerror})", source=source) from None
+    check_info(info, info_path, source, field.removesuffix(".path") if source else None)
+    return info
+
+
+MAX_FPS = 1000.0  # a recorded control rate above 1 kHz is a typo (or 1e300): its timestamps would all round to 0
+
+
+def check_info(info: object, info_path: Path, source: str | None = None, named_by: str | None = None) -> None:
+    """What LeRobot and uvla read from ``meta/info.json`` before a frame, checked first: LeRobot would otherwise
+    fail deep inside (a traceback), read a v2.1 layout wrongly, or take ``total_episodes: 0`` as "not downloaded
+    yet" and call the hub. Each error names the file and the field (``source`` / ``named_by``: the mixture file
+    and entry that named the dataset, added to the message)."""
+    entry = f" (the dataset of {named_by}{' in ' + source if source else ''})" if named_by else ""
+
+    def bad(name: str, value: object, allowed: str) -> ConfigError:
+        return ConfigError(name, value, allowed + entry, source=str(info_path))
+
+    if not isinstance(info, dict):
+        raise bad("(top level)", type(info).__name__, "meta/info.json must hold a JSON object (LeRobot's info), "
+                  f"not a JSON {type(info).__name__}; write the dataset again")
+    version = info.get("codebase_version")
+    major = re.fullmatch(r"v?(\d+)(\.\d+)*", version) if isinstance(version, str) else None
+    if major is None or int(major.group(1)) != 3:
+        raise bad("codebase_version", version, "uvla reads LeRobot v3 datasets (codebase_version v3.0); convert an older "
+                  "one with lerobot's datasets/v30/convert_dataset_v21_to_v30.py --root DIR --push-to-hub=false")
+    fps = info.get("fps")
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not 0 < fps <= MAX_FPS:  # NaN fails too
+        raise bad("fps", fps, f"the recorded rate in Hz: a number > 0 and <= {MAX_FPS:g}")
+    features = info.get("features")
+    if not isinstance(features, dict) or not features:
+        raise bad("features", features, "an object of the dataset's features (name -> {dtype, shape})")
+    for key, feature in features.items():
+        if not isinstance(feature, dict):
+            raise bad(f"features.{key}", feature, 'a feature is an object with its dtype and shape, e.g. '
+                      '{"dtype": "image", "shape": [64, 64, 3]}')
+        if not isinstance(feature.get("dtype"), str):
+            raise bad(f"features.{key}.dtype", feature.get("dtype"), "a dtype name, e.g. float32, image, video")
+        shape = feature.get("shape")
+        if not isinstance(shape, (list, tuple)) or not shape or not all(
+                isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in shape):
+            raise bad(f"features.{key}.shape", shape, "each feature needs a shape: a list of sizes > 0")
+    counts = {name: info.get(name) for name in ("total_episodes", "total_frames")}
+    for name, value in counts.items():
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise bad(name, value, "a count: an integer >= 0")
+    if counts["total_episodes"] == 0 or counts["total_frames"] < counts["total_episodes"]:
+        raise bad("total_episodes", counts["total_episodes"], f"with total_frames {counts['total_frames']}: a dataset "
+                  "holds at least one episode, each of at least one frame; write the dataset again")
+
+
+# What LeRobot opens to read a local dataset; when one is missing it asks the Hugging Face Hub for the dataset.
+REQUIRED_FILES = (("meta/tasks.parquet", "file"), ("meta/episodes", "parquet folder"), ("data", "parquet folder"))
+
+
+def check_local_files(path: Path, source: str | None = None, field: str = "path", shown_as: Path | None = None) -> None:
+    """Every file LeRobot needs is there, or one line naming the first missing one: LeRobot's answer to a
+    missing file is to download the dataset from the hub (``uvla/<folder>``), failing with a connection error."""
+    shown = shown_as or path
+    for name, kind in REQUIRED_FILES:
+        there = (path / name).is_file() if kind == "file" else any((path / name).glob("*/*.parquet"))
+        if not there:
+            what = "is missing" if kind == "file" or not (path / name).exists() else "holds no chunk-*/file-*.parquet"
+            raise ConfigError(field, str(shown / name), f"{what}: this LeRobot dataset is incomplete (uvla never "
+                              "downloads one); write it again (a `uvla collect` dataset: collect it again with --overwrite)",
+                              source=source)
+
+
+class _HubCall(Exception):
+    """LeRobot tried to reach the Hugging Face Hub (``lerobot_never_downloads``)."""
+
+
+_guard = threading.Lock()
+_guard_depth = 0
+_guard_saved: tuple = ()
+
+
+@contextmanager
+def lerobot_never_downloads():
+    """While LeRobot opens a dataset, its two ways to the hub (``get_safe_version``, which lists the repo's
+    refs, and ``snapshot_download``) raise ``_HubCall`` instead: a local dataset LeRobot finds incomplete
+    (fewer episodes in data/ than meta/ records, a missing video) fails here, offline, instead of
+    downloading or timing out. Reentrant and thread-safe (the last one out puts LeRobot's functions back)."""
+    global _guard_depth, _guard_saved
+    import lerobot.datasets.lerobot_dataset as module
+
+    def refuse(*args, **kwargs):
+        raise _HubCall()
+
+    with _guard:
+        if _guard_depth == 0:
+            _guard_saved = (module.get_safe_version, module.snapshot_download)
+            module.get_safe_version = module.snapshot_download = refuse
+        _guard_depth += 1
+    try:
+        yield
+    finally:
+        with _guard:
+            _guard_depth -= 1
+            if _guard_depth == 0:
+                module.get_safe_version, module.snapshot_download = _guard_saved
+
+
+def open_local_lerobot(path: str | os.PathLike, repo_id: str | None = None, *, cls=None, info: dict | None = None,
+                       source: str | None = None, field: str = "path", shown_as: str | os.PathLike | None = None,
+                       **kwargs):
+    """``cls(repo_id, root=path, **kwargs)`` (default ``LeRobotDataset``) for a dataset on this disk, never the hub:
+    its info checked (unless the caller passes the ``info`` it checked), its files checked, and LeRobot opened
+    under ``lerobot_never_downloads``. Every problem is one ConfigError naming ``field`` and the file
+    (``shown_as``: the path to name, when ``path`` is a copy of it)."""
+    path = Path(path)
+    shown = Path(shown_as) if shown_as is not None else path
+    if info is None:
+        info = read_info(path, source, field)
+    check_local_files(path, source, field, shown)
+    if cls is None:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset as cls
+    with unreadable_dataset_is_config_error(shown, source, field):
+        try:
+            with lerobot_never_downloads():
+                return cls(repo_id or f"uvla/{shown.name}", root=path, **kwargs)
+        except _HubCall:
+            raise ConfigError(field, str(shown), f"LeRobot finds this dataset incomplete ({_what_is_missing(path, info)}) "
+                              "and would download it from the Hugging Face Hub, which uvla never does; write it again "
+                              "(a `uvla collect` dataset: collect it again with --overwrite)", source=source) from None
+
+
+def _what_is_missing(path: Path, info: dict) -> str:
+    """Why LeRobot wanted the hub for a dataset whose required files are all there (best effort)."""
+    import pyarrow.parquet as pq
+
+    try:
+        present: set[int] = set()
+        for file in path.glob("data/*/*.parquet"):
+            present.update(pq.read_table(file, columns=["episode_index"]).column("episode_index").to_pylist())
+        wanted = int(info["total_episodes"])
+        lost = sorted(set(range(wanted)) - present)
+        if lost:
+            return (f"meta/info.json records {wanted} episodes, data/ holds {len(present & set(range(wanted)))}: "
+                    f"episode {lost[0]}{' and others' if len(lost) > 1 else ''} missing")
+        videos = [key for key, feature in info["features"].items() if feature.get("dtype") == "video"]
+        if videos:
+            episodes = pq.ParquetDataset(sorted(path.glob("meta/episodes/*/*.parquet"))).read().to_pydict()
+            for key in videos:
+                for chunk, file in zip(episodes[f"videos/{key}/chunk_index"], episodes[f"videos/{key}/file_index"]):
+                    name = info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
+                    if not (path / name).is_file():
+                        return f"{name} is missing"
+    except Exception:  # noqa: BLE001 - a diagnosis only: the refusal stands whatever it finds
+        pass
+    return "a file it reads is missing or short"
 
 
 def resolve_embodiment(info: dict, requested: str | None, source: str | None, field: str) -> Embodiment:
@@ -121,9 +281,7 @@ def check_dataset_fits_prompt(path: str | os.PathLike, embodiment: str | None = 
             f"{prompt_file} declares {body.num_state_channels} state channels but the dataset's '{STATE_KEY}' "
             f"is {state_width} wide: fix state_channels there", source=source,
         )
-    fps = info.get("fps")
-    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not fps > 0:
-        raise ConfigError(field("path"), str(path), f"meta/info.json's fps is {fps!r}; a recorded rate > 0 is needed", source=source)
+    fps = info["fps"]  # a number in (0, MAX_FPS] (check_info)
     # checked even when no image is loaded (T2A, data stats): a prompt that does not fit fails now
     keys = camera_keys(body, cameras, features, path, source, field("cameras"))
     return DatasetFit(info, body, width, state_width, keys, float(fps))
@@ -203,13 +361,14 @@ class LeRobotSource:
         videos = [key for key in self.image_keys.values() if with_images and features[key].get("dtype") == "video"]
         if videos:
             check_video_decoding(self.path / _first_video_file(info, videos[0]), source, field("path"))
+        self.lerobot = open_local_lerobot(
+            self.path, info.get("repo_id", f"uvla/{self.path.name}"), cls=_selected_videos_class(), info=info,
+            source=source, field=field("path"),
+            # the chunk of recorded next actions, only when there is no plan to train on instead
+            delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
+            video_backend="torchcodec" if videos else "pyav",  # naming a backend skips LeRobot's probe
+        )
         with unreadable_dataset_is_config_error(self.path, source, field("path")):
-            self.lerobot = _selected_videos_class()(
-                info.get("repo_id", f"uvla/{self.path.name}"), root=self.path,
-                # the chunk of recorded next actions, only when there is no plan to train on instead
-                delta_timestamps=None if self.has_plan else {ACTION_KEY: [h / self.fps for h in range(self.steps)]},
-                video_backend="torchcodec" if videos else "pyav",  # naming a backend skips LeRobot's probe
-            )
             self.lerobot._ensure_hf_dataset_loaded()  # every parquet file opened now, not in a worker later
         self.lerobot.decoded_video_keys = tuple(videos)
         if not with_images:  # T2A: never decode an image
@@ -416,7 +575,7 @@ def check_video_decoding(video_file: Path, source: str | None, field: str) -> No
     except RuntimeError as err:
         if "libtorchcodec" in str(err) or "FFmpeg" in str(err):
             raise ConfigError(field, str(video_file), "decoding video needs the FFmpeg libraries: "
-                              f"apt-get install {FFMPEG_PACKAGES} (make setup-video; .ci/run installs them)",
+                              f"apt-get install {FFMPEG_PACKAGES} (make setup installs them when run as root)",
                               source=source) from None
         raise ConfigError(field, str(video_file), f"this video does not decode: {str(err).splitlines()[0]}", source=source) from None
 

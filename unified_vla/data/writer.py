@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Mapping
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,15 @@ def image_key(view: str) -> str:
     return f"{IMAGE_KEY_PREFIX}{view}"
 
 
+def dataset_write_lock(root: str | os.PathLike, field: str = "--out") -> AbstractContextManager[None]:
+    """One writer per dataset folder, for the whole write (``unified_vla.folder_lock``): two writers of one
+    folder both exited 0 and one's episodes were lost. A second writer is refused in one line naming the folder
+    (as ``field``) and the holder's PID; a killed holder's lock goes with it."""
+    from unified_vla.folder_lock import folder_lock
+
+    return folder_lock(root, field, "writing this dataset")
+
+
 def write_lerobot_dataset(
     root: str | os.PathLike,
     embodiment: str,
@@ -52,12 +62,19 @@ def write_lerobot_dataset(
     uint8 ``[T, h, w, 3]``) and, if ``with_state``, ``state [T, c_s]``. Widths are checked
     against the embodiment YAML before anything is written.
     """
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     body = load_embodiment(embodiment)
     root = Path(root)
-    if root.exists():
-        raise ConfigError("root", str(root), "the dataset folder exists already; choose a new path")
+    with dataset_write_lock(root, "root"):  # checked and written by one writer at a time
+        if root.exists():
+            raise ConfigError("root", str(root), "the dataset folder exists already; choose a new path")
+        _write_new(root, body, episodes, fps, image_shape, with_state, extra_info, repo_id)
+    return root
+
+
+def _write_new(root: Path, body, episodes: Iterable[Mapping], fps: int, image_shape: tuple[int, int], with_state: bool,
+               extra_info: Mapping | None, repo_id: str | None) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     h, w = image_shape
     features: dict = {
         image_key(view): {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channel"]}
@@ -90,7 +107,6 @@ def write_lerobot_dataset(
         dataset.save_episode()
     dataset.finalize()
     update_info(root, {EMBODIMENT_INFO_KEY: body.name, **dict(extra_info or {})})
-    return root
 
 
 def update_info(root: str | os.PathLike, entries: Mapping) -> None:
