@@ -4,12 +4,13 @@ Each preset runs its own stage chain (Qwen-VLA: T2A -> CPT -> SFT; π0: CPT from
 steps and batch (or, with ``--budget-seconds``, equal training wall-clock), on datasets collected once under
 ``OUT/data``; every training seed of every preset is evaluated on
 the same envs, splits and episode seeds. Writes ``OUT/results.json``, ``OUT/report.md`` and PNG plots, and prints the
-table. Re-running the same command continues an interrupted comparison (docs/compare.md).
+table. Re-running the same command continues an interrupted comparison (docs/compare.md). ``--fresh`` starts over,
+but deletes only a folder ``uvla compare`` wrote (its ``.uvla-compare`` mark, nothing else at its top level): --out
+is the user's choice and may hold their files (``unified_vla.run_folder_marker``).
 """
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
@@ -32,40 +33,40 @@ def compare_command(
     quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (one env, a few steps and episodes)."),
     out: Path = typer.Option(Path("runs/compare"), "--out", help="Folder for data, runs, evaluations and the report."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
-    fresh: bool = typer.Option(False, "--fresh", help="Delete --out first and start over."),
+    fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla compare wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     jobs: int = typer.Option(1, "--jobs", help="Train and evaluate N (preset, seed) runs at once, one process each (one per core); equal-steps budgets only."),
     pool: list[Path] | None = typer.Option(None, "--pool", help="Pool finished comparisons of other seeds (repeat: --pool A --pool B) into one report under --out; trains nothing."),
 ) -> None:
     """Compare presets on the same data, budget and evaluation; writes results.json, report.md and plots."""
+    from unified_vla.compare import runner
     from unified_vla.compare.recipe import load_recipe
-    from unified_vla.compare.runner import check_budget_seconds, check_presets, run_comparison
+    from unified_vla.run_folder_marker import clear_for_fresh, write_marker
 
     if pool:
         from unified_vla.compare.pool import pool_results
 
-        _print_results(pool_results(list(pool), out, command=_command(), presets=presets or None), out)
+        results = pool_results(list(pool), out, command=_command(), presets=presets or None)
+        write_marker(out, runner.COMPARE_LAYOUT)  # what it wrote (results, report, plots) is the comparison's own
+        _print_results(results, out)
         return
-    check_presets(presets or [])
+    runner.check_presets(presets or [])
     if budget_steps is not None and budget_seconds is not None:
         raise ConfigError("--budget-steps/--budget-seconds", f"{budget_steps} steps and {budget_seconds} s",
                           "choose one budget: equal training steps or equal wall-clock")
-    check_budget_seconds(budget_seconds)
+    runner.check_budget_seconds(budget_seconds)
     if quick and recipe != "demo":
         raise ConfigError("--quick", recipe, "--quick is a recipe of its own; drop --recipe or --quick")
-    if seeds < 1:
-        raise ConfigError("--seeds", seeds, "at least 1")
-    if first_seed < 0:
-        raise ConfigError("--first-seed", first_seed, "a training seed is >= 0")
+    runner.check_arguments(presets, seeds, first_seed, budget_seconds, jobs)
     if num_envs < 1:
         raise ConfigError("--num-envs", num_envs, "at least 1")
     chosen = load_recipe("quick" if quick else recipe, envs=envs)
     if budget_steps is not None:
         chosen = chosen.with_total_steps(budget_steps)
-    if fresh and out.exists():
-        shutil.rmtree(out)
-    results = run_comparison(presets, chosen, seeds, out, num_envs=num_envs,
-                             budget={"total_steps": budget_steps}, command=_command(), seconds=budget_seconds,
-                             first_seed=first_seed, jobs=jobs)
+    if fresh:  # every argument checked first: a refused command leaves OUT as it was
+        clear_for_fresh(out, runner.COMPARE_LAYOUT)  # only a folder this command wrote; else one line, nothing deleted
+    results = runner.run_comparison(presets, chosen, seeds, out, num_envs=num_envs,
+                                    budget={"total_steps": budget_steps}, command=_command(), seconds=budget_seconds,
+                                    first_seed=first_seed, jobs=jobs)
     _print_results(results, out)
 
 

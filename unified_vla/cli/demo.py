@@ -3,7 +3,8 @@
 Everything lands under ``--out`` (default ``runs/demo``): the datasets (``OUT/runs/data``, the mixtures' relative paths under OUT), one run
 folder per stage, the evaluation JSONs, ``summary.json`` and ``losses.png``. Re-running the
 same command continues where it stopped: complete stages are kept, interrupted ones resume
-from their newest checkpoint. ``--fresh`` starts over.
+from their newest checkpoint. ``--fresh`` starts over: it clears a folder only while it holds nothing but
+what ``uvla demo`` writes there and its ``.uvla-demo`` mark (``unified_vla.run_folder_marker``), else refuses.
 
 Budgets: ``--quick`` (CI, a few minutes: proves every step runs) and the default demo (measured
 7 min 41 s on 2 cores). ``--results`` is the longer run behind the README's results table, and a
@@ -17,7 +18,6 @@ by side on one core each, then evaluates each 100 + 100 episodes.
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from dataclasses import asdict, dataclass
@@ -29,6 +29,7 @@ from rich.table import Table
 from unified_vla.cli._common import console, user_errors
 from unified_vla.errors import ConfigError
 from unified_vla.presets import DEFAULT_PRESET
+from unified_vla.run_folder_marker import Layout, clear_for_fresh, write_marker
 
 STAGE_MIXTURES = {"t2a": "data_mixtures/t2a.yaml", "cpt": "data_mixtures/cpt.yaml", "sft": "data_mixtures/sft-multitask.yaml"}
 EVAL_ENVS = ("uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0")  # the families the results table reports
@@ -81,6 +82,25 @@ RESULTS_BUDGET = ResultsBudget("results", episodes=1000,
                                batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500)
 
 
+def _demo_layout() -> Layout:
+    """Every top-level entry ``uvla demo`` writes in --out, over its budgets, so that ``--fresh`` clears only those.
+
+    The staged recipe (default and --quick): the datasets under ``runs/data`` (the mixtures' relative paths), a run
+    folder per stage, summary.json, losses.png. --results: ``data/<env>``, its two mixtures, the start-frame and SFT
+    runs per evaluated env and their logs. --results-rl (``results_rl``): ``data/mobilenav``, its mixtures, start/
+    and sft/ and their logs, eval/, the RL seeds' runs and logs, the SB3 baseline's folder, rl_curve.png. A new
+    top-level output must be added here, or ``--fresh`` refuses the folders holding it (it never deletes them)."""
+    # "mobilenav": the literal name results_rl gives its data and mixtures
+    names = "|".join(sorted({short_env_name(env_id).lower() for env_id in RESULTS_DEMOS} | {"mobilenav"}))
+    return Layout("demo", "uvla demo",
+                  files=(r"summary\.json", r"losses\.png",  # the staged recipe
+                         rf"({names})(_start)?\.yaml", rf"(start|sft)-({names})\.log",  # --results
+                         r"(start|sft)\.log", r"rl-seed\d+\.log", r"rl_curve\.png"),  # --results-rl
+                  folders=("runs", "t2a", "cpt", "sft",  # the staged recipe
+                           "data", f"(start|sft)-({names})",  # --results
+                           "start", "eval", r"rl-seed\d+", r"sb3(-progress[0-9.e+-]+)?"))  # --results-rl
+
+
 @user_errors
 def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="Folder for data, runs, evaluations and the summary."),
@@ -88,15 +108,16 @@ def demo(
     quick: bool = typer.Option(False, "--quick", help="CI budget: a few minutes, proves every step runs."),
     results: bool = typer.Option(False, "--results", help="The longer run behind the README's results table."),
     results_rl: bool = typer.Option(False, "--results-rl", help="The RL stage's learning result: early SFT -> RL x 3 seeds -> SB3 beside it."),
-    fresh: bool = typer.Option(False, "--fresh", help="Delete --out first and start over."),
+    fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla demo wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
 ) -> None:
     """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
     if quick + results + results_rl > 1:
         raise ConfigError("--quick/--results/--results-rl", "several", "choose one budget")
-    if fresh and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    layout = _demo_layout()
+    if fresh:  # only a folder this command wrote, with nothing else in it; else one line and nothing deleted
+        clear_for_fresh(out, layout)
+    write_marker(out, layout)
     if results_rl:
         from unified_vla.cli.results_rl import RL_RESULTS_BUDGET, rl_table, run_results_rl
 

@@ -10,6 +10,9 @@ Layout under OUT::
     evals/<preset>/seed<k>/<env>-<split>.json   one evaluation (``uvla eval``'s summary, every episode's seed)
     latency/<preset>.json                params and latency per chunk of the preset's seed-0 SFT checkpoint
     results.json, report.md, *.png       written by ``unified_vla.compare.report``
+    logs/<preset>-seed<k>.log            each run's output under --jobs
+    .uvla-compare                        the mark that ``uvla compare --fresh`` clears only what it wrote
+                                         (``COMPARE_LAYOUT``, ``unified_vla.run_folder_marker``)
 
 Every mark is written after its work, atomically (a temporary file renamed), so an interrupted comparison re-run
 with the same arguments keeps what is complete and continues: a stage run resumes from its newest checkpoint.
@@ -29,7 +32,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import statistics
 import time
 from datetime import UTC, datetime
@@ -38,10 +40,21 @@ from typing import Any
 
 from unified_vla.compare.recipe import STAGES, Recipe, config_path_for, stage_chain
 from unified_vla.errors import ConfigError
+from unified_vla.run_folder_marker import Layout, write_marker
 
 SPLITS = ("train", "heldout")
 FINGERPRINT_FILE = "comparison.json"
 LATENCY_WARMUP = 2
+# the observation latency is timed on: arrays in an .npz read with allow_pickle=False, never a pickle
+OBSERVATION_FILE = "latency_observation.npz"
+OLD_OBSERVATION_FILE = "latency_observation.pkl"  # written before; never read (unpickling a file runs its code)
+
+# Every top-level entry of OUT (the layout above), so that --fresh clears a folder holding only these. write_json's
+# partial files (.<name>.<pid>.tmp) are the comparison's own too.
+COMPARE_LAYOUT = Layout("compare", "uvla compare",
+                        files=(r"comparison\.json", r"results\.json", r"report\.md", r"(losses|success|latency)\.png",
+                               r"\.(comparison|results)\.json\.\d+\.tmp"),
+                        folders=("data", "runs", "evals", "latency", "logs"))
 
 
 def short_env_name(env_id: str) -> str:
@@ -298,11 +311,19 @@ def evaluate_preset_seed(preset: str, seed: int, recipe: Recipe, out: Path, num_
 # ---------------------------------------------------------------- params and latency
 def fixed_observation(recipe: Recipe, out: Path) -> dict:
     """One observation of the first evaluated env (train split, the first evaluation seed), saved once and reused,
-    so every preset's latency is timed on the very same input."""
-    path = out / "data" / "latency_observation.pkl"
+    so every preset's latency is timed on the very same input.
+
+    Saved as arrays in ``OUT/data/latency_observation.npz`` (``save_observation``), read back with
+    ``allow_pickle=False``: a comparison folder is the user's, and whatever a file there holds must never run as code.
+    The ``.pkl`` that older versions wrote is never opened (unpickling a planted one ran its code); the observation it
+    held is made again, the same one (the same env, split and seed)."""
+    path = out / "data" / OBSERVATION_FILE
     if path.exists():
-        with path.open("rb") as stream:
-            return pickle.load(stream)
+        return load_observation(path)
+    old = path.with_name(OLD_OBSERVATION_FILE)
+    if old.exists():
+        _say(f"{old}: written by an older uvla compare as a pickle; never loaded (a pickle can run code), the "
+             f"observation is made again in {path.name}")
     from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env, policy_observation, reset_envs
     from unified_vla.evaluation.runner import EVAL_SEED_BASE
@@ -320,12 +341,61 @@ def fixed_observation(recipe: Recipe, out: Path) -> dict:
     observation = {**observation, "images": {k: np.array(v) for k, v in observation["images"].items()},
                    "state": np.array(observation["state"]), "instruction": str(observation["instruction"]),
                    "env": env_id}
+    save_observation(observation, path)
+    return load_observation(path)  # what every later run reads: the same types whether just made or kept
+
+
+OBSERVATION_FORMAT = "uvla-observation/1"
+_TEXT_KEYS = ("env", "embodiment", "instruction", "dataset")  # str, or None for dataset
+
+
+def save_observation(observation: dict, path: Path) -> None:
+    """Write ``observation`` (``images``: view -> array, ``state``: array, and the text keys) as one ``.npz``:
+    numeric arrays plus a JSON string, nothing that needs pickle to read; atomically (a temporary file renamed)."""
+    import numpy as np
+
+    views = list(observation["images"])
+    meta = {"format": OBSERVATION_FORMAT, "views": views, **{k: observation.get(k) for k in _TEXT_KEYS}}
+    arrays = {"meta": np.array(json.dumps(meta)), "state": np.asarray(observation["state"]),
+              **{f"image_{i}": np.asarray(observation["images"][view]) for i, view in enumerate(views)}}
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(".tmp")
-    with partial.open("wb") as stream:
-        pickle.dump(observation, stream)
+    partial = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with partial.open("wb") as stream:  # a file object: np.savez would append ".npz" to a path's name
+        np.savez(stream, **arrays)
     os.replace(partial, path)
-    return observation
+
+
+def load_observation(path: Path) -> dict:
+    """The observation ``save_observation`` wrote, read with ``allow_pickle=False``; anything else there (a file of
+    object arrays, another format, a damaged file) is refused in one line naming the path, never unpickled."""
+    import zipfile
+
+    import numpy as np
+
+    def refuse(why: str) -> ConfigError:
+        return ConfigError("latency observation", why, "this is not an observation uvla compare wrote (it is never "
+                           "unpickled); delete the file and re-run to make it again", source=str(path))
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"][()]))
+            if not isinstance(meta, dict) or meta.get("format") != OBSERVATION_FORMAT:
+                raise refuse(f"format {meta.get('format') if isinstance(meta, dict) else None!r}")
+            images = {view: data[f"image_{i}"] for i, view in enumerate(meta["views"])}
+            state = data["state"]
+    except ConfigError:
+        raise
+    except ValueError as err:  # numpy: "Object arrays cannot be loaded when allow_pickle=False"; json errors
+        raise refuse(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+    except (OSError, EOFError, KeyError, TypeError, zipfile.BadZipFile) as err:
+        raise refuse(f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else 'unreadable'}") from None
+    for name, array in (("state", state), *((f"image {view}", image) for view, image in images.items())):
+        if array.dtype.kind not in "biuf":
+            raise refuse(f"{name} has dtype {array.dtype}")
+    text = {k: meta.get(k) for k in _TEXT_KEYS}
+    if not all(isinstance(text[k], str) for k in ("env", "embodiment", "instruction")):
+        raise refuse("its env, embodiment and instruction must be text")
+    return {**text, "images": images, "state": state}
 
 
 def measure_preset(preset, recipe: Recipe, out: Path, seed: int = 0) -> dict:
@@ -429,17 +499,9 @@ def _quantile(sorted_values: list[float], q: float) -> float:
 
 
 # ---------------------------------------------------------------- the whole comparison
-def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, num_envs: int = 2,
-                   budget: dict | None = None, command: list[str] | None = None, seconds: float | None = None,
-                   first_seed: int = 0, jobs: int = 1) -> dict:
-    """Run (or continue) the comparison in ``out``; returns the results (also written as results.json,
-    report.md and the plots). ``seconds``: equal wall-clock, that many seconds of training per preset and seed
-    (``train_preset_seed``); None: the recipe's equal steps. ``first_seed``: training seeds ``first_seed ..
-    first_seed + seeds - 1``, so the seeds of one comparison can run on several machines (or sessions) and be pooled.
-    ``jobs``: train and evaluate that many (preset, seed) runs at once, one process each (``train_in_parallel``);
-    the loop below then finds them complete and only reads them."""
-    from unified_vla.compare.report import build_results, write_report
-
+def check_arguments(presets: list[str], seeds: int, first_seed: int, seconds: float | None, jobs: int) -> list[Any]:
+    """The presets' specs once every argument is valid; called before anything in OUT is written or deleted (the
+    CLI checks them before --fresh clears OUT, so a refused command leaves OUT as it was)."""
     specs = check_presets(presets)
     if seeds < 1:
         raise ConfigError("--seeds", seeds, "at least 1")
@@ -451,7 +513,22 @@ def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, nu
     if jobs > 1 and seconds is not None:
         raise ConfigError("--jobs", jobs, "an equal wall-clock budget (--budget-seconds) trains one run at a time so "
                           "that no two runs share the cores; drop --jobs or the time budget")
-    out.mkdir(parents=True, exist_ok=True)
+    return specs
+
+
+def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, num_envs: int = 2,
+                   budget: dict | None = None, command: list[str] | None = None, seconds: float | None = None,
+                   first_seed: int = 0, jobs: int = 1) -> dict:
+    """Run (or continue) the comparison in ``out``; returns the results (also written as results.json,
+    report.md and the plots). ``seconds``: equal wall-clock, that many seconds of training per preset and seed
+    (``train_preset_seed``); None: the recipe's equal steps. ``first_seed``: training seeds ``first_seed ..
+    first_seed + seeds - 1``, so the seeds of one comparison can run on several machines (or sessions) and be pooled.
+    ``jobs``: train and evaluate that many (preset, seed) runs at once, one process each (``train_in_parallel``);
+    the loop below then finds them complete and only reads them."""
+    from unified_vla.compare.report import build_results, write_report
+
+    specs = check_arguments(presets, seeds, first_seed, seconds, jobs)
+    write_marker(out, COMPARE_LAYOUT)  # before anything else lands in OUT (creates it)
     check_fingerprint(out, fingerprint(presets, recipe, seeds, num_envs, seconds, first_seed))
     training_seeds = list(range(first_seed, first_seed + seeds))
     mixtures, data_root = prepare_shared_data(recipe, out, num_envs)
