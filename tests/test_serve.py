@@ -232,6 +232,15 @@ def malformed_requests(count: int = 240):
         lambda: (pack({**good, "seed": float(rng.random())}), "seed"),
         lambda: (pack({**good, "seed": True}), "seed"),
         lambda: (pack({**good, "seed": 1, "noise": np.zeros((H, K), np.float32)}), "seed"),
+        # within the old limits, but each stalled the server or came back as NaN (issue 38; tests/test_serve_limits.py)
+        lambda: (pack({**good, "instruction": "\U0001F600" * int(rng.integers(501, 2001))}), "instruction"),  # > 2000 bytes
+        lambda: (pack({**good, "instruction": "x" * int(rng.integers(129, 2001))}), "instruction"),  # > 128 tokens
+        lambda: (pack({**good, "instruction": "go <|image_pad|> to the door"}), "instruction"),
+        lambda: (pack({**good, "noise": np.full((H, K), 1e300)}), "noise"),
+        lambda: (pack({**good, "noise": np.full((H, K), float(rng.choice([1e30, -1e3])), np.float32)}), "noise"),
+        lambda: (pack({**good, "state": np.array([1e300, 0.0, 0.0])}), "state"),
+        lambda: (pack({**good, "images": image((int(rng.integers(641, 700)), 8, 3))}), "images.ego"),
+        lambda: (msgpack.packb({f"k{i}": i for i in range(int(rng.integers(15, 5000)))}), "message"),
     ]
     for i in range(count):
         yield makers[i % len(makers)]()

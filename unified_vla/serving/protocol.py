@@ -22,15 +22,32 @@ connection; we send a JSON object whose first key is the one-line ``ConfigError`
 A request (every key but ``embodiment`` / ``instruction`` optional)::
 
     embodiment    str                  one the checkpoint has stats for (metadata "embodiments")
-    instruction   str                  the task, e.g. "go to the red door"
-    images        {view: uint8[H, W, 3]}  views of that embodiment's cameras; a missing view is not fed
+    instruction   str                  the task, e.g. "go to the red door"; <= 2000 UTF-8 bytes and
+                                       <= 128 tokens of the model's tokenizer, no special token in it
+    images        {view: uint8[H, W, 3]}  views of that embodiment's cameras; a missing view is not fed;
+                                       H, W <= 10x the model's image side (metadata "limits")
     state         float[c_s]           native proprio, c_s = the embodiment's state channels, finite
     dataset       str                  whose stats un-normalise the actions (default: the server's)
-    noise         float[H, K]          the flow's initial noise (exactly what ``Policy.predict`` takes)
+    noise         float[H, K]          the flow's initial noise (exactly what ``Policy.predict`` takes),
+                                       finite as float32 and |noise| <= 100 (a standard-normal draw)
     seed          int                  or: noise = torch.randn(H, K) from a generator seeded with it
 
 Neither ``noise`` nor ``seed``: the server draws the noise. Either one makes the reply a function
 of the request alone, whichever other clients' requests it is batched with.
+
+Limits (``RequestLimits``, stated in the metadata's ``limits``), because a request's cost must not
+depend on more than its fields' declared shapes. Issue 38, on qwen-vla-tiny (2 CPU cores): 2000 emoji
+(2000 characters, but 8000 bytes and 8000 tokens) took 11.8 s of prefill while every other client
+waited, and a 62.9 MiB frame of one msgpack map cost 4.6 GB and 31 s to decode. So the instruction
+is bounded in bytes (what the tokenizer walks) and tokens (what attention costs: 128 add ~20% to a
+tiny forward of ~45 ms CPU), a view's sides in multiples of the model's input side (the resize is the
+view's cost: a 640 x 640 view adds ~15% to that forward, a 1080p one ~100%, a 4096 x 4096 one ~10x),
+and a frame is decoded with msgpack's length limits sized from the metadata
+(``decoder_limits``) and a budget of maps and arrays, so a hostile frame is refused after reading a
+header, not after building the object it describes. The bound on the noise is not about cost:
+``noise`` of 1e300 (finite as float64) or 1e30 (finite as float32) made every action NaN; a
+standard-normal draw never exceeds 100 (P(|z| > 10) is 1.5e-23 per cell), and the server refuses a
+chunk that still came out non-finite rather than send it.
 """
 
 from __future__ import annotations
@@ -38,7 +55,7 @@ from __future__ import annotations
 import difflib
 import functools
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,7 +67,10 @@ from unified_vla.errors import ConfigError, _short_repr, unknown_name_error
 PROTOCOL = "openpi-websocket/msgpack-numpy"
 REQUEST_KEYS = ("embodiment", "instruction", "images", "state", "dataset", "noise", "seed")
 MAX_IMAGE_SIDE = 4096  # pixels; the processor resizes every view to the preset's image_size anyway
-MAX_INSTRUCTION_CHARS = 2000
+MAX_IMAGE_SIDE_FACTOR = 10  # a view's side at most this times the preset's image_size (and MAX_IMAGE_SIDE)
+MAX_INSTRUCTION_BYTES = 2000  # UTF-8; so at most 2000 characters, as before, and a few ms of tokenizing
+MAX_INSTRUCTION_TOKENS = 128  # of the model's tokenizer; a MobileNav prompt is ~100 tokens, its instruction ~5
+MAX_NOISE_ABS = 100.0  # |noise| of a standard-normal draw; ~1e6 sigma beyond anything torch.randn returns
 
 
 # ---- msgpack-numpy (byte for byte openpi_client.msgpack_numpy) --------------------------------------
@@ -82,16 +102,46 @@ packb = functools.partial(msgpack.packb, default=_pack_array)
 
 
 def unpackb(data: bytes) -> Any:
+    """Decode a frame from a trusted peer (our client reading the server's replies); a request from a
+    client goes through ``decode_request`` and its limits."""
     return msgpack.unpackb(data, object_hook=_unpack_array)
 
 
-def decode_request(frame: bytes | str) -> Any:
+def decoder_limits(served: Mapping[str, ServedEmbodiment], noise_shape: tuple[int, int], limits: RequestLimits) -> dict:
+    """msgpack's length limits, and our budget of maps and arrays (``max_containers``), for one request.
+
+    msgpack alone sizes every limit by the frame, so a 62.9 MiB frame may hold a map of 31 million
+    entries. A valid request holds: a map of the request keys, one of at most the cameras, and per array
+    a 4-key map, its shape and one bin (a view, the largest; the noise, float128 at most; the state).
+    Each limit has room to spare so that a request just past a field's own limit is still decoded and
+    refused by that field's name: maps twice the keys, strings 8x the instruction's bytes, arrays 64
+    (numpy's most dimensions) or the widest state (a state may come as a list)."""
+    cameras = max(len(body.cameras) for body in served.values())
+    state = max(body.state_channels for body in served.values())
+    view = limits.max_image_side ** 2 * 3
+    return {"max_str_len": 8 * limits.max_instruction_bytes, "max_bin_len": max(view, noise_shape[0] * noise_shape[1] * 16, state * 16),
+            "max_array_len": max(64, state), "max_map_len": 2 * max(len(REQUEST_KEYS), cameras, 4), "max_ext_len": 0,
+            "max_containers": 16 + 4 * cameras + 2 * len(REQUEST_KEYS)}
+
+
+def decode_request(frame: bytes | str, limits: Mapping[str, int] | None = None) -> Any:
     """A received frame -> the Python object it encodes; a ``ConfigError`` on field ``message`` if it
-    is not one binary msgpack-numpy value."""
+    is not one binary msgpack-numpy value within ``limits`` (``decoder_limits``; none: msgpack's own)."""
     if isinstance(frame, str):
         raise ConfigError("message", frame, "expected a binary msgpack-numpy frame, got a text frame")
+    limits = dict(limits or {})
+    budget = limits.pop("max_containers", None)
+    containers = 0
+
+    def counted(obj):  # called once per map / array, as soon as it is built: the budget stops a nest of them
+        nonlocal containers
+        containers += 1
+        if budget is not None and containers > budget:
+            raise ValueError(f"more than {budget} maps and arrays (a request has at most that many)")
+        return obj
+
     try:
-        return unpackb(frame)
+        return msgpack.unpackb(frame, object_hook=lambda obj: _unpack_array(counted(obj)), list_hook=counted, **limits)
     except Exception as err:  # msgpack's ExtraData / FormatError / ValueError, numpy's buffer and dtype errors
         raise ConfigError("message", bytes(frame[:32]),
                           f"not a msgpack-numpy frame ({type(err).__name__}: {_short_repr(str(err), 80)})") from None
@@ -140,6 +190,27 @@ class ServedEmbodiment:
 
 
 @dataclass(frozen=True)
+class RequestLimits:
+    """What one request may cost (the module docstring says why each bound is there).
+
+    ``tokenize``: instruction -> its token ids, with the model's tokenizer (none: bytes only);
+    ``special_tokens``: the tokenizer's control tokens (image placeholder, view tags, pad, eos), which
+    only the processor may place: one inside an instruction would add an image slot with no image,
+    or end the prompt early."""
+
+    max_image_side: int = MAX_IMAGE_SIDE
+    max_instruction_bytes: int = MAX_INSTRUCTION_BYTES
+    max_instruction_tokens: int = MAX_INSTRUCTION_TOKENS
+    max_noise_abs: float = MAX_NOISE_ABS
+    tokenize: Callable[[str], Sequence[int]] | None = None
+    special_tokens: tuple[str, ...] = ()
+
+    def metadata(self) -> dict:
+        return {"max_instruction_bytes": self.max_instruction_bytes, "max_instruction_tokens": self.max_instruction_tokens,
+                "max_image_side": self.max_image_side, "max_noise_abs": self.max_noise_abs}
+
+
+@dataclass(frozen=True)
 class Request:
     """A checked observation, as ``Policy.predict`` takes it (``dataset`` always set), and its noise."""
 
@@ -148,10 +219,13 @@ class Request:
     seed: int | None
 
 
-def validate_request(raw: Any, served: Mapping[str, ServedEmbodiment], noise_shape: tuple[int, int]) -> Request:
+def validate_request(raw: Any, served: Mapping[str, ServedEmbodiment], noise_shape: tuple[int, int],
+                     limits: RequestLimits | None = None) -> Request:
     """The request ``raw`` (a decoded frame) checked field by field; a ``ConfigError`` naming the first
     bad field and its value. Everything ``Policy.predict`` could fail on inside a batch is checked here,
-    so one client's malformed observation never costs the others their batch."""
+    so one client's malformed observation never costs the others their batch, and so is what would make
+    it cost more than a normal one (``limits``)."""
+    limits = limits or RequestLimits()
     if not isinstance(raw, dict):
         raise ConfigError("message", raw, f"expected a map of observation fields ({', '.join(REQUEST_KEYS)}), "
                           f"got {type(raw).__name__}")
@@ -170,18 +244,38 @@ def validate_request(raw: Any, served: Mapping[str, ServedEmbodiment], noise_sha
             raise unknown_name_error("embodiment", name, served)
         raise ConfigError("embodiment", name, f"must be a string naming one of: {', '.join(served)}")
     body = served[name]
-    instruction = raw["instruction"]
-    if not isinstance(instruction, str) or not instruction.strip() or len(instruction) > MAX_INSTRUCTION_CHARS:
-        raise ConfigError("instruction", instruction, f"must be a non-empty string of at most {MAX_INSTRUCTION_CHARS} characters")
-    observation = {"embodiment": name, "instruction": instruction, "images": _images(raw.get("images", {}), body),
+    observation = {"embodiment": name, "instruction": _instruction(raw["instruction"], limits),
+                   "images": _images(raw.get("images", {}), body, limits.max_image_side),
                    "dataset": _dataset(raw.get("dataset"), body)}
     if body.state_channels or raw.get("state") is not None:
         observation["state"] = _state(raw.get("state", "<missing>"), body)
-    noise, seed = _noise(raw.get("noise"), raw.get("seed"), noise_shape)
+    noise, seed = _noise(raw.get("noise"), raw.get("seed"), noise_shape, limits.max_noise_abs)
     return Request(observation, noise, seed)
 
 
-def _images(images: Any, body: ServedEmbodiment) -> dict[str, np.ndarray]:
+def _instruction(instruction: Any, limits: RequestLimits) -> str:
+    """Bytes first (cheap, and they bound the tokenizer's work), then the special tokens, then the tokens
+    (what the prefill costs): 2000 characters may be 8000 bytes and 8000 tokens."""
+    bytes_limit, token_limit = limits.max_instruction_bytes, limits.max_instruction_tokens
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise ConfigError("instruction", instruction, f"must be a non-empty string of at most {bytes_limit} UTF-8 bytes")
+    size = len(instruction.encode("utf-8", errors="surrogatepass"))
+    if size > bytes_limit:
+        raise ConfigError("instruction", instruction, f"is {size} UTF-8 bytes ({len(instruction)} characters); "
+                          f"at most {bytes_limit} bytes and {token_limit} tokens")
+    for token in limits.special_tokens:
+        if token in instruction:
+            raise ConfigError("instruction", instruction, f"holds the special token {token}, which only the server's "
+                              "prompt layout may place (it would add an image slot or end the prompt)")
+    if limits.tokenize is not None:
+        count = len(limits.tokenize(instruction))
+        if count > token_limit:
+            raise ConfigError("instruction", instruction, f"is {count} tokens of the model's tokenizer ({size} bytes); "
+                              f"at most {token_limit} tokens")
+    return instruction
+
+
+def _images(images: Any, body: ServedEmbodiment, max_side: int = MAX_IMAGE_SIDE) -> dict[str, np.ndarray]:
     if not isinstance(images, dict):
         raise ConfigError("images", images, "must map view name -> uint8 [H, W, 3] image")
     out = {}
@@ -194,8 +288,9 @@ def _images(images: Any, body: ServedEmbodiment) -> dict[str, np.ndarray]:
         shape = f"{image.dtype}{list(image.shape)}"
         if image.dtype != np.uint8:
             raise ConfigError(field, shape, "expected dtype uint8 (RGB, 0..255)")
-        if image.ndim != 3 or image.shape[-1] != 3 or not all(1 <= s <= MAX_IMAGE_SIDE for s in image.shape[:2]):
-            raise ConfigError(field, shape, f"expected shape [H, W, 3] with 1 <= H, W <= {MAX_IMAGE_SIDE}")
+        if image.ndim != 3 or image.shape[-1] != 3 or not all(1 <= s <= max_side for s in image.shape[:2]):
+            raise ConfigError(field, shape, f"expected shape [H, W, 3] with 1 <= H, W <= {max_side} (the model sees "
+                              "every view resized, so resize a larger one before sending it)")
         out[view] = np.array(image)  # a writable copy: the decoded one is a view of the read-only frame
     return out
 
@@ -219,10 +314,14 @@ def _state(state: Any, body: ServedEmbodiment) -> np.ndarray:
     state = state.astype(np.float64)
     if not np.isfinite(state).all():
         raise ConfigError("state", state.tolist(), "must be finite (no NaN / inf)")
+    with np.errstate(over="ignore"):  # the model takes it as float32: 1e300 is finite only before that cast
+        representable = np.isfinite(state.astype(np.float32)).all()
+    if not representable:
+        raise ConfigError("state", state.tolist(), f"must be finite as float32 (|state| <= {np.finfo(np.float32).max:.3g})")
     return state
 
 
-def _noise(noise: Any, seed: Any, shape: tuple[int, int]) -> tuple[np.ndarray | None, int | None]:
+def _noise(noise: Any, seed: Any, shape: tuple[int, int], max_abs: float = MAX_NOISE_ABS) -> tuple[np.ndarray | None, int | None]:
     if noise is not None and seed is not None:
         raise ConfigError("seed", seed, "give either noise or seed, not both")
     if seed is not None:
@@ -237,6 +336,13 @@ def _noise(noise: Any, seed: Any, shape: tuple[int, int]) -> tuple[np.ndarray | 
         raise ConfigError("noise", noise, f"must be a float [{shape[0]}, {shape[1]}] array")
     if noise.shape != shape:
         raise ConfigError("noise", f"{noise.dtype}{list(noise.shape)}", f"expected shape [{shape[0]}, {shape[1]}] (horizon, action_dim)")
-    if not np.isfinite(noise).all():
-        raise ConfigError("noise", "NaN/inf", "must be finite")
-    return noise.astype(np.float32), None
+    with np.errstate(over="ignore", invalid="ignore"):  # checked after the cast: the model takes float32
+        cast = noise.astype(np.float32)
+    if not np.isfinite(cast).all():
+        raise ConfigError("noise", "NaN/inf" if not np.isfinite(noise).all() else f"{noise.dtype} beyond float32",
+                          f"must be finite as float32, and within |noise| <= {max_abs:g} (a standard-normal draw)")
+    peak = float(np.abs(cast).max())
+    if peak > max_abs:
+        raise ConfigError("noise", f"max |noise| {peak:.4g}", f"must be within |noise| <= {max_abs:g}: the flow starts "
+                          "from a standard-normal draw, and far beyond one its actions overflow to NaN")
+    return cast, None

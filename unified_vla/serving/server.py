@@ -13,7 +13,17 @@ row, so its actions do not depend on what it was batched with (tested bit for bi
 
 Robustness: a request is checked field by field before it joins a batch (``protocol.validate_request``);
 a malformed one is answered with an error naming the field and the value and that connection goes
-on. A batch that still fails is re-run one request at a time, so only the culprit gets the error.
+on. A batch that still fails is re-run one request at a time, so only the culprit gets the error; a
+chunk that came out non-finite is refused (field ``actions``), never sent.
+
+Fairness: the loop only moves frames. Decoding and checking a request (its instruction tokenised to
+count its tokens) run in a thread (``asyncio.to_thread``), predicting in the model's thread, so no
+request blocks the loop, hence another client's reply; and the limits (``protocol.RequestLimits``,
+``decoder_limits``, the websocket frame size: sized from the metadata) keep any request that is
+admitted within about one normal request's cost, so waiting for one batch ahead is all a client pays
+for sharing the model (tests/test_serve_limits.py: while one client sends the slowest admitted
+request back to back, another's p99 stays within 3x of its idle p99: it may wait out one of that
+client's batches, then share the next; measured 1.3-1.7x on 2 shared CPU cores).
 A client gone before its batch runs is dropped from it; one gone before its reply is sent just
 loses the reply (``stats()`` returns to zero connections / zero pending either way). SIGTERM stops
 accepting connections and requests, answers what is queued or running, closes the connections
@@ -27,12 +37,14 @@ with an ``api_key`` the websocket handshake needs ``Authorization: Api-Key KEY``
 from __future__ import annotations
 
 import asyncio
+import errno
 import hmac
 import http
 import json
 import logging
 import secrets
 import signal
+import socket
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -48,11 +60,15 @@ from websockets.protocol import State
 from unified_vla import __version__
 from unified_vla.errors import ConfigError
 from unified_vla.serving.protocol import (
+    MAX_IMAGE_SIDE,
+    MAX_IMAGE_SIDE_FACTOR,
     PROTOCOL,
     REQUEST_KEYS,
     Request,
+    RequestLimits,
     ServedEmbodiment,
     decode_request,
+    decoder_limits,
     error_text,
     packb,
     validate_request,
@@ -62,7 +78,49 @@ log = logging.getLogger("uvla.serve")
 
 DEFAULT_BATCH_WINDOW_MS = 5.0
 DEFAULT_MAX_BATCH = 16
-MAX_MESSAGE_BYTES = 64 * 2**20  # a request of four 1080p views is ~25 MB
+MAX_MESSAGE_BYTES = 64 * 2**20  # the most any server takes; each one sizes its own limit (``max_message_bytes``)
+
+
+def request_limits(policy) -> RequestLimits:
+    """The limits a request to this policy is checked against: views at most ``MAX_IMAGE_SIDE_FACTOR``
+    times the preset's image side (a larger view costs the model thread more than it serves: resize it on the
+    robot side), the instruction's tokens counted with the model's own tokenizer."""
+    side = min(MAX_IMAGE_SIDE, MAX_IMAGE_SIDE_FACTOR * int(policy.model.preset.backbone.image_size))
+    tokenize, special = _instruction_tokenizer(getattr(policy.processor, "tokenizer", None))
+    return RequestLimits(max_image_side=side, tokenize=tokenize, special_tokens=special)
+
+
+def _instruction_tokenizer(tokenizer):
+    """(instruction -> token ids, the special tokens) from a copy of the policy's tokenizer: the model's
+    thread calls the original, and a ``transformers`` fast tokenizer is not safe to call from two threads
+    at once (it resets its Rust tokenizer's truncation per call: "Already borrowed")."""
+    if tokenizer is None:
+        return None, ()
+    backend = getattr(tokenizer, "backend_tokenizer", None)
+    if backend is not None:
+        from tokenizers import Tokenizer
+
+        copy = Tokenizer.from_str(backend.to_str())
+        special = tuple(t.content for t in copy.get_added_tokens_decoder().values() if t.special)
+        return (lambda text: copy.encode(text, add_special_tokens=False).ids), special
+    import copy as copying
+    import threading
+
+    clone, lock = copying.deepcopy(tokenizer), threading.Lock()
+
+    def tokenize(text: str) -> list[int]:
+        with lock:
+            return clone(text, add_special_tokens=False)["input_ids"]
+
+    return tokenize, tuple(getattr(tokenizer, "all_special_tokens", ()))
+
+
+def max_message_bytes(served: dict[str, ServedEmbodiment], limits: RequestLimits) -> int:
+    """The largest websocket frame a request can need: every camera at the largest side, plus 1 MiB for
+    the rest (noise, state, instruction, keys). websockets buffers a whole message before we see it, so
+    a larger one is refused there (close code 1009) and a connection costs at most this."""
+    cameras = max(len(body.cameras) for body in served.values())
+    return min(MAX_MESSAGE_BYTES, cameras * limits.max_image_side ** 2 * 3 + 2**20)
 
 
 def served_embodiments(policy, default_dataset: str | None = None) -> dict[str, ServedEmbodiment]:
@@ -110,11 +168,13 @@ def _default_dataset(records: dict[str, dict], body_name: str, datasets: list[st
         return datasets[0]
 
 
-def server_metadata(policy, served: dict[str, ServedEmbodiment], batch_window_ms: float, max_batch: int) -> dict:
+def server_metadata(policy, served: dict[str, ServedEmbodiment], batch_window_ms: float, max_batch: int,
+                    limits: RequestLimits | None = None) -> dict:
     """What a client reads on connect: enough to build valid requests and interpret the actions."""
     from unified_vla.embodiment import load_embodiment
     from unified_vla.training.lineage import lineage_digest
 
+    limits = limits or request_limits(policy)
     preset = policy.model.preset
     lineage = policy.lineage
     records = _stats_records(policy)
@@ -136,10 +196,27 @@ def server_metadata(policy, served: dict[str, ServedEmbodiment], batch_window_ms
         "lineage_sha256": lineage_digest(lineage.to_json()),
         "horizon": preset.action.horizon, "action_dim": preset.action.action_dim,  # the noise's [H, K]
         "num_inference_steps": getattr(policy, "num_steps", None) or preset.flow.num_inference_steps,
+        "image_size": preset.backbone.image_size,  # the side every view is resized to
         "embodiments": embodiments,
         "request_keys": list(REQUEST_KEYS),
+        "limits": {**limits.metadata(), "max_message_bytes": max_message_bytes(served, limits)},
         "batch_window_ms": batch_window_ms, "max_batch": max_batch,
     }
+
+
+def listen_error(host: str, port: int, err: OSError) -> ConfigError:
+    """Why the server cannot listen, as the option to change: ``--host`` (no such address here, or no
+    address at all) or ``--port`` (in use, or privileged)."""
+    if isinstance(err, socket.gaierror):
+        return ConfigError("--host", host, f"is not an address or a host name that resolves ({err.strerror}); "
+                           "e.g. 127.0.0.1 (this machine only) or 0.0.0.0 (every interface)")
+    if err.errno == errno.EADDRNOTAVAIL:
+        return ConfigError("--host", host, "is not an address of this machine; e.g. 127.0.0.1 or 0.0.0.0")
+    if err.errno == errno.EADDRINUSE:
+        return ConfigError("--port", port, f"is in use on {host}; stop what listens there or pick another (--port 0: any free one)")
+    if err.errno == errno.EACCES:
+        return ConfigError("--port", port, "needs privileges to listen on (ports below 1024); pick one >= 1024")
+    return ConfigError("--port", port, f"cannot listen on {host}:{port} ({err.strerror or err})")
 
 
 @dataclass
@@ -175,8 +252,10 @@ class PolicyServer:
         self.max_batch = max_batch
         self.api_key = api_key
         self.served = served_embodiments(policy, default_dataset)
-        self.metadata = server_metadata(policy, self.served, batch_window_ms, max_batch)
+        self.limits = request_limits(policy)
+        self.metadata = server_metadata(policy, self.served, batch_window_ms, max_batch, self.limits)
         self.noise_shape = (self.metadata["horizon"], self.metadata["action_dim"])
+        self._decoder_limits = decoder_limits(self.served, self.noise_shape, self.limits)
         # the noise of requests that bring neither noise nor seed: a generator of its own, seeded at random
         self._generator = torch.Generator().manual_seed(secrets.randbits(63))
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uvla-predict")
@@ -206,8 +285,15 @@ class PolicyServer:
                 signals.append(sig)
         except (ValueError, RuntimeError):  # not the main thread (tests, the bench): ``stop`` only
             pass
-        async with serve(self._handle, self.host, self.port, compression=None, max_size=MAX_MESSAGE_BYTES,
-                         process_request=self._process_request) as server:
+        try:
+            server = await serve(self._handle, self.host, self.port, compression=None,
+                                 max_size=self.metadata["limits"]["max_message_bytes"], process_request=self._process_request)
+        except OSError as err:  # the port in use, a host that is no address of this machine: one line, not a traceback
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+            self._executor.shutdown(wait=False)
+            raise listen_error(self.host, self.port, err) from None
+        async with server:
             host, port = server.sockets[0].getsockname()[:2]
             self.port = port
             self.url = f"ws://{host}:{port}"
@@ -264,18 +350,18 @@ class PolicyServer:
             while True:
                 frame = await connection.recv()
                 start = time.monotonic()
+                self._pending += 1  # from here: a drain waits for this request (it may be in a checking thread)
                 try:
-                    if self._draining:
-                        raise ConfigError("server", "shutting down", "this server is draining (SIGTERM) and "
-                                          "takes no new requests; connect to its replacement")
-                    request = validate_request(decode_request(frame), self.served, self.noise_shape)
-                except ConfigError as err:
-                    self._counts["refused"] += 1
-                    log.warning("refused a request from %s: %s", peer, err)
-                    await connection.send(error_text(err))
-                    continue
-                self._pending += 1
-                try:
+                    try:
+                        if self._draining:
+                            raise ConfigError("server", "shutting down", "this server is draining (SIGTERM) and "
+                                              "takes no new requests; connect to its replacement")
+                        request = await asyncio.to_thread(self._check, frame)
+                    except ConfigError as err:
+                        self._counts["refused"] += 1
+                        log.warning("refused a request from %s: %s", peer, err)
+                        await connection.send(error_text(err))
+                        continue
                     job = _Job(request, connection, asyncio.get_running_loop().create_future(), start)
                     self._queue.put_nowait(job)
                     reply = await job.future
@@ -296,6 +382,10 @@ class PolicyServer:
         finally:
             self._connections -= 1
             log.info("connection from %s closed", peer)
+
+    def _check(self, frame: bytes | str) -> Request:
+        """Runs in a thread, off the loop: decode within the limits, then check field by field."""
+        return validate_request(decode_request(frame, self._decoder_limits), self.served, self.noise_shape, self.limits)
 
     # ---- batching ----------------------------------------------------------------------------
     async def _batcher(self) -> None:
@@ -361,15 +451,22 @@ class PolicyServer:
         for job, chunk in zip(jobs, chunks, strict=True):
             job.reply = self._reply(job, chunk, started, len(jobs))
 
-    def _reply(self, job: _Job, chunk: np.ndarray, started: float, batch_size: int) -> dict:
+    def _reply(self, job: _Job, chunk: np.ndarray, started: float, batch_size: int) -> dict | ConfigError:
+        chunk = np.asarray(chunk)
+        if not np.isfinite(chunk).all():  # a robot must never be sent NaN to execute, whatever produced it
+            bad = int(np.size(chunk) - np.isfinite(chunk).sum())
+            return self._failure(job, ConfigError("actions", "NaN/inf", f"the policy produced {bad} non-finite value(s) "
+                                                  "in this chunk; refused rather than sent (the server log has the request)"))
         now = time.monotonic()
-        return {"actions": np.asarray(chunk), "dataset": job.request.observation["dataset"],  # native [steps, c]
+        return {"actions": chunk, "dataset": job.request.observation["dataset"],  # native [steps, c]
                 "server_timing": {"infer_ms": (now - started) * 1000, "queue_ms": (started - job.received) * 1000,
                                   "batch_size": batch_size}}
 
     def _failure(self, job: _Job, err: Exception) -> ConfigError:
         if isinstance(err, ConfigError):  # the observation, found bad only by the policy itself
-            log.warning("refused a request from %s: %s", job.connection.remote_address, err)
+            log.warning("refused a request from %s: %s (instruction %r, noise %s, seed %s)", job.connection.remote_address,
+                        err, job.request.observation["instruction"][:80],
+                        "sent" if job.request.noise is not None else "drawn", job.request.seed)
             self._counts["refused"] += 1
             return err
         log.error("predict failed for a request from %s", job.connection.remote_address, exc_info=err)  # a bug: keep the traceback
