@@ -20,7 +20,7 @@ from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
 
 def camera_image(view: str, rng: np.random.Generator) -> np.ndarray:
-    """Your camera's RGB frame for ``view``: uint8 [H, W, 3], any size (the server resizes it)."""
+    """Your camera's RGB frame for ``view``: uint8 [H, W, 3], each side at most the metadata's limits["max_image_side"] (the server resizes it to the model's)."""
     return rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
 
 
