@@ -28,6 +28,7 @@ def serve_command(
     device: str | None = typer.Option(None, "--device", help="torch device (default: cuda if available, else cpu)."),
     threads: int | None = typer.Option(None, "--threads", min=1, help="torch intra-op threads (default: torch's)."),
     no_ema: bool = typer.Option(False, "--no-ema", help="Serve the raw weights, not the EMA ones."),
+    no_verify: bool = typer.Option(False, "--no-verify", help="Load the checkpoint even if its files differ from the sha256 its save recorded, or it predates that record."),
 ) -> None:
     """Serve a checkpoint over websockets (openpi's protocol): metadata on connect, actions per observation."""
     import torch
@@ -38,13 +39,14 @@ def serve_command(
         raise ConfigError("--port", port, "must be within 0..65535")
     if threads is not None:
         torch.set_num_threads(threads)
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
     from unified_vla.serving.server import PolicyServer
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # its per-handshake lines repeat ours
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    policy = Policy.from_checkpoint(checkpoint, use_ema=not no_ema, num_steps=num_steps, device=device)
+    policy = Policy.from_checkpoint(checkpoint, use_ema=not no_ema, num_steps=num_steps, device=device,
+                                    verify=not no_verify)
     server = PolicyServer(policy, host=host, port=port, default_dataset=dataset, batch_window_ms=batch_window_ms,
                           max_batch=max_batch, api_key=api_key)
 

@@ -8,10 +8,19 @@ Layout of a run folder::
         training_state.pt      optimiser, scheduler and RNG states (loaded with weights_only=True)
         trainer_state.json     step, data-sampler position, anything JSON the stage adds
         lineage.json           stage, preset, parent (path + sha256), config, mixture, norm stats, commit
+        checksums.json         sha256 and size of each file above but lineage.json, written last
 
 A checkpoint is first written into ``checkpoints/.tmp-step_...`` and then renamed into place;
 a rename is atomic, so a run killed at any moment leaves either the complete folder or none.
 Leftover ``.tmp-*`` folders are ignored and removed at the next save.
+
+Every load checks the files it uses against ``checksums.json`` before a tensor reaches the caller's
+objects: a flipped bit in the weights loads without any error and predicts something else, so a changed
+file, a missing digest and a missing ``checksums.json`` (a checkpoint written before it existed) are all
+refused, naming the file. ``lineage.json`` is checked by its content digest (``lineage_sha256`` in
+``trainer_state.json``, itself in the manifest), so re-indenting it changes nothing and editing a value
+is refused. ``--no-verify`` (``verification(False)``, ``verify=False``) loads such a checkpoint anyway.
+The digests catch damage and edits, not a forger: whoever can rewrite the files can rewrite the manifest.
 """
 
 from __future__ import annotations
@@ -21,8 +30,11 @@ import os
 import pickle
 import re
 import shutil
-from collections.abc import Callable
-from dataclasses import dataclass
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,13 +43,21 @@ from safetensors.torch import load_model, save_model
 from torch import nn
 
 from unified_vla.errors import ConfigError
-from unified_vla.training.lineage import Lineage, check_layout, lineage_digest, sha256_file
+from unified_vla.training.lineage import (
+    Lineage,
+    check_layout,
+    lineage_digest,
+    sha256_file,
+)
 
 CHECKPOINTS = "checkpoints"
 _PREFIX = "step_"
 _REQUIRED = ("model.safetensors", "training_state.pt", "trainer_state.json", "lineage.json")
 FINITE_KEY = "weights_finite"  # in trainer_state.json: save checked every weight tensor is finite
 LINEAGE_KEY = "lineage_sha256"  # in trainer_state.json: the digest of lineage.json as written (lineage_digest)
+MANIFEST = "checksums.json"  # {"files": {name: {"sha256", "bytes"}}}: every file of the checkpoint but lineage.json
+MANIFEST_FORMAT = 1
+NO_VERIFY = "pass --no-verify (Python: verify=False) to load it unchecked"
 
 
 @dataclass
@@ -96,6 +116,7 @@ class CheckpointManager:
                  LINEAGE_KEY: lineage_digest(lineage_text)}
         (tmp / "trainer_state.json").write_text(json.dumps(state, indent=2))
         (tmp / "lineage.json").write_text(lineage_text)
+        _write_manifest(tmp)  # last: it covers every file above, and the rename below publishes all at once
         _fsync_tree(tmp)
         if final.exists():  # re-saving the same step (e.g. after a resume): replace it whole
             shutil.rmtree(final)
@@ -207,6 +228,147 @@ class RefusedPickle(DamagedCheckpoint, pickle.UnpicklingError):
     (loading it with ``weights_only=False`` would run whatever code it carries)."""
 
 
+class ChecksumMismatch(DamagedCheckpoint):
+    """A checkpoint file that is not what its save wrote (its sha256 or size differs from ``checksums.json``, it
+    is missing, or the save never wrote it) or an edited lineage: one line naming the file. A damage like
+    any other, so ``--resume`` falls back past it to the newest intact checkpoint."""
+
+
+class UnverifiedCheckpoint(DamagedCheckpoint):
+    """A checkpoint without ``checksums.json`` (written before checkpoints recorded their digests): nothing in it
+    can be checked, which is refused like a mismatch; the message says how to load it anyway (``--no-verify``)."""
+
+
+@dataclass
+class _Verification:
+    enabled: bool
+    warned: set[str] = field(default_factory=set)  # folders already named in the --no-verify warning
+
+
+_VERIFY: ContextVar[_Verification | None] = ContextVar("uvla_checkpoint_verification", default=None)  # None: on
+
+
+@contextmanager
+def verification(enabled: bool) -> Iterator[None]:
+    """Checkpoint verification on or off for every load inside the block: what ``--no-verify`` of ``uvla eval``,
+    ``serve`` and ``stage`` sets, so the loads deep inside (``load_policy``, ``init_from``, a resume) need no
+    argument of their own. A load's own ``verify=`` wins over it."""
+    token = _VERIFY.set(_Verification(enabled))
+    try:
+        yield
+    finally:
+        _VERIFY.reset(token)
+
+
+def _verifying(verify: bool | None, folder: Path) -> bool:
+    """Whether to verify ``folder`` (``verify``, else the setting in force); an unverified load says so on stderr
+    once per folder and ``verification`` block, so ``--no-verify`` is never silent."""
+    setting = _VERIFY.get()
+    enabled = verify if verify is not None else setting is None or setting.enabled
+    if not enabled:
+        key = str(folder.resolve())
+        warned = setting.warned if verify is None and setting is not None else set()
+        if key not in warned and int(os.environ.get("RANK", "0")) == 0:
+            warned.add(key)
+            print(f"warning: {folder}: loaded without verifying its files against {MANIFEST} (--no-verify)",
+                  file=sys.stderr)
+    return enabled
+
+
+def _write_manifest(folder: Path) -> None:
+    """``checksums.json``: sha256 and size of every file in ``folder`` but ``lineage.json`` (its content digest
+    is in ``trainer_state.json``, so a re-indented lineage still passes). Streams each file: a tiny model's
+    checkpoint of a few MB hashes in milliseconds."""
+    files = {p.name: {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+             for p in sorted(folder.iterdir()) if p.is_file() and p.name not in (MANIFEST, "lineage.json")}
+    (folder / MANIFEST).write_text(json.dumps({"format": MANIFEST_FORMAT, "algorithm": "sha256", "files": files},
+                                              indent=2))
+
+
+def _manifest(folder: Path) -> dict[str, dict[str, Any]]:
+    path = folder / MANIFEST
+    if not path.exists():
+        raise UnverifiedCheckpoint("checkpoint", str(path), "is missing: this checkpoint was written before "
+                                   "checkpoints recorded the sha256 of their files (or the file was deleted), so "
+                                   f"none can be checked; if you trust it, {NO_VERIFY}")
+    data = _read_json(path)
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, dict) or not all(
+            isinstance(r, dict) and isinstance(r.get("sha256"), str) and type(r.get("bytes")) is int
+            for r in files.values()):
+        raise ChecksumMismatch("checkpoint", str(path), "is not a checksum record ({'files': {name: {'sha256', "
+                               f"'bytes'}}}}): it was edited or damaged; {NO_VERIFY}")
+    return files
+
+
+def verify_files(folder: str | Path, names: Iterable[str]) -> None:
+    """Refuse the checkpoint ``folder`` unless its files ``names`` are byte for byte what its save wrote
+    (``checksums.json``), every file the save wrote is still there, and no weights file was added (a copied-in
+    ``ema.safetensors`` would silently become the weights ``load_policy`` evaluates). A file without a digest
+    counts as a mismatch: an unlisted file is exactly what an edit would leave."""
+    folder = Path(folder)
+    files = _manifest(folder)
+    for name in files:
+        if not (folder / name).is_file():
+            raise ChecksumMismatch("checkpoint", str(folder / name), f"is missing, but {MANIFEST} lists it: the "
+                                   "checkpoint folder was copied incompletely; copy it whole")
+    for file in sorted(folder.glob("*.safetensors")):
+        if file.name not in files:
+            raise ChecksumMismatch("checkpoint", str(file), f"was not written with this checkpoint ({MANIFEST} "
+                                   f"does not list it): remove it, or {NO_VERIFY}")
+    for name in names:
+        file = folder / name
+        record = files.get(name)
+        if record is None:
+            raise ChecksumMismatch("checkpoint", str(file), f"has no sha256 in {MANIFEST} (a missing digest counts "
+                                   f"as a mismatch); {NO_VERIFY}")
+        size = file.stat().st_size
+        if size != record["bytes"]:
+            what = (f"is empty (0 bytes; {record['bytes']} when saved)" if size == 0 else
+                    f"is {'shorter' if size < record['bytes'] else 'longer'} than when saved ({size} bytes; "
+                    f"{record['bytes']} then: {'truncated' if size < record['bytes'] else 'appended to'} or edited)")
+        elif sha256_file(file) != record["sha256"]:
+            what = f"has another sha256 than the one {MANIFEST} recorded when it was saved"
+        else:
+            continue
+        raise ChecksumMismatch("checkpoint", str(file), f"{what}{_non_finite_note(file)}: it changed after the "
+                               f"checkpoint was written (damaged or edited); load an earlier checkpoint, or {NO_VERIFY}")
+
+
+def _non_finite_note(file: Path) -> str:
+    """What a changed weights file now holds, when that is NaN/inf (the likeliest story for a diverged run's
+    weights written over a checkpoint): read only once verification has already refused it."""
+    if file.suffix != ".safetensors":
+        return ""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    try:
+        bad = non_finite_tensors(load_file(str(file)))
+    except (SafetensorError, OSError):
+        return ""
+    return f" and holds NaN/inf in {len(bad)} tensors (e.g. {bad[0]})" if bad else ""
+
+
+def _check_lineage_digest(folder: Path, trainer_state: dict[str, Any]) -> None:
+    """Refuse a ``lineage.json`` whose content is not the one its save wrote, or a trainer state without its
+    digest (deleting the digest must not switch the check off)."""
+    lineage_path = folder / "lineage.json"
+    expected = trainer_state.get(LINEAGE_KEY)
+    if not isinstance(expected, str):
+        raise ChecksumMismatch("lineage", str(folder / "trainer_state.json"), f"has no {LINEAGE_KEY} (found "
+                               f"{expected!r}), so {lineage_path.name} cannot be checked; a missing digest counts as "
+                               f"an edit: restore the original checkpoint, or {NO_VERIFY}")
+    text = lineage_path.read_text()
+    if lineage_digest(text) != expected:
+        now = json.loads(text)
+        raise ChecksumMismatch("lineage", str(lineage_path),
+                               f"was edited after its checkpoint was written (it now says stage '{now.get('stage')}', "
+                               f"preset '{now.get('preset')}'; its sha256 differs from {LINEAGE_KEY} in "
+                               "trainer_state.json): restore the original; a checkpoint's lineage is what its weights "
+                               f"were trained as ({NO_VERIFY})")
+
+
 def load_checkpoint(
     path: str | Path,
     model: nn.Module | None = None,
@@ -216,8 +378,13 @@ def load_checkpoint(
     strict: bool = True,
     extra: dict[str, nn.Module] | None = None,
     training_state: bool = True,
+    verify: bool | None = None,
 ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
     """Load whatever parts are given; returns the metadata and the RNG state dict.
+
+    The files this load uses are checked against ``checksums.json`` first (``verify_files``; ``verify=False``,
+    or a ``verification(False)`` block, skips that), then the weights files' names and shapes against the given
+    modules from their headers alone: nothing reaches the caller's objects unless all of it passes.
 
     Weights are refused when the checkpoint's model layout is not this version's (``check_layout``):
     they would load without a shape error and compute something else. ``training_state=False`` (what
@@ -229,28 +396,30 @@ def load_checkpoint(
     path = Path(path)
     resuming = optimizer is not None and not all((path / f).exists() for f in _REQUIRED)
     if not resuming:
-        return _load_one(resolve_checkpoint(path), model, optimizer, scheduler, ema, strict, extra, training_state)
+        return _load_one(resolve_checkpoint(path), model, optimizer, scheduler, ema, strict, extra, training_state,
+                         verify)
     candidates = list(reversed(list_checkpoints(path))) or [resolve_checkpoint(path)]
     damaged: list[str] = []
     for folder in candidates:
         try:
-            loaded = _load_one(folder, model, optimizer, scheduler, ema, strict, extra, True)
+            loaded = _load_one(folder, model, optimizer, scheduler, ema, strict, extra, True, verify)
         except DamagedCheckpoint as err:
             damaged.append(f"{folder.name} ({Path(str(err.value)).name} {err.allowed})")
             if folder == candidates[-1]:
-                raise DamagedCheckpoint(err.field, err.value, f"{err.allowed}; no older intact checkpoint in {path}") from None
+                raise type(err)(err.field, err.value, f"{err.allowed}; no older intact checkpoint in {path}") from None
             continue
         if damaged and int(os.environ.get("RANK", "0")) == 0:
-            import sys
-
             print(f"warning: damaged checkpoint(s) skipped: {'; '.join(damaged)}; resuming from {folder}", file=sys.stderr)
         return loaded
     raise AssertionError("unreachable")
 
 
-def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extra, training_state: bool
-              ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
-    # Everything is read and checked before anything is loaded into the caller's objects.
+def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extra, training_state: bool,
+              verify: bool | None) -> tuple[LoadedCheckpoint, dict[str, Any]]:
+    # Everything is read and checked before anything is loaded into the caller's objects. The small files are
+    # parsed first (JSON, and torch.load with weights_only: no code runs): their own errors say more than a
+    # digest would (NaN stats, an old model layout, a refused pickle); then the digests of every file this load
+    # uses; then the weights files' headers against the modules; then the tensors.
     try:
         lineage = Lineage.from_file(folder / "lineage.json")
     except ConfigError as err:  # unreadable or invalid: this checkpoint cannot be used
@@ -258,27 +427,80 @@ def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extr
     trainer_state = _read_json(folder / "trainer_state.json")
     if not isinstance(trainer_state, dict) or not isinstance(trainer_state.get("step"), int):
         raise DamagedCheckpoint("checkpoint", str(folder / "trainer_state.json"), "is not a trainer state (no integer step)")
+    check_layout(lineage, str(folder))  # an old layout is the likelier story than an edit: it speaks first
+    for name in extra or {}:
+        if not (folder / f"{name}.safetensors").exists():
+            raise ConfigError("checkpoint", str(folder), f"has no {name}.safetensors (saved by another stage?)")
     state: dict[str, Any] = {}
-    if training_state or optimizer is not None or scheduler is not None:
+    loads_state = training_state or optimizer is not None or scheduler is not None
+    if loads_state:
         state = _torch_load(folder / "training_state.pt")
+    ema_file = folder / "ema.safetensors"
+    if _verifying(verify, folder):
+        used = ["trainer_state.json", *(["training_state.pt"] if loads_state else []),
+                *(["model.safetensors"] if model is not None else []),
+                *(["ema.safetensors"] if ema is not None and ema_file.exists() else []),
+                *(f"{name}.safetensors" for name in extra or {})]
+        verify_files(folder, used)
+        _check_lineage_digest(folder, trainer_state)
     if model is not None:
-        check_layout(lineage, str(folder))
+        _check_tensors(folder / "model.safetensors", unwrap(model), lineage, "all" if strict else "shapes")
+        if ema_file.exists():  # load_policy copies its tensors into the model's parameters
+            _check_tensors(ema_file, unwrap(model), lineage, "parameters")
+    for name, module in (extra or {}).items():
+        _check_tensors(folder / f"{name}.safetensors", unwrap(module), lineage, "all")
+    if model is not None:
         missing, unexpected = _safetensors(load_model, unwrap(model), folder / "model.safetensors", strict=strict)
         if strict and (missing or unexpected):
             raise ConfigError("checkpoint", str(folder), f"weights do not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
     for name, module in (extra or {}).items():
-        file = folder / f"{name}.safetensors"
-        if not file.exists():
-            raise ConfigError("checkpoint", str(folder), f"has no {file.name} (saved by another stage?)")
-        _safetensors(load_model, unwrap(module), file, strict=True)
-    if ema is not None and (folder / "ema.safetensors").exists():
-        ema.load_state_dict(read_safetensors(folder / "ema.safetensors"))
+        _safetensors(load_model, unwrap(module), folder / f"{name}.safetensors", strict=True)
+    if ema is not None and ema_file.exists():
+        ema.load_state_dict(_read_tensors(ema_file))
     if optimizer is not None:
         optimizer.load_state_dict(state["optimizer"])
     if scheduler is not None:
         scheduler.load_state_dict(state["scheduler"])
     meta = LoadedCheckpoint(path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state, lineage=lineage)
     return meta, state.get("rng", {})
+
+
+def _check_tensors(file: Path, module: nn.Module, lineage: Lineage, names: str) -> None:
+    """Refuse, from the file's header alone (no tensor is read), weights of another model: tensors of other
+    shapes, and by ``names``: "all" (a strict load) also missing or unexpected names (tensors the module shares,
+    tied weights, count as present when one of them is); "parameters" (an EMA file: trainable parameters only)
+    names that are no parameter of the module; "shapes" (a non-strict load) nothing more. Such weights loaded
+    with a multi-line RuntimeError, or in ``load_policy`` a bare KeyError."""
+    from safetensors import safe_open
+
+    def header(name: str) -> dict[str, list[int]]:
+        with safe_open(name, framework="pt") as handle:
+            return {key: list(handle.get_slice(key).get_shape()) for key in handle.keys()}
+
+    found = _safetensors(header, None, file)
+    tensors = dict(module.named_parameters()) if names == "parameters" else module.state_dict()
+    wanted = {name: list(t.shape) for name, t in tensors.items()}
+    shapes = [f"'{name}' {shape} here, {wanted[name]} in the model" for name, shape in found.items()
+              if name in wanted and shape != wanted[name]]
+    unexpected = sorted(set(found) - set(wanted)) if names != "shapes" else []
+    missing = sorted(_uncovered(module, set(wanted) - set(found), set(found))) if names == "all" else []
+    if shapes or unexpected or missing:
+        parts = ([f"{len(shapes)} tensors of other shapes (e.g. {shapes[0]})"] if shapes else []) + \
+            ([f"unexpected {unexpected[:3]}"] if unexpected else []) + ([f"missing {missing[:3]}"] if missing else [])
+        raise ConfigError("checkpoint", str(file), f"holds the weights of another model than this "
+                          f"{type(module).__name__} (its lineage says preset '{lineage.preset}'): {', '.join(parts)}; "
+                          "nothing was loaded: load it with the preset it was trained with")
+
+
+def _uncovered(module: nn.Module, absent: set[str], present: set[str]) -> set[str]:
+    """The names of ``absent`` that share no storage with a ``present`` one (safetensors saves tied weights once)."""
+    storage: dict[int, set[str]] = {}
+    for name, tensor in module.state_dict().items():
+        pointer = tensor.untyped_storage().data_ptr()
+        if pointer:
+            storage.setdefault(pointer, set()).add(name)
+    tied = {name for names in storage.values() if names & present for name in names}
+    return absent - tied
 
 
 def _safetensors(load, module: nn.Module | None, file: Path, **kwargs):
@@ -293,11 +515,20 @@ def _safetensors(load, module: nn.Module | None, file: Path, **kwargs):
         raise DamagedCheckpoint("checkpoint", str(file), f"{what}: {' '.join(str(err).split())}") from None
 
 
-def read_safetensors(file: str | Path) -> dict[str, torch.Tensor]:
-    """The tensors of a safetensors file; a damaged one is a ``DamagedCheckpoint`` naming it."""
+def read_safetensors(file: str | Path, verify: bool | None = None) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file; a damaged one is a ``DamagedCheckpoint`` naming it. A file of a
+    checkpoint folder (``ema.safetensors``, ``noise_actor.safetensors``) is first checked against its
+    ``checksums.json`` (``verify_files``), unless ``verify=False`` or a ``verification(False)`` block."""
+    file = Path(file)
+    if (file.parent / "trainer_state.json").exists() and _verifying(verify, file.parent):
+        verify_files(file.parent, [file.name])
+    return _read_tensors(file)
+
+
+def _read_tensors(file: Path) -> dict[str, torch.Tensor]:
     from safetensors.torch import load_file
 
-    return _safetensors(load_file, None, Path(file))
+    return _safetensors(load_file, None, file)
 
 
 def _torch_load(file: Path) -> dict[str, Any]:
@@ -331,23 +562,34 @@ def parent_record(path: str | Path) -> dict[str, Any]:
     }
 
 
-def verify_lineage(path: str | Path) -> None:
+def verify_lineage(path: str | Path, verify: bool | None = None) -> None:
     """Refuse a checkpoint whose ``lineage.json`` was edited after it was written (e.g. its stage changed
-    from sft to cpt so that it passes as an ``--init`` parent). Checkpoints written before the digest
-    existed have none and pass."""
+    from sft to cpt so that it passes as an ``--init`` parent), or whose ``trainer_state.json`` lost the
+    digest (deleting it used to switch this check off). ``verify=False`` (``--no-verify``) skips it."""
     folder = resolve_checkpoint(path)
-    lineage_path = folder / "lineage.json"
-    state = _read_json(folder / "trainer_state.json")
-    expected = state.get(LINEAGE_KEY) if isinstance(state, dict) else None
-    if expected is None:
+    if not _verifying(verify, folder):
         return
-    text = lineage_path.read_text()
-    if lineage_digest(text) != expected:
-        now = json.loads(text)
-        raise ConfigError("lineage", str(lineage_path),
-                          f"was edited after its checkpoint was written (it now says stage '{now.get('stage')}', "
-                          f"preset '{now.get('preset')}'; its sha256 differs from {LINEAGE_KEY} in trainer_state.json): "
-                          "restore the original; a checkpoint's lineage is what its weights were trained as")
+    state = _read_json(folder / "trainer_state.json")
+    _check_lineage_digest(folder, state if isinstance(state, dict) else {})
+
+
+_REQUIRED_FIELD = object()
+
+
+def state_field(meta: LoadedCheckpoint, key: str, kind: type | tuple[type, ...], default: Any = _REQUIRED_FIELD) -> Any:
+    """``meta.trainer_state[key]`` (``default`` when absent, if given), refused in one line naming the file and
+    the field when it is missing or not a ``kind``: a hand-edited ``trainer_state.json`` that ``--no-verify``
+    let through would otherwise fail the resume with a bare KeyError or ValueError."""
+    file = meta.path / "trainer_state.json"
+    value = meta.trainer_state.get(key, default)
+    if value is _REQUIRED_FIELD:
+        raise ConfigError(f"trainer_state.{key}", "<missing>", f"in {file}: a resume needs it; restore the "
+                          "checkpoint's original trainer_state.json or resume from another checkpoint")
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        raise ConfigError(f"trainer_state.{key}", value, f"in {file}: must be a "
+                          f"{' or '.join(k.__name__ for k in kinds)}; restore the checkpoint's original trainer_state.json")
+    return value
 
 
 def _read_json(path: Path) -> Any:

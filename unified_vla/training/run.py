@@ -29,6 +29,7 @@ from unified_vla.training.checkpoint import (
     list_checkpoints,
     load_checkpoint,
     parent_record,
+    state_field,
     verify_lineage,
 )
 from unified_vla.training.config import StageConfig, validate_stage_config
@@ -344,11 +345,11 @@ def train_supervised(
     start, spent_before, loss_value = 0, 0.0, float("nan")  # spent_before: training seconds before this process
     if resume:
         meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, ema=ema)
-        batches.load_state_dict(meta.trainer_state["data"])
+        batches.load_state_dict(state_field(meta, "data", dict))
         set_rng_state(rng)
         start = meta.step
-        spent_before = float(meta.trainer_state.get(TRAIN_SECONDS_KEY, 0.0))  # older checkpoints: not recorded
-        loss_value = float(meta.trainer_state.get("loss", float("nan")))
+        spent_before = float(state_field(meta, TRAIN_SECONDS_KEY, (int, float), 0.0))  # older checkpoints: not recorded
+        loss_value = float(state_field(meta, "loss", (int, float), float("nan")))
     logger = MetricsLogger(run_dir, enabled=ctx.is_main)
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
     warning = precision_warning(config.bf16)
