@@ -167,7 +167,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     if args.checkpoint:
-        from unified_vla.evaluation.runner import dataset_for_embodiment, load_policy
+        from unified_vla.policy import dataset_for_embodiment, load_policy
         from unified_vla.envs.registration import suite_spec
 
         if args.env != "tabletop":

@@ -80,7 +80,7 @@ def vl_exact_match(policy, per_kind: int, seed: int = 99) -> dict:
 
 
 def main() -> None:
-    from unified_vla.evaluation.runner import dataset_for_embodiment, load_policy
+    from unified_vla.policy import dataset_for_embodiment, load_policy
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoint")

@@ -44,7 +44,7 @@ def main() -> None:
     from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
     from unified_vla.models.modeling import build_model
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
     from unified_vla.presets import get_preset
     from unified_vla.rl.ppo import gae
     from unified_vla.rl.update import new_log_prob_and_value, ppo_update

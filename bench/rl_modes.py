@@ -43,7 +43,8 @@ def score(checkpoint: str, frames: int, samples: int, seed: int) -> dict:
 
     from unified_vla.envs.mobile_nav import wrap_angle
     from unified_vla.envs.registration import register_all
-    from unified_vla.evaluation.runner import EVAL_SEED_BASE, dataset_for_embodiment, load_policy
+    from unified_vla.evaluation.runner import EVAL_SEED_BASE
+    from unified_vla.policy import dataset_for_embodiment, load_policy
 
     register_all()
     policy, _, stats = load_policy(checkpoint)

@@ -80,7 +80,7 @@ def main() -> None:
 
 
 def collect_demos(root: Path) -> Path:
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     collect(ENV, 3, root / "data" / "nav")
     (root / "nav.yaml").write_text("name: nav\ndescription: bench\ndatasets:\n"
@@ -89,10 +89,10 @@ def collect_demos(root: Path) -> Path:
 
 
 def make_checkpoint(preset: str, mixture: Path, root: Path) -> Path:
-    from unified_vla.cli.stage import load_stage_module
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.training.stage_scripts import load_stage_module
+    from unified_vla.training.config import shipped_stage_config
 
-    config = load_stage_config(default_config_path("sft", preset), {
+    config = shipped_stage_config("sft", preset, {
         "batch_size": 2, "warmup_steps": 1, "steps": 2, "save_every": 2, "mixture": str(mixture), "branch": "teleop"})
     load_stage_module("sft").main(config, root / preset)
     return root / preset
@@ -116,7 +116,7 @@ def bench_preset(preset: str, checkpoint: Path, counts: list[int], args) -> dict
     The 1-client requests alternate with in-process predicts, so baseline and served see the same load."""
     import torch
 
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
 
     policy = Policy.from_checkpoint(checkpoint, device=args.device)
     noise = torch.randn(16, 32)

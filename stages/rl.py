@@ -1,4 +1,4 @@
-"""Stage IV — RL: PPO on the flow policy in simulation, from an SFT checkpoint (DESIGN.md section 7).
+"""Stage IV — RL: PPO on the flow policy in simulation, from an SFT checkpoint (docs/design.md, "RL").
 
 The actor is the SFT model's DiT expert; its chunks get a log-probability by turning one Euler
 step into a Gaussian (``unified_vla/rl/flow_sde.py``). The VLM is frozen: its share of each
@@ -47,7 +47,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
          progress: bool = True) -> RLResult:
     from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
-    from unified_vla.evaluation.runner import dataset_for_embodiment, evaluate, load_policy
+    from unified_vla.evaluation.runner import evaluate
+    from unified_vla.policy import dataset_for_embodiment, load_policy
     from unified_vla.rl.noise_actor import noise_actor_for
     from unified_vla.rl.ppo import gae, group_advantages
     from unified_vla.rl.rollout import collect_rollout, select_rows

@@ -45,14 +45,14 @@ def tiny_nav_sft(tmp_path_factory):
 def train_tiny_nav_sft(root):
     """A 2-step SFT run of qwen-vla-tiny on 3 MobileNav demos under ``root`` (dataset "nav",
     embodiment sim_base): the cheapest real checkpoint, for tests that need one to load."""
-    from unified_vla.cli.collect import collect
-    from unified_vla.cli.stage import load_stage_module
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.data.collect import collect
+    from unified_vla.training.stage_scripts import load_stage_module
+    from unified_vla.training.config import shipped_stage_config
 
     collect("uvla/MobileNav-v0", 3, root / "data" / "nav")
     (root / "nav.yaml").write_text("name: nav\ndescription: test\ndatasets:\n"
                                    f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [sft]}}\n")
-    config = load_stage_config(default_config_path("sft", "qwen-vla-tiny"), {
+    config = shipped_stage_config("sft", "qwen-vla-tiny", {
         "batch_size": 4, "warmup_steps": 1, "steps": 2, "save_every": 2, "mixture": str(root / "nav.yaml"),
         "branch": "teleop"})
     load_stage_module("sft").main(config, root / "sft")

@@ -46,7 +46,7 @@ TINY = {
 @pytest.fixture(scope="module")
 def nav_data(tmp_path_factory):
     """Two expert MobileNav episodes at 64x64 (the suite's smallest side), as uvla collect writes them."""
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path_factory.mktemp("peers") / "nav"
     collect(NAV, episodes=2, out=root, seed=0, noise=0.3)

@@ -13,9 +13,9 @@ import pytest
 from typer.testing import CliRunner
 
 import unified_vla.envs  # noqa: F401
-from unified_vla.cli.collect import collect
+from unified_vla.data.collect import collect
 from unified_vla.cli.main import app
-from unified_vla.cli.view import view_dataset
+from unified_vla.data.viewing import view_dataset
 from unified_vla.envs.experts import make_expert
 from unified_vla.errors import ConfigError
 

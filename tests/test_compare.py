@@ -20,8 +20,8 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from unified_vla.cli.main import app
-from unified_vla.compare.recipe import load_recipe
-from unified_vla.compare.runner import run_comparison
+from unified_vla.recipes.compare.recipe import load_recipe
+from unified_vla.recipes.compare.runner import run_comparison
 from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE
 from unified_vla.training.checkpoint import list_checkpoints
@@ -207,8 +207,8 @@ def test_a_recipe_file_is_validated(tmp_path):
 
 def test_seeds_pool_into_one_interval_and_a_mean_loss(tmp_path):
     """The report's arithmetic over several training seeds, on made-up runs (no training)."""
-    from unified_vla.compare.report import build_results, markdown, table_rows, write_report
-    from unified_vla.compare.runner import check_presets
+    from unified_vla.recipes.compare.report import build_results, markdown, table_rows, write_report
+    from unified_vla.recipes.compare.runner import check_presets
 
     recipe = load_recipe("quick")
     specs = check_presets(PRESETS)
@@ -251,8 +251,8 @@ def test_seeds_pool_into_one_interval_and_a_mean_loss(tmp_path):
 
 
 def test_the_results_recipe_is_uvla_demo_results_for_one_env():
-    from unified_vla.cli.demo import RESULTS_BUDGET, RESULTS_DEMOS
-    from unified_vla.compare.recipe import stage_chain
+    from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS
+    from unified_vla.recipes.chain import stage_chain
     from unified_vla.presets import get_preset
 
     for env_id in RESULTS_DEMOS:
@@ -261,24 +261,24 @@ def test_the_results_recipe_is_uvla_demo_results_for_one_env():
                                              "sft": RESULTS_BUDGET.steps[env_id]}
         assert (recipe.demo_noise, recipe.demo_seed) == (RESULTS_DEMOS[env_id]["noise"], RESULTS_DEMOS[env_id]["seed"])
         assert recipe.lr == {"cpt": RESULTS_BUDGET.start_lr, "sft": RESULTS_BUDGET.lr}
-        assert stage_chain(get_preset("qwen-vla-tiny"), recipe) == stage_chain(get_preset("pi0-tiny"), recipe)  # no T2A
+        assert stage_chain(get_preset("qwen-vla-tiny"), recipe.steps) == stage_chain(get_preset("pi0-tiny"), recipe.steps)  # no T2A
     with pytest.raises(ConfigError, match="one of"):
         load_recipe("results", envs=["uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"])
 
 
 def test_the_no_t2a_ablation_runs_the_pi0_chain_at_the_same_budget():
     """T2A warm start vs none is one compare call: qwen-vla-tiny-no-t2a spends the T2A steps on CPT from scratch."""
-    from unified_vla.compare.recipe import StagePlan, stage_chain
+    from unified_vla.recipes.chain import StagePlan, stage_chain
     from unified_vla.presets import get_preset
 
     recipe = load_recipe("demo")
     steps = recipe.steps
     assert steps.t2a > 0
-    assert stage_chain(get_preset("qwen-vla-tiny"), recipe) == [
+    assert stage_chain(get_preset("qwen-vla-tiny"), recipe.steps) == [
         StagePlan("t2a", steps.t2a, None), StagePlan("cpt", steps.cpt, "t2a"), StagePlan("sft", steps.sft, "cpt")]
-    no_t2a = stage_chain(get_preset("qwen-vla-tiny-no-t2a"), recipe)
+    no_t2a = stage_chain(get_preset("qwen-vla-tiny-no-t2a"), recipe.steps)
     assert no_t2a == [StagePlan("cpt", steps.t2a + steps.cpt, None), StagePlan("sft", steps.sft, "cpt")]
-    assert no_t2a == stage_chain(get_preset("pi0-tiny"), recipe)
+    assert no_t2a == stage_chain(get_preset("pi0-tiny"), recipe.steps)
 
 
 def test_a_start_frame_recipe_trains_the_same_chain_for_both_families(tmp_path):
@@ -314,8 +314,8 @@ def stepped_clock(monkeypatch):
 
 def test_a_time_budget_gives_each_stage_its_share_and_reports_the_steps_reached(quick, tmp_path, stepped_clock,
                                                                                  capsys):
-    from unified_vla.compare.report import build_results, markdown
-    from unified_vla.compare.runner import check_presets, train_preset_seed
+    from unified_vla.recipes.compare.report import build_results, markdown
+    from unified_vla.recipes.compare.runner import check_presets, train_preset_seed
     from unified_vla.training.checkpoint import load_checkpoint
 
     data = quick[0] / "data"  # the quick comparison's demos (read only)
@@ -367,8 +367,8 @@ def test_a_time_budget_gives_each_stage_its_share_and_reports_the_steps_reached(
 
 
 def test_budget_seconds_reaches_the_runner_and_is_fingerprinted(tmp_path, monkeypatch):
-    from unified_vla.compare import runner as compare_runner
-    from unified_vla.compare.runner import check_fingerprint, fingerprint
+    from unified_vla.recipes.compare import runner as compare_runner
+    from unified_vla.recipes.compare.runner import check_fingerprint, fingerprint
 
     class Called(Exception):
         pass
@@ -389,8 +389,8 @@ def test_budget_seconds_reaches_the_runner_and_is_fingerprinted(tmp_path, monkey
 def test_first_seed_reaches_the_runner_and_a_folder_of_other_seeds_is_refused(tmp_path, monkeypatch):
     """Seeds 1-2 of a comparison run elsewhere (--first-seed 1 --seeds 2); a folder made with seeds 0.. refuses them,
     and a fingerprint written before --first-seed existed reads as --first-seed 0."""
-    from unified_vla.compare import runner as compare_runner
-    from unified_vla.compare.runner import check_fingerprint, fingerprint
+    from unified_vla.recipes.compare import runner as compare_runner
+    from unified_vla.recipes.compare.runner import check_fingerprint, fingerprint
 
     class Called(Exception):
         pass
@@ -488,7 +488,7 @@ def test_pool_joins_folders_of_other_seeds_into_one_report(quick, tmp_path):
         with Image.open(pooled_dir / path) as image:
             image.load()
     # what cannot be pooled is refused, naming the folder
-    from unified_vla.compare.pool import pool_results
+    from unified_vla.recipes.compare.pool import pool_results
 
     with pytest.raises(ConfigError, match="training seed 0"):
         pool_results([out, pooled_dir], tmp_path / "twice")

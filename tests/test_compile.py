@@ -61,13 +61,12 @@ def test_no_graph_break_in_our_code(name):  # qwen: ~80 s of tracing through tra
 
 
 def test_compile_is_a_validated_stage_config_field():
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.training.config import shipped_stage_config
 
-    path = default_config_path("t2a", "qwen-vla-tiny")
-    assert load_stage_config(path).compile is False
-    assert load_stage_config(path, {"compile": True}).compile is True
+    assert shipped_stage_config("t2a", "qwen-vla-tiny").compile is False
+    assert shipped_stage_config("t2a", "qwen-vla-tiny", {"compile": True}).compile is True
     with pytest.raises(ConfigError) as err:
-        load_stage_config(path, {"compile": "yes"})
+        shipped_stage_config("t2a", "qwen-vla-tiny", {"compile": "yes"})
     assert err.value.field == "compile"
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from unified_vla.cli import collect
+from unified_vla.data import collect
 
 
 @pytest.fixture(scope="module")

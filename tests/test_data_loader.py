@@ -127,7 +127,7 @@ def test_open_errors_name_file_field_and_value(mixture_path, tmp_path):
 
 def test_an_episode_frames_window_samples_only_that_phase_with_the_whole_datasets_stats(mixture_path, opened):
     from unified_vla.data.loader import open_mixture
-    from unified_vla.evaluation.runner import dataset_for_embodiment
+    from unified_vla.policy import dataset_for_embodiment
 
     window = mixture_path.parent / "window.yaml"  # franka's episodes have 4 and 9 frames: rows 0-3, 4-12
     window.write_text("name: window\ndatasets:\n  - {path: franka, weight: 1, stages: [sft]}\n"

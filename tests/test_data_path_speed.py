@@ -248,16 +248,16 @@ def test_training_with_converting_workers_matches_converting_in_the_trainer(open
     """A CPT run whose loader converts in 2 workers ends with the losses and weights of one with none."""
     from safetensors.torch import load_file
 
-    from unified_vla.cli.stage import load_stage_module
+    from unified_vla.training.stage_scripts import load_stage_module
     from unified_vla.training.checkpoint import list_checkpoints
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.training.config import shipped_stage_config
     from unified_vla.training.metrics import read_metrics
 
     mixture = opened.source
     root = os.path.dirname(mixture)
 
     def train(num_workers: int, out):
-        config = load_stage_config(default_config_path("cpt", "qwen-vla-tiny"), {
+        config = shipped_stage_config("cpt", "qwen-vla-tiny", {
             "batch_size": 4, "steps": 2, "warmup_steps": 1, "log_every": 1, "save_every": 2,
             "num_workers": num_workers, "mixture": mixture, "data_root": root})
         load_stage_module("cpt").main(config, out)

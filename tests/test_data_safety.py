@@ -55,7 +55,7 @@ def _episodes(root: Path) -> tuple[int, list[int], str]:
 # the old code let a second writer copy the same dataset, append to it, and have one of the two results lost.
 _PAUSED_APPEND = """
 import sys
-import unified_vla.cli.collect as collect_module
+import unified_vla.data.collect as collect_module
 swap = collect_module._swap_in
 def paused(staging, target):
     print("swapping", flush=True)
@@ -68,7 +68,7 @@ print("done", flush=True)
 
 
 def test_a_second_append_while_one_runs_is_refused_and_the_first_keeps_every_episode(tmp_path):
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path / "nav"
     collect("uvla/MobileNav-v0", 2, root)
@@ -95,7 +95,7 @@ def test_a_second_append_while_one_runs_is_refused_and_the_first_keeps_every_epi
 def test_a_fresh_collect_of_another_env_into_a_folder_being_written_is_refused(tmp_path, monkeypatch):
     """Two fresh collections of different envs into one --out: the second is refused while the first swaps its
     finished dataset in (the lock spans the whole write), and the first's dataset is the one that remains."""
-    import unified_vla.cli.collect as collect_module
+    import unified_vla.data.collect as collect_module
 
     root = tmp_path / "mixed"
     refused: list[ConfigError] = []
@@ -128,7 +128,7 @@ with dataset_write_lock(sys.argv[1]):
 
 
 def test_a_killed_writer_leaves_no_stale_lock(tmp_path):
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path / "nav"
     holder = subprocess.Popen([sys.executable, "-c", _HOLD_DATASET_LOCK, str(root)],
@@ -258,7 +258,7 @@ def test_episodes_missing_from_the_data_files_never_reach_the_hub(mixture, no_ne
 
 
 def test_collect_append_onto_an_incomplete_dataset_never_reaches_the_hub(tmp_path, no_network):
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path / "nav"
     collect("uvla/MobileNav-v0", 1, root)

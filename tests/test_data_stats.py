@@ -110,7 +110,7 @@ def test_a_mixture_keeps_each_datasets_stats_never_merged(tmp_path):
         seen.add(name)
         sample = dataset[(source_index, frame, draw)]
         q01, q99 = np.quantile(raw[name], 0.01, axis=0), np.quantile(raw[name], 0.99, axis=0)
-        expected = np.clip(2 * (raw[name][frame] - q01) / (q99 - q01) - 1, -1, 1)  # DESIGN.md section 3
+        expected = np.clip(2 * (raw[name][frame] - q01) / (q99 - q01) - 1, -1, 1)  # docs/design.md, "The unified action space"
         np.testing.assert_allclose(sample["actions"][0, :3], expected, atol=1e-6)
         assert sample["dataset"] == name
     assert seen == {"a", "b"}

@@ -23,8 +23,8 @@ def attempted(first_seed: int, episodes: int) -> range:
 
 
 def shipped_collections() -> dict[str, range]:
-    from unified_vla.cli.demo import BUDGETS, RESULTS_BUDGET, RESULTS_DEMOS
-    from unified_vla.cli.results_rl import RL_RESULTS_BUDGET
+    from unified_vla.recipes.budgets import BUDGETS, RESULTS_BUDGET, RESULTS_DEMOS
+    from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
 
     out = {}
     for budget in BUDGETS.values():  # the demo collects from seed 0 (uvla collect's and uvla data's default)
@@ -35,8 +35,8 @@ def shipped_collections() -> dict[str, range]:
 
 
 def test_eval_seeds_are_disjoint_from_every_shipped_collection_and_from_rl_rollouts():
-    from unified_vla.cli.demo import BUDGETS, RESULTS_BUDGET
-    from unified_vla.cli.results_rl import RL_RESULTS_BUDGET
+    from unified_vla.recipes.budgets import BUDGETS, RESULTS_BUDGET
+    from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
     from unified_vla.rl.rollout import rollout_seed
 
     assert runner.EVAL_SEED_BASE == EVAL_BASE

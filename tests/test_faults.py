@@ -276,10 +276,10 @@ def _billion_laughs(levels: int = 9) -> str:
 
 
 def _bomb_files(tmp_path: Path) -> dict[str, Path]:
-    from unified_vla.training.config import default_config_path
+    from unified_vla.training.config import shipped_config_files
 
     stage = tmp_path / "cpt.yaml"
-    stage.write_text(default_config_path("cpt", "qwen-vla-tiny").read_text() + _billion_laughs())
+    stage.write_text(shipped_config_files("cpt", "qwen-vla-tiny")[0].read_text() + _billion_laughs())
     prompt = tmp_path / "widowx.yaml"
     prompt.write_text((ROOT / "prompts" / "widowx.yaml").read_text() + _billion_laughs())
     mixture = tmp_path / "bombmix.yaml"
@@ -511,7 +511,7 @@ def test_a_lineage_edited_from_sft_to_cpt_is_refused_as_a_parent(tiny_run, works
     line = _one_error_line(result)
     assert result.exit_code == 2 and "was edited" in line and str(lineage_path) in line
     assert not list_checkpoints(tmp_path / "sft")
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
 
     with pytest.raises(ConfigError, match="was edited"):
         load_policy(run)
@@ -575,7 +575,7 @@ def test_damaged_weights_are_one_line_on_eval_and_init(tiny_run, workspace, tmp_
 
 
 def test_a_garbage_trainer_state_is_one_line_and_eval_never_opens_the_optimiser_file(tiny_run, tmp_path):
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
 
     run = _copy_run(tiny_run, tmp_path / "run")
     newest = list_checkpoints(run)[-1]
@@ -721,7 +721,7 @@ def test_env_subprocesses_die_with_a_sigkilled_eval(tiny_run):
 
 def _dataset_state(root: Path) -> tuple[int | None, int]:
     """(episodes of the finished collection, frames LeRobot reads back) of a dataset."""
-    from unified_vla.cli.collect import collected_episodes
+    from unified_vla.data.collect import collected_episodes
     from unified_vla.data.dataset import LeRobotSource
 
     return collected_episodes(root), len(LeRobotSource(root, with_images=False))
@@ -732,7 +732,7 @@ def test_sigkill_during_collect_append_loses_nothing(tmp_path, delay):
     """Finding 2: SIGKILL during `collect --append` left a complete-looking dataset with a footer-less parquet."""
     import signal
 
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path / "nav"
     collect("uvla/MobileNav-v0", 2, root)
@@ -761,7 +761,7 @@ def test_sigkill_during_collect_append_loses_nothing(tmp_path, delay):
 
 
 def test_an_append_interrupted_between_its_renames_is_rolled_back(tmp_path):
-    from unified_vla.cli.collect import roll_back_interrupted_appends
+    from unified_vla.data.collect import roll_back_interrupted_appends
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     pid = int(dead.stdout)
@@ -781,7 +781,7 @@ def test_sigkill_during_a_fresh_collect_leaves_no_half_dataset(tmp_path):
     ArrowInvalid traceback. A fresh collection now writes beside --out and is renamed into place at the end."""
     import signal
 
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path / "nav"
     process = subprocess.Popen([str(Path(sys.executable).parent / "uvla"), "collect", "--env", "uvla/MobileNav-v0",
@@ -799,7 +799,7 @@ def test_sigkill_during_a_fresh_collect_leaves_no_half_dataset(tmp_path):
 
 
 def test_overwrite_keeps_the_old_dataset_until_the_new_one_is_complete(tmp_path):
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
 
     root = tmp_path / "nav"
     collect("uvla/MobileNav-v0", 2, root)
@@ -812,7 +812,7 @@ def test_overwrite_keeps_the_old_dataset_until_the_new_one_is_complete(tmp_path)
 
 def test_a_truncated_parquet_is_one_line_naming_the_dataset(tmp_path):
     """Finding 8: a truncated data file gave a pyarrow / datasets traceback from every reader."""
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
     from unified_vla.cli.main import app
 
     root = tmp_path / "nav"
@@ -829,7 +829,7 @@ def test_a_truncated_parquet_is_one_line_naming_the_dataset(tmp_path):
 
 def test_data_prepare_detects_a_file_torn_after_the_collection_finished(tmp_path):
     """The completeness mark covers the data: a manifest of every file's size, written last."""
-    from unified_vla.cli.collect import manifest_mismatch
+    from unified_vla.data.collect import manifest_mismatch
     from unified_vla.cli.main import app
 
     mixture = tmp_path / "m.yaml"
@@ -920,10 +920,11 @@ def test_fuzz_set_overrides_fail_only_as_one_line_errors(key, raw):
 def _loaders():
     from unified_vla.data.mixture import load_mixture
     from unified_vla.embodiment import load_embodiment_file
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.training.config import load_stage_config, shipped_config_files
 
     return {"franka.yaml": (ROOT / "prompts" / "franka.yaml", load_embodiment_file),
-            "cpt.yaml": (default_config_path("cpt", "qwen-vla-tiny"), load_stage_config),
+            "cpt.yaml": (shipped_config_files("cpt", "qwen-vla-tiny")[0],
+                         lambda path: load_stage_config(path, preset="qwen-vla-tiny")),
             "cpt_mixture.yaml": (ROOT / "data_mixtures" / "cpt.yaml", load_mixture)}
 
 

@@ -1,4 +1,4 @@
-"""The flow-matching maths in closed form (DESIGN.md section 5), derived by hand, not by the code under test.
+"""The flow-matching maths in closed form (docs/design.md, "Flow matching"), derived by hand, not by the code under test.
 
 Convention: ``Y_tau = (1 - tau) a + tau eps`` (``a`` data, ``eps`` noise), target ``v = eps - a``,
 sampling from tau = 1 to 0 with ``N`` Euler steps ``x <- x - v(x, tau) / N`` at

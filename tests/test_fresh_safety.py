@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from unified_vla.cli import demo as demo_cli
 from unified_vla.cli.main import app
-from unified_vla.compare import runner as compare_runner
+from unified_vla.recipes.compare import runner as compare_runner
 
 runner = CliRunner()
 COMPARE = ["compare", "qwen-vla-tiny", "pi0-tiny", "--quick", "--seeds", "1", "--num-envs", "1"]
@@ -45,10 +45,10 @@ def demo_work(monkeypatch):
         seen.append(_listing(out))
         raise Reached()
 
-    monkeypatch.setattr(demo_cli, "run_recipe", record)
-    monkeypatch.setattr(demo_cli, "run_results", record)
-    from unified_vla.cli import results_rl
+    from unified_vla.recipes import results, results_rl
 
+    monkeypatch.setattr(demo_cli, "run_recipe", record)
+    monkeypatch.setattr(results, "run_results", record)
     monkeypatch.setattr(results_rl, "run_results_rl", record)
     return seen
 

@@ -12,7 +12,7 @@ from unified_vla.errors import ConfigError
 from unified_vla.models.fake import fake_samples
 from unified_vla.models.flow_vla import FlowVLA
 from unified_vla.models.modeling import build_model, from_pretrained
-from unified_vla.models.policy import Policy
+from unified_vla.policy import Policy
 from unified_vla.models.processing import VLASample
 from unified_vla.presets import get_preset
 
@@ -185,7 +185,7 @@ def test_policy_predicts_a_native_chunk_unnormalised_with_the_stats(name):
     assert chunk.shape == (steps, body.num_action_channels)
     batch = model.processor()([policy.sample(obs)])
     normalised = model.sample_actions(batch, noise=noise[None])[0].numpy()[:steps, : body.num_action_channels]
-    # the inverse of DESIGN.md section 3's formulas, written out (not the normaliser under test)
+    # the inverse of docs/design.md, "The unified action space"'s formulas, written out (not the normaliser under test)
     if model.preset.action.normalization == "quantile":  # a = (x + 1) / 2 (q99 - q01) + q01
         expected = (normalised + 1) / 2 * (stats.q99 - stats.q01) + stats.q01
     else:  # z-score: a = x std + mean

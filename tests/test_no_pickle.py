@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unified_vla.compare import runner as compare_runner
-from unified_vla.compare.recipe import load_recipe
+from unified_vla.recipes.compare import runner as compare_runner
+from unified_vla.recipes.compare.recipe import load_recipe
 from unified_vla.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]

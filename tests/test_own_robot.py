@@ -171,7 +171,7 @@ def test_a_dataset_lacking_the_prompts_camera_fails_data_stats_naming_the_prompt
 
 @pytest.mark.parametrize("preset", ["qwen-vla-tiny", "pi0-tiny"])
 def test_train_then_predict_from_another_directory_with_the_prompt_deleted(workspace, tmp_path, preset):
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
 
     run = tmp_path / "sft"
     with _cwd(workspace):
@@ -208,7 +208,7 @@ def test_train_then_predict_from_another_directory_with_the_prompt_deleted(works
 
 def test_an_edited_prompt_after_training_warns_and_never_changes_the_output(workspace, tmp_path):
     """Before: editing chunk_size to 8 after training silently made predict return 8 steps."""
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
 
     run = tmp_path / "sft"
     with _cwd(workspace):
@@ -240,7 +240,7 @@ def test_outputs_are_clipped_to_the_declared_range_else_the_datas(workspace):
     from unified_vla.action_space import ChannelStats
     from unified_vla.embodiment import load_embodiment
     from unified_vla.models.modeling import build_model
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
     from unified_vla.presets import get_preset
 
     with _cwd(workspace):
@@ -264,7 +264,7 @@ def test_a_policy_without_a_default_dataset_names_the_choices(workspace):
     from unified_vla.data.stats import DatasetStats
     from unified_vla.errors import ConfigError
     from unified_vla.models.modeling import build_model
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
     from unified_vla.presets import get_preset
 
     rng = np.random.default_rng(0)

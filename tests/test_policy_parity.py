@@ -7,7 +7,7 @@
   while its embodiment's YAML says 10 Hz, so a policy that rendered the YAML's default rate
   (the divergence of issue 22) fails here.
 * ``Policy.sample`` normalises the state with the dataset's stats: z-score and quantile values
-  worked by hand from DESIGN.md section 3, not by calling the normaliser under test.
+  worked by hand from docs/design.md, "The unified action space", not by calling the normaliser under test.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from unified_vla.data.fake import fake_episodes, write_fake_dataset
 from unified_vla.data.loader import open_mixture_for_preset
 from unified_vla.data.stats import DatasetStats
 from unified_vla.models.modeling import build_model
-from unified_vla.models.policy import Policy
+from unified_vla.policy import Policy
 from unified_vla.presets import get_preset
 from unified_vla.training.batches import batch_converter
 
@@ -32,7 +32,7 @@ BODY = "sim_arm"  # cameras [third_person, cam_wrist]: a sorted Dict hands them 
 LENGTHS = [6, 5]
 RECORDED_FPS = 20  # the embodiment's YAML says 10 Hz
 SEED = 3
-# The sentence the data pipeline renders for these frames, written out (DESIGN.md section 4)
+# The sentence the data pipeline renders for these frames, written out (docs/design.md, "The prompt and the token stream")
 RECORDED_PROMPT = ("The robot is sim_arm with single arm. The control frequency is 20 Hz. Please predict the "
                    "next {steps} control actions to execute the following task: {task}.")  # steps: the label's
 

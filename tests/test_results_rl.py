@@ -6,13 +6,15 @@ import json
 
 import pytest
 
-from unified_vla.cli import results_rl
+from unified_vla.errors import ConfigError
+from unified_vla.recipes import results_rl
+from unified_vla.recipes.budgets import RLResultsBudget
 from unified_vla.training.checkpoint import list_checkpoints
 
 # ~4 min of CPU (eight subprocess stages, SB3's minimum rollout of 2048 steps): beside the fast suite's budget
 pytestmark = pytest.mark.slow
 
-SMOKE = results_rl.RLResultsBudget(
+SMOKE = RLResultsBudget(
     "smoke", episodes=2, start_steps=2, sft_steps=2, batch_size=2, start_lr=2e-3, sft_lr=1e-3, warmup_steps=1,
     seeds=(0, 1), eval_episodes=2, sb3_timesteps=64,
     rl_overrides={"num_envs": 2, "iterations": 2, "rollout_chunks": 2, "epochs": 1, "minibatch_size": 4,
@@ -61,8 +63,8 @@ def test_a_rerun_keeps_every_finished_run(rl_results):
 def test_a_changed_budget_refuses_the_kept_runs_instead_of_reusing_them(rl_results):
     out, _ = rl_results
     weights = {p: p.stat().st_mtime_ns for p in out.glob("rl-seed*/checkpoints/*/model.safetensors")}
-    changed = results_rl.RLResultsBudget(**{**SMOKE.__dict__, "rl_overrides": {**SMOKE.rl_overrides, "lr": 3e-5}})
-    with pytest.raises(results_rl.ConfigError) as err:
+    changed = RLResultsBudget(**{**SMOKE.__dict__, "rl_overrides": {**SMOKE.rl_overrides, "lr": 3e-5}})
+    with pytest.raises(ConfigError) as err:
         results_rl.run_results_rl(changed, "qwen-vla-tiny", out, num_envs=1)
     assert err.value.field == "--out" and "rl-seed0" in str(err.value.value) and "lr" in str(err.value)
     assert {p: p.stat().st_mtime_ns for p in weights} == weights  # nothing replaced

@@ -13,12 +13,11 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from unified_vla.cli.stage import load_stage_module
+from unified_vla.training.stage_scripts import load_stage_module
 from unified_vla.errors import ConfigError
-from unified_vla.rl.config import load_rl_config
+from unified_vla.rl.config import shipped_rl_config
 from unified_vla.rl.noise_actor import NoiseActor, noise_actor_for
 from unified_vla.training.checkpoint import list_checkpoints
-from unified_vla.training.config import default_config_path
 from conftest import nav_observations
 
 ENV = "uvla/MobileNav-v0"
@@ -37,7 +36,7 @@ def sft_run(tiny_nav_sft) -> Path:
 
 def _policy(sft_run, seed: int = 0):
     """The tiny SFT policy with its expert perturbed (a fresh adaLN-Zero expert outputs 0 whatever the noise)."""
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
 
     policy, _, _ = load_policy(sft_run)
     policy.model.configure_stage(freeze_backbone=True, text_only=False)
@@ -131,9 +130,9 @@ def test_ppo_on_the_noise_moves_the_actor_only_ratio_one_first_and_learns_a_band
 
 
 def test_the_stage_keeps_the_model_saves_the_actor_and_uvla_eval_samples_from_it(sft_run, tmp_path):
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
 
-    config = load_rl_config(default_config_path("rl", "qwen-vla-tiny"), QUICK)
+    config = shipped_rl_config("qwen-vla-tiny", QUICK)
     result = load_stage_module("rl").main(config, tmp_path / "rl", init=str(sft_run), progress=False)
     checkpoint = list_checkpoints(tmp_path / "rl")[-1]
     assert (checkpoint / "noise_actor.safetensors").exists() and (checkpoint / "value_head.safetensors").exists()
@@ -153,5 +152,5 @@ def test_the_stage_keeps_the_model_saves_the_actor_and_uvla_eval_samples_from_it
 
 def test_shared_noise_with_the_noise_actor_is_refused_by_name():
     with pytest.raises(ConfigError) as err:
-        load_rl_config(default_config_path("rl", "qwen-vla-tiny"), {**QUICK, "group_size": 2, "shared_noise": True})
+        shipped_rl_config("qwen-vla-tiny", {**QUICK, "group_size": 2, "shared_noise": True})
     assert err.value.field == "shared_noise"

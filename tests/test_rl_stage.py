@@ -15,11 +15,11 @@ from safetensors.torch import load_file
 from typer.testing import CliRunner
 
 from unified_vla.cli.main import app
-from unified_vla.cli.stage import STAGES_DIR, load_stage_module
+from unified_vla.training.stage_scripts import STAGES_DIR, load_stage_module
 from unified_vla.errors import ConfigError
-from unified_vla.rl.config import load_rl_config
+from unified_vla.rl.config import shipped_rl_config
 from unified_vla.training.checkpoint import list_checkpoints
-from unified_vla.training.config import default_config_path, shipped_rl_configs
+from unified_vla.training.config import shipped_config_files, shipped_config_paths
 from conftest import nav_observations
 
 runner = CliRunner()
@@ -35,7 +35,7 @@ def sft_run(tiny_nav_sft) -> Path:
 
 
 def _rl_config(**changes):
-    return load_rl_config(default_config_path("rl", "qwen-vla-tiny"), {**QUICK, **changes})
+    return shipped_rl_config("qwen-vla-tiny", {**QUICK, **changes})
 
 
 def _randomise(module: torch.nn.Module, seed: int = 0) -> None:
@@ -47,7 +47,7 @@ def _randomise(module: torch.nn.Module, seed: int = 0) -> None:
 
 
 def _policy(sft_run):
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
 
     policy, _, _ = load_policy(sft_run)
     policy.model.configure_stage(freeze_backbone=True, text_only=False)
@@ -56,13 +56,16 @@ def _policy(sft_run):
 
 
 def test_every_shipped_rl_config_validates_and_sits_where_it_says():
-    paths = shipped_rl_configs()
-    assert {p.parent.name for p in paths} == {p.parent.name for p in default_config_path("rl", "x").parent.parent.glob("*/sft.yaml")}
-    for path in paths:
-        config = load_rl_config(path)
-        assert config.preset == path.parent.name and config.stage == "rl"
+    from unified_vla.presets import preset_names
+
+    used = set()
+    for preset in preset_names():
+        config = shipped_rl_config(preset)
+        used.update(shipped_config_files("rl", preset))
+        assert config.preset == preset and config.stage == "rl"
         assert config.critic_lr_mult == 20.0 and config.clip_eps == 0.2
         assert (config.gamma, config.gae_lambda) == (0.99, 0.95)
+    assert used == set(shipped_config_paths("rl")), "a shipped RL config no preset resolves to"
 
 
 @pytest.mark.parametrize(("changes", "field", "value"), [
@@ -164,7 +167,7 @@ def test_the_critic_learning_rate_is_the_multiplier_times_the_actors(sft_run):
 
 
 def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, tmp_path):
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
     from unified_vla.training.checkpoint import load_checkpoint
 
     result = load_stage_module("rl").main(_rl_config(), tmp_path / "rl", init=str(sft_run), progress=False)
@@ -403,7 +406,7 @@ def test_shared_noise_starts_a_groups_rows_from_one_noise_and_draws_their_sde_st
 def test_results_rl_refuses_a_kept_run_of_other_settings_but_extends_one_of_fewer_iterations(tmp_path):
     import yaml
 
-    from unified_vla.cli.results_rl import _check_kept_run
+    from unified_vla.recipes.results_rl import check_kept_run as _check_kept_run
 
     expected = _rl_config(progress_reward=0.5).model_dump()
     run = tmp_path / "rl-seed0"

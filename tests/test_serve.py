@@ -48,7 +48,7 @@ def checkpoint(tiny_nav_sft) -> Path:
 
 @pytest.fixture(scope="module")
 def policy(checkpoint):
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
 
     return Policy.from_checkpoint(checkpoint)
 

@@ -30,7 +30,7 @@ from unified_vla.serving import protocol
 @pytest.fixture(scope="module")
 def policy(tiny_nav_sft):
     """The policy of conftest's tiny MobileNav SFT run (shared by the session: read only)."""
-    from unified_vla.models.policy import Policy
+    from unified_vla.policy import Policy
 
     return Policy.from_checkpoint(tiny_nav_sft)
 

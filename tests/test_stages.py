@@ -15,10 +15,10 @@ from safetensors.torch import load_file
 from typer.testing import CliRunner
 
 from unified_vla.cli.main import app
-from unified_vla.cli.stage import STAGES_DIR, load_stage_module
+from unified_vla.training.stage_scripts import STAGES_DIR, load_stage_module
 from unified_vla.errors import ConfigError
 from unified_vla.training.checkpoint import list_checkpoints
-from unified_vla.training.config import default_config_path, load_stage_config
+from unified_vla.training.config import shipped_stage_config
 from unified_vla.training.metrics import read_metrics
 from unified_vla.training.run import FAULT_KILL_ENV
 
@@ -29,7 +29,7 @@ QUICK = {"batch_size": 4, "warmup_steps": 1, "log_every": 1, "save_every": 2, "n
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory) -> Path:
     """Tiny datasets (two sim envs + VL) and a mixture naming them, in a fresh working directory."""
-    from unified_vla.cli.collect import collect
+    from unified_vla.data.collect import collect
     from unified_vla.data.vl_data import generate_vl_dataset
 
     root = tmp_path_factory.mktemp("stages")
@@ -49,7 +49,7 @@ def _config(stage: str, workspace: Path, **changes):
     overrides = {**QUICK, "mixture": str(workspace / "mix.yaml"), **changes}
     if stage == "sft":
         overrides["branch"] = "multitask"
-    return load_stage_config(default_config_path(stage, "qwen-vla-tiny"), overrides)
+    return shipped_stage_config(stage, "qwen-vla-tiny", overrides)
 
 
 def _run_with_spy(stage: str, config, out: Path, monkeypatch, init=None):
@@ -228,7 +228,8 @@ def test_eval_is_reproducible_and_leaves_the_callers_rng_alone(workspace, tmp_pa
     """The flow noise is seeded from the episode seeds: a re-evaluation prints the same numbers, whatever ran before."""
     import torch
 
-    from unified_vla.evaluation.runner import evaluate, load_policy
+    from unified_vla.evaluation.runner import evaluate
+    from unified_vla.policy import load_policy
 
     load_stage_module("t2a").main(_config("t2a", workspace, steps=1), tmp_path / "t2a")
     policy, _, _ = load_policy(tmp_path / "t2a")
@@ -296,7 +297,7 @@ def test_grad_accum_and_bf16_in_the_real_loop(workspace, tmp_path):
 def test_ema_in_the_loop_follows_its_formula_and_is_what_eval_loads(workspace, tmp_path, monkeypatch):
     """decay 0.5 over two steps: ema = 0.25 w0 + 0.25 w1 + 0.5 w2 (w_i the weights after step i);
     ``load_policy`` evaluates those averaged weights, not the last ones."""
-    from unified_vla.evaluation.runner import load_policy
+    from unified_vla.policy import load_policy
 
     config = _config("t2a", workspace, steps=2, save_every=1, keep_last=3, ema_decay=0.5)
     result, seen = _run_with_spy("t2a", config, tmp_path / "ema", monkeypatch)

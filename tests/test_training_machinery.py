@@ -265,20 +265,19 @@ def test_two_gloo_processes_match_one_process(strategy):
 def test_resume_refuses_a_changed_config_and_names_the_fields(tmp_path):
     """``--resume`` with another lr or batch size would continue a different run from this one's
     optimiser state: refused, naming exactly the fields that changed; the same config resumes."""
-    from unified_vla.training.config import default_config_path, load_stage_config
+    from unified_vla.training.config import shipped_stage_config
     from unified_vla.training.distributed import DistContext
     from unified_vla.training.run import prepare_run_dir
 
-    path = default_config_path("t2a", "qwen-vla-tiny")
-    config = load_stage_config(path, {"steps": 40})
+    config = shipped_stage_config("t2a", "qwen-vla-tiny", {"steps": 40})
     out = tmp_path / "run"
     assert prepare_run_dir(out, config, resume=False, ctx=DistContext()) == out
     with pytest.raises(ConfigError, match="no complete checkpoint"):
         prepare_run_dir(out, config, resume=True, ctx=DistContext())
     model, optimizer, scheduler = _fresh()
     CheckpointManager(out).save(2, model, optimizer, scheduler, _lineage())
-    assert prepare_run_dir(out, load_stage_config(path, {"steps": 40}), resume=True, ctx=DistContext()) == out
-    changed = load_stage_config(path, {"steps": 40, "lr": 0.5, "batch_size": 3})
+    assert prepare_run_dir(out, shipped_stage_config("t2a", "qwen-vla-tiny", {"steps": 40}), resume=True, ctx=DistContext()) == out
+    changed = shipped_stage_config("t2a", "qwen-vla-tiny", {"steps": 40, "lr": 0.5, "batch_size": 3})
     with pytest.raises(ConfigError, match="resume with the same config") as err:
         prepare_run_dir(out, changed, resume=True, ctx=DistContext())
     assert err.value.field == "--resume" and err.value.value == ["batch_size", "lr"]

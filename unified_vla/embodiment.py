@@ -31,7 +31,7 @@ from unified_vla.action_space import DEFAULT_ACTION_DIM
 from unified_vla.errors import ConfigError, unknown_name_error
 from unified_vla.resources import shipped_dir
 
-# ---- token-stream contract (DESIGN.md section 4) -------------------------------------------
+# ---- token-stream contract (docs/design.md, "The prompt and the token stream") -------------------------------------------
 TAG_START = "<|tag_start|>"
 TAG_END = "<|tag_end|>"
 IMAGE_TOKEN = "<image>"

@@ -1,4 +1,4 @@
-"""Stable-baselines3 PPO on privileged state: the baseline beside the RL stage (DESIGN.md §7).
+"""Stable-baselines3 PPO on privileged state: the baseline beside the RL stage (docs/design.md, "RL").
 
 The VLA's RL stage fine-tunes a flow policy that sees camera pixels and the instruction. Its
 reference point here is the textbook answer to the same control problem: a Gaussian-MLP PPO
@@ -38,7 +38,7 @@ METHOD = "sb3-ppo"
 NAV_SCALE_M = 2.5  # MobileNav lengths are divided by this (half the 5 m room), so features are O(1)
 TABLE_SCALE_M = 0.2  # tabletop lengths are divided by this (half the 0.4 m workspace)
 
-# PPO settings; GAE and clipping as the RL stage's (DESIGN.md §7: gamma 0.99, lambda 0.95, clip 0.2).
+# PPO settings; GAE and clipping as the RL stage's (docs/design.md, "RL": gamma 0.99, lambda 0.95, clip 0.2).
 # n_steps is per env: 8 envs x 256 steps = 2048 transitions per update, SB3's default batch of data.
 # Exploration is gSDE (state-dependent noise, redrawn every 8 steps) because the reward is sparse:
 # on MobileNav, uncorrelated per-step Gaussian noise (std 1 on the [-1, 1] box) reaches a target in

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import sys
 from collections.abc import Callable
@@ -20,6 +21,26 @@ from unified_vla.errors import ConfigError, TrainingDiverged
 _PIPED_WIDTH = None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200
 console = Console(width=_PIPED_WIDTH)
 err_console = Console(stderr=True, width=_PIPED_WIDTH)
+
+
+
+class _ConsoleLines(logging.Handler):
+    """Shows the library's progress records (``unified_vla.reporting``) as console lines."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        console.print(record.getMessage(), markup=False)
+
+
+def _show_progress_on_the_console() -> None:
+    from unified_vla.reporting import PROGRESS
+
+    if not any(isinstance(handler, _ConsoleLines) for handler in PROGRESS.handlers):
+        PROGRESS.addHandler(_ConsoleLines())
+    PROGRESS.setLevel(logging.INFO)
+    PROGRESS.propagate = False
+
+
+_show_progress_on_the_console()
 
 F = TypeVar("F", bound=Callable[..., Any])
 

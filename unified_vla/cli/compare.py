@@ -38,12 +38,12 @@ def compare_command(
     pool: list[Path] | None = typer.Option(None, "--pool", help="Pool finished comparisons of other seeds (repeat: --pool A --pool B) into one report under --out; trains nothing."),
 ) -> None:
     """Compare presets on the same data, budget and evaluation; writes results.json, report.md and plots."""
-    from unified_vla.compare import runner
-    from unified_vla.compare.recipe import load_recipe
+    from unified_vla.recipes.compare import runner
+    from unified_vla.recipes.compare.recipe import load_recipe
     from unified_vla.run_folder_marker import clear_for_fresh, write_marker
 
     if pool:
-        from unified_vla.compare.pool import pool_results
+        from unified_vla.recipes.compare.pool import pool_results
 
         results = pool_results(list(pool), out, command=_command(), presets=presets or None)
         write_marker(out, runner.COMPARE_LAYOUT)  # what it wrote (results, report, plots) is the comparison's own
@@ -86,7 +86,7 @@ def _print_results(results: dict, out: Path) -> None:
 
 
 def results_table(results: dict) -> Table:
-    from unified_vla.compare.report import table_columns, table_rows
+    from unified_vla.recipes.compare.report import table_columns, table_rows
 
     table = Table(title=f"uvla compare — recipe '{results['recipe']['name']}', seeds "
                         f"{len(results['training_seeds'])}, {results['evaluation']['episodes_per_split']} episodes per split",

@@ -173,29 +173,6 @@ def show(
                       + (" ..." if channels > 8 else ""))
 
 
-def creation_mark_missing(path: Path, create) -> str | None:
-    """What ``path`` lacks of the mark each creator writes last (None: the creation completed)."""
-    import json
-
-    if create.generator == "vl":
-        from unified_vla.data.vl_data import VL_INFO_FILE
-
-        return None if (path / VL_INFO_FILE).is_file() else f"no {VL_INFO_FILE}"
-    if create.env is not None:
-        from unified_vla.cli.collect import SEEDS_INFO_KEY, collected_episodes, manifest_mismatch
-
-        if collected_episodes(path) is None:
-            return f"no {SEEDS_INFO_KEY} in meta/info.json"
-        return manifest_mismatch(path)  # a file torn or lost after the collection finished
-    try:
-        info = json.loads((path / "meta" / "info.json").read_text())
-    except (OSError, ValueError):  # missing or torn: the generator did not finish
-        info = {}
-    from unified_vla.data.human_hands import GENERATOR_INFO_KEY
-
-    return None if isinstance(info, dict) and GENERATOR_INFO_KEY in info else f"no {GENERATOR_INFO_KEY} in meta/info.json"
-
-
 @app.command()
 @user_errors
 def prepare(
@@ -214,59 +191,22 @@ def prepare(
     A folder left by an interrupted creation (its completion mark missing) is refused, naming it,
     unless ``--redo-incomplete``: it is never trained on as if it were whole, nor deleted unasked.
     """
-    import shutil
-
     from unified_vla.data.mixture import load_mixture
-    from unified_vla.errors import ConfigError
+    from unified_vla.data.prepare import prepare_mixture
 
-    spec, source = load_mixture(mixture)
-    root = data_root if data_root is not None else Path.cwd()
-    table = Table(title=f"prepare {spec.name}", title_justify="left")
+    rows = prepare_mixture(mixture, stage, data_root, episodes=episodes, hands_episodes=hands_episodes,
+                           vl_samples=vl_samples, resolution=resolution, num_envs=num_envs, seed=seed,
+                           redo_incomplete=redo_incomplete)
+    console.print(prepared_table(load_mixture(mixture)[0].name, rows))
+
+
+def prepared_table(name: str, rows) -> Table:
+    table = Table(title=f"prepare {name}", title_justify="left")
     for column in ("dataset", "path", "how", "status"):
         table.add_column(column)
-    plan = []
-    for i, entry in enumerate(spec.datasets):
-        if stage is not None and stage not in entry.stages:
-            continue
-        path = Path(entry.path) if Path(entry.path).is_absolute() else root / entry.path
-        missing = creation_mark_missing(path, entry.create) if path.exists() and entry.create is not None else None
-        if missing is not None and not redo_incomplete:
-            raise ConfigError(f"datasets[{i}].path", entry.path,
-                              f"{path} is an interrupted or damaged creation ({missing}); delete it or pass --redo-incomplete",
-                              source=source)
-        if missing is not None:
-            console.print(f"{escape(str(path))} is an interrupted creation ({missing}): creating it again")
-            shutil.rmtree(path)
-            plan.append((entry, path))
-        elif path.exists():
-            table.add_row(entry.display_name, escape(str(path)), "-", "exists (kept)")
-        elif entry.create is None:
-            raise ConfigError(f"datasets[{i}].create", None,
-                              f"{path} is missing and the entry does not say how to create it", source=source)
-        else:
-            plan.append((entry, path))
-    for entry, path in plan:
-        how = entry.create.env or f"generator {entry.create.generator}"
-        console.print(f"creating {escape(entry.display_name)} at {escape(str(path))} ({how})")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if entry.create.env is not None:
-            from unified_vla.cli.collect import collect
-
-            summary = collect(entry.create.env, episodes=episodes, out=path, seed=seed, resolution=resolution,
-                              num_envs=num_envs, show_progress=True)
-            status = f"created: {summary.episodes_written} episodes, {summary.frames_written} frames"
-        elif entry.create.generator == "human_hands":
-            from unified_vla.data.human_hands import generate_human_hands_dataset
-
-            generate_human_hands_dataset(path, episodes=hands_episodes, image_size=resolution, seed=seed)
-            status = f"created: {hands_episodes} synthetic episodes"
-        else:
-            from unified_vla.data.vl_data import generate_vl_dataset
-
-            generate_vl_dataset(path, samples=vl_samples, image_size=resolution, seed=seed)
-            status = f"created: {vl_samples} VL samples"
-        table.add_row(entry.display_name, escape(str(path)), how, status)
-    console.print(table)
+    for row in rows:
+        table.add_row(escape(row.name), escape(str(row.path)), row.how, row.status)
+    return table
 
 
 @app.command()

@@ -31,23 +31,21 @@ def eval_command(
     threads: int = typer.Option(1, "--threads", min=1, help="torch threads for the policy (the envs run in their own processes)."),
     server: str | None = typer.Option(None, "--server", help="Evaluate through a running `uvla serve` of CHECKPOINT at this URL, e.g. ws://127.0.0.1:8000."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="The server's --api-key."),
+    no_verify: bool = typer.Option(False, "--no-verify", help="Load the checkpoint even if its files differ from the sha256 its save recorded, or it predates that record."),
 ) -> None:
     """Evaluate a checkpoint closed-loop: success rate, 95% Wilson interval, per-instruction breakdown."""
     import torch
 
     torch.set_num_threads(threads)
     from unified_vla.envs.registration import suite_spec
-    from unified_vla.evaluation.runner import (
-        EVAL_SEED_BASE,
-        RerunRecorder,
-        dataset_for_embodiment,
-        evaluate,
-        load_policy,
-        save_results,
-    )
+    from unified_vla.evaluation.runner import EVAL_SEED_BASE, RerunRecorder, evaluate, save_results
+    from unified_vla.policy import dataset_for_embodiment, load_policy
+
+    from unified_vla.training.checkpoint import verification
 
     if server is None:
-        policy, meta, stats = load_policy(checkpoint)
+        with verification(not no_verify):
+            policy, meta, stats = load_policy(checkpoint)
     else:
         policy, meta, stats = _served_policy(checkpoint, server, api_key)
     chosen = dataset_for_embodiment(stats, suite_spec(env).embodiment, dataset)
@@ -75,7 +73,8 @@ def _served_policy(checkpoint: Path, url: str, api_key: str | None):
     from unified_vla.training.checkpoint import load_checkpoint
     from unified_vla.training.lineage import lineage_digest
 
-    meta, _ = load_checkpoint(checkpoint, training_state=False)
+    # no weights are loaded here, and the server's lineage digest (of the checkpoint it verified) must equal this one's
+    meta, _ = load_checkpoint(checkpoint, training_state=False, verify=False)
     policy = RemotePolicy(url, api_key=api_key)
     served, ours = policy.metadata.get("lineage_sha256"), lineage_digest(meta.lineage.to_json())
     if served != ours:

@@ -6,45 +6,29 @@ The same options parse ``python stages/<stage>.py ...`` and ``torchrun ... stage
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 
 import typer
 
 from unified_vla.cli._common import console, user_errors
 from unified_vla.errors import ConfigError
 from unified_vla.presets import DEFAULT_PRESET
-from unified_vla.resources import shipped_dir
+from unified_vla.training.stage_scripts import STAGES_DIR, load_stage_module
 
-STAGES_DIR = shipped_dir("stages")
 STAGES = ("t2a", "cpt", "sft")
 
 app = typer.Typer(help="Run a training stage: t2a -> cpt -> sft -> rl.", no_args_is_help=True)
 
 
-def load_stage_module(stage: str) -> ModuleType:
-    path = STAGES_DIR / f"{stage}.py"
-    if not path.exists():
-        raise ConfigError("stage", stage, f"no stage script at {path}")
-    spec = importlib.util.spec_from_file_location(f"uvla_stage_{stage}", path)
-    module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    sys.modules[spec.name] = module  # dataclasses (and pickling) look a class's module up there
-    spec.loader.exec_module(module)
-    return module
-
-
 def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | None,
                    branch: str | None, sets: list[str]):
     """The stage config: the shipped one for (preset, stage) or ``--config``, then the overrides."""
-    from unified_vla.training.config import load_stage_config, parse_overrides
+    from unified_vla.training.config import load_stage_config, parse_overrides, shipped_stage_config
 
-    path = config_path(stage, preset, config)
-    overrides = {**ablation_preset(preset, config), **parse_overrides(sets)}
+    overrides = parse_overrides(sets)
     if branch is not None:
         if stage != "sft":
             raise ConfigError("--branch", branch, f"only the SFT stage has branches (this is {stage})")
@@ -53,27 +37,9 @@ def resolve_config(stage: str, preset: str, config: Path | None, mixture: str | 
             mixture = load_stage_module("sft").BRANCH_MIXTURES.get(branch)
     if mixture is not None:
         overrides["mixture"] = mixture
-    return check_preset(load_stage_config(path, overrides), preset, path)
-
-
-def config_path(stage: str, preset: str, config: Path | None) -> Path:
-    """``--config``, or the shipped ``stages/configs/PRESET/STAGE.yaml`` (refused by name when absent);
-    an ablation preset trains with its parent's configs (the same budget, the comparison's point)."""
-    from unified_vla.presets import ablation_parent
-    from unified_vla.training.config import default_config_path
-
-    shipped = ablation_parent(preset) or preset
-    path = config if config is not None else default_config_path(stage, shipped)
-    if config is None and not path.exists():
-        raise ConfigError("--preset", preset, f"has no shipped {stage} config ({path}); pass --config FILE")
-    return path
-
-
-def ablation_preset(preset: str, config: Path | None) -> dict[str, str]:
-    """The override that makes the parent's shipped config train the ablation (none for ``--config``)."""
-    from unified_vla.presets import ablation_parent
-
-    return {"preset": preset} if config is None and ablation_parent(preset) else {}
+    if config is None:
+        return shipped_stage_config(stage, preset, overrides)
+    return check_preset(load_stage_config(config, overrides, preset=preset), preset, config)
 
 
 def check_preset(resolved, preset: str, path: Path):
@@ -87,19 +53,24 @@ def _stage_command(stage: str):
     def command(
         out: Path = typer.Option(..., "--out", help="Run folder: config, metrics, TensorBoard events, checkpoints."),
         preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets)."),
-        config: Path | None = typer.Option(None, "--config", help="Stage config YAML (default: stages/configs/PRESET/STAGE.yaml)."),
+        config: Path | None = typer.Option(None, "--config", help="Stage config YAML (default: the shipped stages/configs/SIZE/STAGE.yaml of the preset's size)."),
         mixture: str | None = typer.Option(None, "--mixture", help="Data mixture YAML (default: the config's)."),
         init: str | None = typer.Option(None, "--init", help="Checkpoint or run folder of an earlier stage to start from."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint."),
         branch: str | None = typer.Option(None, "--branch", help="SFT only: multitask | teleop."),
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set steps=200 (repeatable)."),
         nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel processes (torchrun, gloo on CPU)."),
+        no_verify: bool = typer.Option(False, "--no-verify", help="Load --init / --resume checkpoints even if their files differ from the sha256 their save recorded, or they predate that record."),
     ) -> None:
         resolved = resolve_config(stage, preset, config, mixture, branch, sets)
         if nproc > 1 and "WORLD_SIZE" not in os.environ:
             _launch_torchrun(stage, nproc, {"out": out, "preset": preset, "config": config, "mixture": mixture,
-                                            "init": init, "resume": resume, "branch": branch, "set": sets})
-        result = load_stage_module(stage).main(resolved, out, init=init, resume=resume)
+                                            "init": init, "resume": resume, "branch": branch, "set": sets,
+                                            "no-verify": no_verify})
+        from unified_vla.training.checkpoint import verification
+
+        with verification(not no_verify):
+            result = load_stage_module(stage).main(resolved, out, init=init, resume=resume)
         if int(os.environ.get("RANK", "0")) == 0:
             console.print(f"[bold green]{stage}[/] done: step {result.step}, loss {result.final_loss:.4f}, "
                           f"checkpoint {result.checkpoint}")
@@ -133,16 +104,17 @@ def _launch_torchrun(stage: str, nproc: int, options: dict) -> None:
 
 def resolve_rl_config(preset: str, config: Path | None, env: str | None, num_envs: int | None, sets: list[str]):
     """The RL config: the shipped one for the preset or ``--config``, then ``--env`` / ``--num-envs`` / ``--set``."""
-    from unified_vla.rl.config import load_rl_config
+    from unified_vla.rl.config import load_rl_config, shipped_rl_config
     from unified_vla.training.config import parse_overrides
 
-    path = config_path("rl", preset, config)
-    overrides = {**ablation_preset(preset, config), **parse_overrides(sets)}
+    overrides = parse_overrides(sets)
     if env is not None:
         overrides["env"] = env
     if num_envs is not None:
         overrides["num_envs"] = num_envs
-    return check_preset(load_rl_config(path, overrides), preset, path)
+    if config is None:
+        return shipped_rl_config(preset, overrides)
+    return check_preset(load_rl_config(config, overrides, preset=preset), preset, config)
 
 
 def _rl_command():
@@ -152,20 +124,22 @@ def _rl_command():
         init: str | None = typer.Option(None, "--init", help="SFT (or earlier) checkpoint or run folder: the actor and its normalisation stats."),
         env: str | None = typer.Option(None, "--env", help="Suite env id to fine-tune in (default: the config's), e.g. uvla/MobileNav-v0."),
         preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets); must be the --init checkpoint's."),
-        config: Path | None = typer.Option(None, "--config", help="RL config YAML (default: stages/configs/PRESET/rl.yaml)."),
+        config: Path | None = typer.Option(None, "--config", help="RL config YAML (default: the shipped stages/configs/SIZE/rl.yaml of the preset's size)."),
         num_envs: int | None = typer.Option(None, "--num-envs", min=1, help="Parallel rollout envs (default: the config's num_envs)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint "
                                     "(with a larger --set iterations=N: extend it to N)."),
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set lr=1e-5 --set noise_level=0.3 (repeatable; fields in the config YAML)."),
+        no_verify: bool = typer.Option(False, "--no-verify", help="Load --init / --resume checkpoints even if their files differ from the sha256 their save recorded, or they predate that record."),
     ) -> None:
         """RL: PPO on the flow policy in sim (VLM frozen; DiT actor + stop-gradient value head), from an SFT checkpoint."""
+        from unified_vla.training.checkpoint import load_checkpoint, verification
+
         resolved = resolve_rl_config(preset, config, env, num_envs, sets)
         init_path = init
-        if init_path is None and resume:  # a resumed run finds its parent in its own lineage
-            from unified_vla.training.checkpoint import load_checkpoint
-
-            init_path = load_checkpoint(out)[0].lineage.parent["path"]
-        result = load_stage_module("rl").main(resolved, out, init=init_path, resume=resume)
+        with verification(not no_verify):
+            if init_path is None and resume:  # a resumed run finds its parent in its own lineage
+                init_path = load_checkpoint(out)[0].lineage.parent["path"]
+            result = load_stage_module("rl").main(resolved, out, init=init_path, resume=resume)
         last = result.evaluations[-1] if result.evaluations else None
         score = f", eval success {last['success_rate']:.0%} at iteration {last['iteration']}" if last else ""
         console.print(f"[bold green]rl[/] done: iteration {result.step}{score}, checkpoint {result.checkpoint}")

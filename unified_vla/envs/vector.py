@@ -89,7 +89,7 @@ class ProgressReward(gym.Wrapper):
 
 
 class ChunkedActions(gym.Wrapper):
-    """One ``step`` executes a whole chunk ``[n, c]`` (one PPO step = one chunk, DESIGN.md §7).
+    """One ``step`` executes a whole chunk ``[n, c]`` (one PPO step = one chunk, docs/design.md, "RL").
 
     The reward is the chunk's sum; ``info["chunk_steps"]`` says how many low-level steps ran
     before the episode ended (the rest of the chunk is not executed).

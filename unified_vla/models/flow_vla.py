@@ -60,7 +60,7 @@ class FlowVLA(nn.Module):
     def pooled_context(self, context: Any) -> torch.Tensor:
         """Mean of the valid VLM states, ``[B, d_vlm]``: the RL value head's input.
 
-        Not detached here: the value head applies the stop-gradient (DESIGN.md section 7).
+        Not detached here: the value head applies the stop-gradient (docs/design.md, "RL").
         """
         hidden, valid = self.context_states(context)
         weights = valid.to(hidden.dtype).unsqueeze(-1)  # [B, T, 1]

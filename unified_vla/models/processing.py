@@ -1,6 +1,6 @@
 """Processor: (embodiment, instruction, camera views, packed actions) -> the model's batch dict.
 
-The token stream of one sample (DESIGN.md sections 4-5: the context is [prompt + tagged images])::
+The token stream of one sample (docs/design.md, "The prompt and the token stream" and "Flow matching": the context is [prompt + tagged images])::
 
     backbone.prompt_format "qwen_vla" (Qwen-VLA; every Qwen3.5 preset, the pi0-tiny-qwen-stream ablation):
     Qwen3.5:    prompt sentence, then the views, then [answer <|endoftext|>]

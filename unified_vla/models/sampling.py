@@ -1,6 +1,6 @@
 """Flow-matching time sampling and the Euler ODE sampler, shared by both presets.
 
-Convention (DESIGN.md section 5, both presets): ``Y_tau = (1 - tau) Y0 + tau Y1`` with ``Y0``
+Convention (docs/design.md, "Flow matching", both presets): ``Y_tau = (1 - tau) Y0 + tau Y1`` with ``Y0``
 the data and ``Y1 ~ N(0, I)`` the noise; the network predicts ``v = Y1 - Y0``. Sampling starts
 at ``tau = 1`` from noise and takes ``num_steps`` Euler steps of ``dt = -1 / num_steps`` to
 ``tau = 0``: ``Y_{tau + dt} = Y_tau + dt * v(Y_tau, tau)``.

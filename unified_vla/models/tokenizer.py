@@ -7,7 +7,7 @@ vocabulary keeps the LM head of a tiny model cheap. It is wrapped as a standard
 ``PreTrainedTokenizerFast`` so it saves and reloads with ``AutoTokenizer`` like any hub tokenizer.
 
 Special tokens are the ones the VLM classes need (image placeholder, vision start / end, pad,
-bos / eos) plus the camera-view tag markers of DESIGN.md section 4. Full sizes use the tokenizer
+bos / eos) plus the camera-view tag markers of docs/design.md, "The prompt and the token stream". Full sizes use the tokenizer
 that ships with the user's weights instead; the processor only relies on the names below.
 
 The built tokenizer is shipped in ``assets/tokenizer`` (about 100 kB). Regenerate it with

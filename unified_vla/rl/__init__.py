@@ -1,4 +1,4 @@
-"""Stage IV: PPO on the flow policy (DESIGN.md section 7).
+"""Stage IV: PPO on the flow policy (docs/design.md, "RL").
 
 ``flow_sde``  the Euler step as a Gaussian transition (ODE -> SDE), its log-density, the rollout sampler
 ``ppo``       chunk-level GAE and the clipped PPO losses, as pure functions over tensors

@@ -1,4 +1,4 @@
-"""The RL stage config: ``stages/configs/<preset>/rl.yaml``, validated like the supervised ones.
+"""The RL stage config: ``stages/configs/<size>/rl.yaml``, resolved and validated like the supervised ones.
 
 RL has its own fields (rollouts, PPO, the SDE noise) instead of a data mixture and batch size;
 the freeze rules (VLM frozen, DiT + value head train) are the stage's definition, in its script.
@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from unified_vla.errors import ConfigError
 from unified_vla.presets import preset_names
-from unified_vla.training.config import apply_overrides, load_config, validate_config
+from unified_vla.training.config import apply_overrides, load_config, shipped_config, validate_config
 
 
 class RLConfig(BaseModel):
@@ -117,5 +117,11 @@ def validate_rl_config(data: Any, source: str) -> RLConfig:
     return validate_config(RLConfig, data, source, "an RL config")
 
 
-def load_rl_config(path: str | Path, overrides: dict[str, Any] | None = None) -> RLConfig:
-    return load_config(path, validate_rl_config, "an RL config", overrides)
+def load_rl_config(path: str | Path, overrides: dict[str, Any] | None = None, preset: str | None = None) -> RLConfig:
+    """An RL config file (``--config``); ``preset`` fills a file that names none and must match one that does."""
+    return load_config(path, validate_rl_config, "an RL config", overrides, preset)
+
+
+def shipped_rl_config(preset: str, overrides: dict[str, Any] | None = None) -> RLConfig:
+    """The shipped RL config for ``preset`` (``stages/configs/<size>/rl.yaml``)."""
+    return shipped_config("rl", preset, validate_rl_config, "an RL config", overrides)

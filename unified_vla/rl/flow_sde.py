@@ -1,6 +1,6 @@
 """The Euler sampler as a chain of Gaussian transitions, so a flow policy has a log-probability.
 
-Project convention (DESIGN.md section 5): ``Y_tau = (1 - tau) Y0 + tau Y1``, noise at tau = 1,
+Project convention (docs/design.md, "Flow matching"): ``Y_tau = (1 - tau) Y0 + tau Y1``, noise at tau = 1,
 sampling from tau = 1 to 0 in ``N`` Euler steps of size ``dt = 1 / N > 0``: the deterministic step
 is ``x_{t - dt} = x_t - dt * v``. The Flow-SDE (Flow-GRPO; RLinf's ``flow_sde`` for pi0) with the
 same marginals replaces it by ``x_{t - dt} ~ N(mean, std^2)`` with::

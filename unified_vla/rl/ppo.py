@@ -1,4 +1,4 @@
-"""PPO at chunk level (DESIGN.md section 7): one executed chunk is one PPO step.
+"""PPO at chunk level (docs/design.md, "RL"): one executed chunk is one PPO step.
 
 Pure functions over tensors, in the order CleanRL's ``ppo_continuous_action.py`` uses them:
 ``gae`` after the rollout, then per minibatch ``policy_loss`` (clipped ratio), ``value_loss``

@@ -1,4 +1,4 @@
-"""The critic: an MLP on the frozen VLM's mean state, behind a stop-gradient (DESIGN.md section 7).
+"""The critic: an MLP on the frozen VLM's mean state, behind a stop-gradient (docs/design.md, "RL").
 
 The value loss must never move the VLM (nor, through it, the actor's input): the head reads
 ``pooled_context`` detached. Its learning rate is ``critic_lr_mult`` x the actor's (seed 004:

@@ -159,7 +159,7 @@ def _default_dataset(records: dict[str, dict], body_name: str, datasets: list[st
     embodiment trained on several datasets with different stats gets the first, and says so in the
     metadata (``datasets``), so a client that cares names one."""
     from unified_vla.data.stats import DatasetStats
-    from unified_vla.evaluation.runner import dataset_for_embodiment
+    from unified_vla.policy import dataset_for_embodiment
 
     stats = {name: DatasetStats.from_dict(records[name]) for name in datasets}
     try:

@@ -1,4 +1,9 @@
-"""Stage configs: one validated YAML per stage and preset under ``stages/configs/<preset>/<stage>.yaml``.
+"""Stage configs: one validated YAML per stage and model size, ``stages/configs/<size>/<stage>.yaml``.
+
+The shipped configs are keyed by what differs: both families (Qwen-VLA and pi0) and every ablation
+of a size train on the same budget, so one file per (size, stage) serves them all; a family that
+must differ puts only the differing fields in ``stages/configs/<size>/<family>/<stage>.yaml``.
+``shipped_config(stage, preset)`` is the one resolver; the preset is filled in from the name asked for.
 
 A config says how long and how hard to train (steps, batch, learning rate, schedule, EMA, bf16,
 compile, checkpoint cadence); the preset says what model. The freeze and input rules of each stage are
@@ -96,8 +101,15 @@ def validate_stage_config(data: Any, source: str) -> StageConfig:
     return validate_config(StageConfig, data, source, "a stage config")
 
 
-def load_stage_config(path: str | Path, overrides: dict[str, Any] | None = None) -> StageConfig:
-    return load_config(path, validate_stage_config, "a stage config", overrides)
+def load_stage_config(path: str | Path, overrides: dict[str, Any] | None = None,
+                      preset: str | None = None) -> StageConfig:
+    """A stage config file (``--config``); ``preset`` fills a file that names none and must match one that does."""
+    return load_config(path, validate_stage_config, "a stage config", overrides, preset)
+
+
+def shipped_stage_config(stage: str, preset: str, overrides: dict[str, Any] | None = None) -> StageConfig:
+    """The shipped config of a supervised stage for ``preset`` (RL: ``rl.config.shipped_rl_config``)."""
+    return shipped_config(stage, preset, validate_stage_config, "a stage config", overrides)
 
 
 # ---- shared by every stage's config schema (StageConfig here, RLConfig in unified_vla/rl/config.py) ----
@@ -125,25 +137,53 @@ def validate_config(schema: type[BaseModel], data: Any, source: str, what: str) 
 
 
 def load_config(path: str | Path, validate: Callable[[Any, str], Any], what: str,
-                overrides: dict[str, Any] | None = None) -> Any:
+                overrides: dict[str, Any] | None = None, preset: str | None = None) -> Any:
     from unified_vla.yaml_files import read_yaml_mapping
 
     path = Path(path)
-    config = validate(read_yaml_mapping(path, what), str(path))
+    data = read_yaml_mapping(path, what)
+    if preset is not None and isinstance(data, dict):
+        if data.setdefault("preset", preset) != preset:
+            raise ConfigError("preset", data["preset"], f"but --preset is '{preset}'", source=str(path))
+    config = validate(data, str(path))
     return config.with_overrides(overrides, source=str(path)) if overrides else config
 
 
-def default_config_path(stage: str, preset: str) -> Path:
-    return STAGE_CONFIG_DIR / preset / f"{stage}.yaml"
+def shipped_config_files(stage: str, preset: str) -> list[Path]:
+    """The shipped files that make ``preset``'s ``stage`` config, in the order they apply: the size's
+    ``<size>/<stage>.yaml``, then the family's ``<size>/<family>/<stage>.yaml`` where one exists."""
+    from unified_vla.presets import get_preset
+
+    model = get_preset(preset)  # an unknown name is refused here, with the close ones
+    base = STAGE_CONFIG_DIR / model.size / f"{stage}.yaml"
+    if not base.is_file():
+        raise ConfigError("stage", stage, f"has no shipped config for size '{model.size}' ({base}); pass --config FILE")
+    family = STAGE_CONFIG_DIR / model.size / model.family / f"{stage}.yaml"
+    return [base, family] if family.is_file() else [base]
 
 
-def shipped_stage_configs() -> list[Path]:
-    """The supervised stages' shipped configs (``rl.yaml`` has its own schema: ``shipped_rl_configs``)."""
-    return sorted(p for p in STAGE_CONFIG_DIR.glob("*/*.yaml") if p.stem != "rl")
+def shipped_config(stage: str, preset: str, validate: Callable[[Any, str], Any], what: str,
+                   overrides: dict[str, Any] | None = None) -> Any:
+    """``(preset, stage) -> config``: the size's file, the family's fields over it, the preset filled in."""
+    from unified_vla.yaml_files import read_yaml_mapping
+
+    files = shipped_config_files(stage, preset)
+    data: dict[str, Any] = {}
+    for path in files:
+        layer = read_yaml_mapping(path, what)
+        if "preset" in layer:
+            raise ConfigError("preset", layer["preset"], "a shipped config is keyed by size and names no preset",
+                              source=str(path))
+        data.update(layer)
+    source = " + ".join(str(path) for path in files)
+    config = validate({**data, "preset": preset}, source)
+    return config.with_overrides(overrides, source=source) if overrides else config
 
 
-def shipped_rl_configs() -> list[Path]:
-    return sorted(STAGE_CONFIG_DIR.glob("*/rl.yaml"))
+def shipped_config_paths(stage: str | None = None) -> list[Path]:
+    """Every shipped config file (of one stage, if given), family overrides included."""
+    pattern = f"{stage}.yaml" if stage else "*.yaml"
+    return sorted([*STAGE_CONFIG_DIR.glob(f"*/{pattern}"), *STAGE_CONFIG_DIR.glob(f"*/*/{pattern}")])
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

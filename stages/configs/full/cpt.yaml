@@ -1,0 +1,19 @@
+# full (both families, every ablation of this size) CPT: everything trains on the heterogeneous mixture with images, L = l_act L_act + l_vl L_vl.
+stage: cpt
+mixture: data_mixtures/cpt.yaml
+steps: 100000
+lr: 5e-05
+warmup_steps: 1000
+save_every: 2000
+ema_decay: 0.999
+batch_size: 32
+grad_accum: 8
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: true
+seed: 0
+log_every: 50
+keep_last: 2
+num_workers: 8
+distributed: fsdp2

@@ -1,0 +1,20 @@
+# full (both families, every ablation of this size) SFT: everything trains; --branch multitask (balanced mixture) or teleop (one embodiment).
+stage: sft
+mixture: data_mixtures/sft-multitask.yaml
+branch: multitask
+steps: 30000
+lr: 2.5e-05
+warmup_steps: 1000
+save_every: 2000
+ema_decay: 0.999
+batch_size: 32
+grad_accum: 8
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: true
+seed: 0
+log_every: 50
+keep_last: 2
+num_workers: 8
+distributed: fsdp2

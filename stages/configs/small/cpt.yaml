@@ -1,0 +1,20 @@
+# small (both families, every ablation of this size) CPT: everything trains on the heterogeneous mixture with images, L = l_act L_act + l_vl L_vl.
+stage: cpt
+mixture: data_mixtures/cpt.yaml
+steps: 4000
+lr: 0.0003
+warmup_steps: 100
+save_every: 500
+ema_decay: null
+batch_size: 32
+grad_accum: 1
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: false
+compile: false
+seed: 0
+log_every: 10
+keep_last: 2
+num_workers: 2
+distributed: ddp

@@ -1,0 +1,21 @@
+# small (both families, every ablation of this size) SFT: everything trains; --branch multitask (balanced mixture) or teleop (one embodiment).
+stage: sft
+mixture: data_mixtures/sft-multitask.yaml
+branch: multitask
+steps: 2000
+lr: 0.0001
+warmup_steps: 100
+save_every: 500
+ema_decay: null
+batch_size: 32
+grad_accum: 1
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: false
+compile: false
+seed: 0
+log_every: 10
+keep_last: 2
+num_workers: 2
+distributed: ddp

@@ -1,0 +1,22 @@
+# tiny (both families, every ablation of this size) SFT: everything trains; --branch multitask (balanced mixture) or teleop (one embodiment).
+stage: sft
+mixture: data_mixtures/sft-multitask.yaml
+branch: multitask
+steps: 400
+lr: 0.0003
+warmup_steps: 20
+save_every: 100
+ema_decay: null
+batch_size: 16
+grad_accum: 1
+min_lr_ratio: 0.1
+weight_decay: 0.01
+grad_clip: 1.0
+bf16: false
+compile: false
+seed: 0
+log_every: 10
+keep_last: 2
+num_workers: 0
+threads: 1
+distributed: ddp

@@ -1,0 +1,101 @@
+"""The recipes' budgets, as plain data: how many demos, steps, batch and evaluation episodes each one spends.
+
+``BUDGETS`` are ``uvla demo``'s staged recipe (``quick``: the CI budget that proves every step runs; ``demo``: the
+default); ``RESULTS_BUDGET`` / ``RESULTS_DEMOS`` are ``make results`` (per evaluated env: its DART-noised demos, a
+start-frame stage, then SFT on whole episodes); ``RL_RESULTS_BUDGET`` is ``make results-rl``. ``uvla compare``'s
+named recipes are built from these same numbers (``recipes.compare.recipe``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+STAGE_MIXTURES = {"t2a": "data_mixtures/t2a.yaml", "cpt": "data_mixtures/cpt.yaml", "sft": "data_mixtures/sft-multitask.yaml"}
+EVAL_ENVS = ("uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0")  # the families the results table reports
+
+
+@dataclass(frozen=True)
+class Budget:
+    name: str
+    eval_env_episodes: int  # demonstrations for the envs that are evaluated
+    other_episodes: int  # demonstrations for every other env of the mixtures
+    hands_episodes: int
+    vl_samples: int
+    steps: dict
+    batch_size: int
+    eval_episodes: int
+    save_every: int
+
+
+BUDGETS = {
+    "quick": Budget("quick", eval_env_episodes=4, other_episodes=2, hands_episodes=2, vl_samples=32,
+                    steps={"t2a": 6, "cpt": 6, "sft": 6}, batch_size=4, eval_episodes=2, save_every=3),
+    "demo": Budget("demo", eval_env_episodes=60, other_episodes=10, hands_episodes=8, vl_samples=256,
+                   steps={"t2a": 200, "cpt": 200, "sft": 300}, batch_size=16, eval_episodes=20, save_every=100),
+}
+
+
+@dataclass(frozen=True)
+class ResultsBudget:
+    name: str
+    episodes: int  # demonstrations per evaluated env
+    start_steps: dict  # env id -> steps of its start-frame stage
+    steps: dict  # env id -> steps of its SFT on whole episodes
+    batch_size: int
+    start_lr: float
+    lr: float
+    warmup_steps: int
+    eval_episodes: int  # per split
+    save_every: int
+
+
+# Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
+RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
+                 "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
+# Start-frame steps: where each env's first decision had been learnt when measured (README, Results). SFT steps:
+# the tabletop's 3000-step schedule beat its 2000-step one at every checkpoint measured (71% at its step 2000 vs
+# 60%); the tabletop chain (4500 steps, ~2 h 40 min at one thread) is the longer of the two side by side.
+RESULTS_BUDGET = ResultsBudget("results", episodes=1000,
+                               start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 800},
+                               steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 3000},
+                               batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500)
+
+
+RL_ENV = "uvla/MobileNav-v0"  # the env of make results-rl
+
+
+@dataclass(frozen=True)
+class RLResultsBudget:
+    name: str
+    episodes: int  # demonstrations
+    start_steps: int  # start-frame stage
+    sft_steps: int  # SFT teleop on whole episodes, stopped early (see the module docstring)
+    batch_size: int
+    start_lr: float
+    sft_lr: float
+    warmup_steps: int
+    seeds: tuple[int, ...]  # RL seeds
+    rl_overrides: dict  # --set pairs for uvla stage rl (over the preset's shipped rl.yaml)
+    eval_episodes: int  # the final evaluation of the SFT start and of each RL run
+    sb3_timesteps: int
+    # the SFT's schedule floor (StageConfig.min_lr_ratio); 1.0: constant after warm-up, so the early-stopped
+    # SFT is the same checkpoint as that step of a longer run at the same learning rate
+    sft_min_lr_ratio: float = 0.1
+
+
+# The SFT stops after 25 steps of a constant 1e-3 (warm-up 20) on the start-frame stage: a policy that has begun to
+# drive whole episodes but not yet to finish them (26-40% on 50 episodes; 48% at step 100, 67% at 1400). RL with
+# GRPO pairs sharing layout and initial noise, lr 5e-5, 32 envs, raised a pilot of this start from 40% to 60% on its
+# 50-episode evaluations in 30 iterations (docs/results.md, "RL from an early SFT checkpoint"). From grounded starts
+# (SFT 1400, 61-66%) the same machinery gained +3 to +6 points, inside the noise: what RL adds here is finishing the
+# drives, not reading the instruction. 40 iterations gained +11.3 (3 seeds); neither 80 iterations (+10.7) nor lr 1e-4
+# (+10.0) gained more (docs/results.md, "RL: longer, or a larger step"), nor did the SDE noise (1.0: +13, 2.0: +14).
+# What passed the bar: GAE with the critic (group_size 1) on the sparse reward plus a distance-progress term
+# (progress_reward 0.5: each chunk also scores 0.5 x its decrease of the distance to the named landmark), +22.3 on
+# 3 seeds of 15 min each (docs/results.md, "RL: a progress term in the reward"); the same term with GRPO pairs
+# gained +13: the per-chunk credit of GAE is what the term feeds.
+RL_RESULTS_BUDGET = RLResultsBudget(
+    "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
+    warmup_steps=20, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
+    rl_overrides={"num_envs": 32, "lr": 5e-5, "value_warmup_iterations": 2, "progress_reward": 0.5,
+                  "iterations": 40, "eval_every": 10, "save_every": 10})
