@@ -88,11 +88,12 @@ test-slow: setup  ## run the slow tests too
 # should catch it, a caught / survived table; fails if one survives. MUTANTS_ARGS="--only ID,ID" runs a few.
 MUTANTS_ARGS ?=
 
-mutants: setup  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~7 min)
+mutants: setup  ## plant known bugs one at a time in a copy of the tree; every one must be caught (~5-7 min)
 	$(BIN)/python tests/mutation/run_mutants.py $(MUTANTS_ARGS)
 
-# The speed benchmarks. The three learning diagnostics are run by hand with their arguments (each
-# file's docstring gives the command): grounding.py needs a checkpoint, the two probes train for minutes.
+# The speed benchmarks (bench/). The learning diagnostics (diagnostics/) and bench/train.py are run by hand with
+# their arguments (each file's docstring gives the command): grounding.py and rl_modes.py need checkpoints, the probes
+# train for minutes.
 BENCHES := bench/action_space.py bench/data.py bench/envs.py bench/models.py bench/rl.py bench/serve.py bench/precision_ops.py
 
 bench: setup  ## run the speed benchmarks (JSON on stdout)

@@ -2,7 +2,7 @@
 
 A planted ``latency_observation.pkl`` in a comparison folder ran its code on the next ``uvla compare`` (issue 38):
 the observation is now an ``.npz`` read with ``allow_pickle=False``, the old file is never opened, and a scan of the
-library's source (``unified_vla/``, ``stages/``, ``bench/``) fails on any call that could unpickle a file.
+library's source (``unified_vla/``, ``stages/``, ``bench/``, ``diagnostics/``) fails on any call that could unpickle a file.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from unified_vla.recipes.compare.recipe import load_recipe
 from unified_vla.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
-LIBRARY = ("unified_vla", "stages", "bench")
+LIBRARY = ("unified_vla", "stages", "bench", "diagnostics")
 
 # module -> its calls that unpickle whatever they read (numpy / torch: unless told not to, below)
 UNPICKLING = {"pickle": {"load", "loads", "Unpickler"}, "_pickle": {"load", "loads", "Unpickler"},

@@ -51,7 +51,7 @@ def folder_lock(folder: str | os.PathLike, field: str, doing: str) -> Iterator[N
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
-        holder = _holder(fd)
+        holder = lock_holder(fd)
         os.close(fd)
         raise ConfigError(field, str(folder), f"is in use by {holder}, which is {doing}; wait for it to end "
                           f"(or stop it) or choose another folder (lock: {lock})") from None
@@ -76,7 +76,7 @@ def folder_lock(folder: str | os.PathLike, field: str, doing: str) -> Iterator[N
             os.close(fd)
 
 
-def _holder(fd: int) -> str:
+def lock_holder(fd: int) -> str:
     """Who holds the lock, from the record it wrote (it may not have written it yet)."""
     import json
     import socket
@@ -99,15 +99,23 @@ def _holder(fd: int) -> str:
     return f"PID {pid} on host {host}{since}{gone}"
 
 
+_registries: list = [_held]  # containers of open lock files (sets of fds, or dicts -> fd) to close in forked children
+
+
+def close_in_forked_children(registry) -> None:
+    """A forked child (an env subprocess, a DataLoader worker) closes the lock files held in ``registry``: a lock
+    ends with its holder even if such a child outlives it."""
+    _registries.append(registry)
+
+
 def _close_in_child() -> None:
-    """A forked child (an env subprocess) closes its copies of the lock files: the lock ends with its holder
-    even if such a child outlives it."""
-    for fd in _held:
-        try:
-            os.close(fd)
-        except OSError:
-            pass
-    _held.clear()
+    for registry in _registries:
+        for fd in list(registry.values() if isinstance(registry, dict) else registry):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        registry.clear()
 
 
 if hasattr(os, "register_at_fork"):

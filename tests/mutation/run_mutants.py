@@ -157,7 +157,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("eval-episode-seed-ignored", "evaluation", "unified_vla/evaluation/runner.py",
            "seeds.append(seed + next_episode)", "seeds.append(next_episode)",
            ("tests/test_evaluation_seeds.py",), "episodes reset from 0, 1, ... whatever the seed base"),
-    Mutant("eval-ignores-ema", "evaluation", "unified_vla/evaluation/runner.py",
+    Mutant("eval-ignores-ema", "evaluation", "unified_vla/policy.py",
            'if use_ema and (folder / "ema.safetensors").exists():', "if False:",
            (STAGES_EMA,), "load_policy evaluates the last weights, not the EMA"),
     # ---- envs: success predicates -------------------------------------------------------------------
@@ -217,14 +217,17 @@ def tree_files(root: Path) -> list[str]:
     """Tracked and untracked-not-ignored files that exist (the working tree as the suite sees it)."""
     out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
                          cwd=root, check=True, capture_output=True).stdout.decode()
-    return [p for p in out.split("\0") if p and (root / p).is_file()]
+    return [p for p in out.split("\0") if p and ((root / p).is_file() or (root / p).is_symlink())]
 
 
 def copy_tree(root: Path, dest: Path) -> None:
     for rel in tree_files(root):
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(root / rel, target)
+        if (root / rel).is_symlink():  # unified_vla/_shipped/* link to the top-level folders: keep them links
+            os.symlink(os.readlink(root / rel), target)
+        else:
+            shutil.copy2(root / rel, target)
 
 
 def pytest_env(tree: Path) -> dict[str, str]:

@@ -120,6 +120,13 @@ def make_expert(env: gym.Env, chunk_size: int = 1) -> Expert:
 # ---- mobile-base navigation ---------------------------------------------------------------------
 
 
+def integrate_planar_pose(pose: np.ndarray, waypoint: np.ndarray) -> np.ndarray:
+    """``(x, y, heading)`` after a ground-frame waypoint ``(dx, dy, dtheta)`` taken in the robot's frame."""
+    x, y, heading = pose
+    c, si = np.cos(heading), np.sin(heading)
+    return np.array([x + c * waypoint[0] - si * waypoint[1], y + si * waypoint[0] + c * waypoint[1], heading + waypoint[2]])
+
+
 class MobileNavExpert(Expert):
     """Turn toward the landmark, drive straight at it, stop inside the success radius."""
 
@@ -142,10 +149,7 @@ class MobileNavExpert(Expert):
         return np.clip(action, -self.max_waypoint, self.max_waypoint)
 
     def predict(self, s: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
-        x, y, yaw = s["pose"]
-        c, si = np.cos(yaw), np.sin(yaw)
-        pose = np.array([x + c * action[0] - si * action[1], y + si * action[0] + c * action[1], yaw + action[2]])
-        return {**s, "pose": pose}
+        return {**s, "pose": integrate_planar_pose(s["pose"], action)}
 
 
 EXPERTS["MobileNavEnv"] = MobileNavExpert
@@ -374,10 +378,7 @@ class HighwayParkingExpert(Expert):
         return bool(np.all(np.abs(points[:, 0]) < 33.0) and np.all(np.abs(points[:, 1]) < 19.0))
 
     def predict(self, s: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
-        x, y, heading = s["pose"]
-        c, si = np.cos(heading), np.sin(heading)
-        pose = np.array([x + c * action[0] - si * action[1], y + si * action[0] + c * action[1], heading + action[2]])
-        return {**s, "pose": pose}
+        return {**s, "pose": integrate_planar_pose(s["pose"], action)}
 
 
 EXPERTS["HighwayParkingEnv"] = HighwayParkingExpert

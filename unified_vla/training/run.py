@@ -24,6 +24,7 @@ import yaml
 from torch import nn
 
 from unified_vla.errors import ConfigError, TrainingDiverged
+from unified_vla.folder_lock import close_in_forked_children, lock_holder
 from unified_vla.training.checkpoint import (
     CheckpointManager,
     list_checkpoints,
@@ -134,7 +135,7 @@ def lock_run_dir(out: str | Path) -> None:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
-        holder = _lock_holder(fd)
+        holder = lock_holder(fd)
         os.close(fd)
         raise ConfigError("--out", str(out), f"is in use by {holder}, which is writing this run; wait for it "
                           "to end (or stop it) or choose another folder") from None
@@ -148,19 +149,7 @@ def lock_run_dir(out: str | Path) -> None:
     _held_locks[key] = fd
 
 
-def _drop_locks_in_child() -> None:
-    """A forked child (DataLoader worker, env process) closes its copies of the lock files: the lock stays
-    the trainer's alone, so it ends with the trainer even if such a child outlives it."""
-    for fd in _held_locks.values():
-        try:
-            os.close(fd)
-        except OSError:
-            pass
-    _held_locks.clear()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_drop_locks_in_child)
+close_in_forked_children(_held_locks)  # the lock stays the trainer's alone (DataLoader workers, env processes)
 
 
 def release_run_dir(out: str | Path) -> None:
@@ -168,28 +157,6 @@ def release_run_dir(out: str | Path) -> None:
     fd = _held_locks.pop(str(Path(out).resolve()), None)
     if fd is not None:
         os.close(fd)
-
-
-def _lock_holder(fd: int) -> str:
-    import json
-    import socket
-
-    try:
-        os.lseek(fd, 0, os.SEEK_SET)
-        record = json.loads(os.read(fd, 4096).decode() or "{}")
-        pid, host = int(record["pid"]), str(record["host"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return "another process (it has not written its PID yet)"
-    since = f" since {record['since_utc']}" if record.get("since_utc") else ""
-    gone = ""
-    if host == socket.gethostname():
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            gone = " (that process has ended: one of its child processes still holds the lock)"
-        except PermissionError:
-            pass
-    return f"PID {pid} on host {host}{since}{gone}"
 
 
 def _set_aside(out: Path, leftovers: list[Path]) -> Path:

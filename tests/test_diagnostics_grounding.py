@@ -1,14 +1,14 @@
-"""bench/grounding.py's instruction-sensitivity metric tells a policy that reads the instruction from one that does not."""
+"""diagnostics/grounding.py's instruction-sensitivity metric tells a policy that reads the instruction from one that does not."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from bench_loader import load_bench
+from script_loader import load_script
 
 
 def _grounding():
-    return load_bench("grounding")
+    return load_script("diagnostics", "grounding")
 
 
 class TurnPolicy:

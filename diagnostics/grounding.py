@@ -12,7 +12,7 @@ its first two turns (dtheta) are compared with the scripted expert's:
 * ``vl_exact``: with ``--vl N``, exact-match of the backbone's answers (teacher-forced argmax)
   to N fresh ego-view questions per kind (``unified_vla.envs.vl_scenes``); chance is about 1/3.
 
-    .venv/bin/python bench/grounding.py runs/nav --rooms 30 --vl 150 [--dataset NAME]
+    .venv/bin/python diagnostics/grounding.py runs/nav --rooms 30 --vl 150 [--dataset NAME]
 """
 
 from __future__ import annotations

@@ -18,14 +18,14 @@ same correlation with the motion to the midpoint of the two cubes (higher than `
 it localises the cubes but not the named one), ``mean_only_rmse_cm`` what predicting the mean
 motion scores.
 
-    .venv/bin/python bench/first_frame_proxy.py --steps 800 [--set flow.noise_samples=1 ...]
-    .venv/bin/python bench/first_frame_proxy.py --env tabletop --steps 1000
+    .venv/bin/python diagnostics/first_frame_proxy.py --steps 800 [--set flow.noise_samples=1 ...]
+    .venv/bin/python diagnostics/first_frame_proxy.py --env tabletop --steps 1000
 
 ``--checkpoint RUN_OR_CHECKPOINT`` trains nothing: it scores a stage checkpoint's first tabletop
 chunk (native units, through its ``Policy``) on ``--test-rooms`` layouts from ``--first-layout``
 (default fresh ones; 0 = the layouts ``uvla collect --seed 0`` trained it on).
 
-    .venv/bin/python bench/first_frame_proxy.py --env tabletop --checkpoint runs/tab --test-rooms 100 [--first-layout 0]
+    .venv/bin/python diagnostics/first_frame_proxy.py --env tabletop --checkpoint runs/tab --test-rooms 100 [--first-layout 0]
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ def main() -> None:
         from unified_vla.envs.registration import suite_spec
 
         if args.env != "tabletop":
-            parser.error("--checkpoint scores tabletop checkpoints (navigation has bench/grounding.py)")
+            parser.error("--checkpoint scores tabletop checkpoints (navigation has diagnostics/grounding.py)")
         policy, meta, stats = load_policy(args.checkpoint)
         embodiment = suite_spec("uvla/TabletopPickPlace-v0").embodiment
         dataset = dataset_for_embodiment(stats, embodiment, None)

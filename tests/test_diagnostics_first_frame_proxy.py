@@ -1,14 +1,14 @@
-"""bench/first_frame_proxy.py's agreement metric separates a reading policy from a blind one."""
+"""diagnostics/first_frame_proxy.py's agreement metric separates a reading policy from a blind one."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from bench_loader import load_bench
+from script_loader import load_script
 
 
 def _proxy():
-    return load_bench("first_frame_proxy")
+    return load_script("diagnostics", "first_frame_proxy")
 
 
 def test_turn_agreement_separates_reading_and_blind_policies():

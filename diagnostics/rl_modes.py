@@ -14,7 +14,7 @@ the chunk's end point its choice. Per checkpoint:
 * ``toward_target_hist``: frames binned by their ``toward_target`` (bins 0, (0, .25), [.25, .5),
   [.5, .75), [.75, 1), 1): frames in the middle bins are those a sharpening RL can win.
 
-    .venv/bin/python bench/rl_modes.py runs/nav/sft runs/nav/rl [--frames 40] [--samples 16]
+    .venv/bin/python diagnostics/rl_modes.py runs/nav/sft runs/nav/rl [--frames 40] [--samples 16]
 """
 
 from __future__ import annotations

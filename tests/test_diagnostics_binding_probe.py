@@ -1,15 +1,15 @@
-"""bench/binding_probe.py's labels agree with the scripted expert, and its readouts have the documented shapes."""
+"""diagnostics/binding_probe.py's labels agree with the scripted expert, and its readouts have the documented shapes."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from bench_loader import load_bench
+from script_loader import load_script
 
 
 def _probe():
-    return load_bench("binding_probe")
+    return load_script("diagnostics", "binding_probe")
 
 
 def test_direction_labels_agree_with_the_experts_first_turn():

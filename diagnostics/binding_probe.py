@@ -13,7 +13,7 @@ fixed set of rooms and scored on fresh ones. Readouts (``--readout``):
 Measured (README, Results): cnn 97% at 600 steps, flat 96.5% and gate 87.5% at 1000, last and
 mean stay at the majority class (~41-45%) through 3000.
 
-    .venv/bin/python bench/binding_probe.py --readout gate --steps 1000
+    .venv/bin/python diagnostics/binding_probe.py --readout gate --steps 1000
 """
 
 from __future__ import annotations
