@@ -128,3 +128,33 @@ def test_cli_overrides_parse_and_revalidate():
     with pytest.raises(ConfigError) as err:
         parse_overrides(["lr"])
     assert err.value.field == "--set"
+
+
+def _float_fields(schema) -> list[str]:
+    return [name for name, field in schema.model_fields.items() if "float" in str(field.annotation)]
+
+
+@pytest.mark.parametrize("value", [float("inf"), float("-inf"), float("nan")], ids=["inf", "-inf", "nan"])
+def test_every_float_field_of_every_config_refuses_a_non_finite_value(value):
+    """``inf`` was accepted for noise_level, progress_reward, weight_decay, critic_lr_mult, ... and caught only
+    later as "weights hold NaN/inf" without the field (issue 38)."""
+    from unified_vla.rl.config import RLConfig, shipped_rl_config
+    from unified_vla.training.config import StageConfig
+
+    cases = [(name, lambda o: shipped_stage_config("cpt", "qwen-vla-tiny", o)) for name in _float_fields(StageConfig)]
+    cases += [(name, lambda o: shipped_rl_config("qwen-vla-tiny", o)) for name in _float_fields(RLConfig)]
+    assert len(cases) > 15
+    for name, load in cases:
+        with pytest.raises(ConfigError) as err:
+            load({name: value})
+        assert err.value.field == name, name
+
+
+@pytest.mark.parametrize("seed", [2**31, 2**63, 20_000_000_000_000, -1])
+def test_a_seed_out_of_range_is_one_line_naming_it(seed):
+    from unified_vla.rl.config import shipped_rl_config
+
+    for load in (lambda o: shipped_stage_config("t2a", "qwen-vla-tiny", o), lambda o: shipped_rl_config("qwen-vla-tiny", o)):
+        with pytest.raises(ConfigError) as err:
+            load({"seed": seed})
+        assert err.value.field == "seed"

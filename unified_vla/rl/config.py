@@ -13,12 +13,11 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from unified_vla.errors import ConfigError
-from unified_vla.presets import preset_names
-from unified_vla.training.config import apply_overrides, load_config, shipped_config, validate_config
+from unified_vla.training.config import apply_overrides, known_preset, load_config, shipped_config, validate_config
 
 
 class RLConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # inf / NaN: refused, naming the field
 
     stage: Literal["rl"]
     preset: str = Field(strict=True)
@@ -69,19 +68,12 @@ class RLConfig(BaseModel):
     eval_every: int = Field(default=5, ge=1, strict=True)  # iterations between closed-loop evaluations
     eval_episodes: int = Field(default=50, ge=1, strict=True)
     eval_num_envs: int = Field(default=2, ge=1, strict=True)
-    seed: int = Field(default=0, ge=0, strict=True)
+    seed: int = Field(default=0, ge=0, lt=2**31, strict=True)  # every seed derived from it stays inside numpy / torch range
     save_every: int = Field(default=5, ge=1, strict=True)  # iterations
     keep_last: int = Field(default=2, ge=1, strict=True)
     threads: int | None = Field(default=1, ge=1, strict=True)
 
-    @field_validator("preset")
-    @classmethod
-    def _known_preset(cls, preset: str) -> str:
-        if preset not in preset_names():
-            from unified_vla.errors import unknown_name_error
-
-            raise unknown_name_error("preset", preset, preset_names())
-        return preset
+    _known_preset = field_validator("preset")(known_preset)
 
     @field_validator("env")
     @classmethod

@@ -31,8 +31,17 @@ STAGE_CONFIG_DIR = shipped_dir("stages") / "configs"
 Stage = Literal["t2a", "cpt", "sft", "rl"]
 
 
+def known_preset(preset: str) -> str:
+    """A stage config's ``preset``: one of the shipped presets or ablations (close names suggested)."""
+    if preset not in preset_names():
+        from unified_vla.errors import unknown_name_error
+
+        raise unknown_name_error("preset", preset, preset_names())
+    return preset
+
+
 class StageConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # inf / NaN: refused, naming the field
 
     stage: Stage
     preset: str = Field(strict=True)
@@ -61,7 +70,7 @@ class StageConfig(BaseModel):
     # torch.compile the model's loss (FlowVLA.enable_compile): the first step compiles (minutes on CPU,
     # needs a C++ compiler), later steps run the fused graph; losses / gradients match eager (tests/test_compile.py).
     compile: bool = Field(default=False, strict=True)
-    seed: int = Field(default=0, ge=0, strict=True)
+    seed: int = Field(default=0, ge=0, lt=2**31, strict=True)  # every seed derived from it stays inside numpy / torch range
     log_every: int = Field(default=10, ge=1, strict=True)
     save_every: int = Field(default=100, ge=1, strict=True)
     keep_last: int = Field(default=2, ge=1, strict=True)
@@ -74,14 +83,7 @@ class StageConfig(BaseModel):
     threads: int | None = Field(default=None, ge=1, strict=True)
     distributed: Literal["ddp", "fsdp2"] = "ddp"
 
-    @field_validator("preset")
-    @classmethod
-    def _known_preset(cls, preset: str) -> str:
-        if preset not in preset_names():
-            from unified_vla.errors import unknown_name_error
-
-            raise unknown_name_error("preset", preset, preset_names())
-        return preset
+    _known_preset = field_validator("preset")(known_preset)
 
     @model_validator(mode="after")
     def _rules(self) -> StageConfig:
