@@ -225,7 +225,8 @@ class FlowVLA(nn.Module):
         b = mask.shape[0]
         shape = (b, self.preset.action.horizon, self.preset.action.action_dim)
         if noise is None:
-            noise = torch.randn(shape, generator=generator).to(mask.device)
+            noise = torch.randn(shape, generator=generator)
+        noise = noise.to(mask.device)  # a caller's noise (the server's, drawn on the CPU) meets the model's device
         if context is None:
             context = self.prepare_context(batch, use_cache=use_cache)
         steps = num_steps or self.preset.flow.num_inference_steps

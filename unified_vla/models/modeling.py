@@ -36,16 +36,18 @@ from unified_vla.presets import Preset, validate_preset
 
 
 def build_model(
-    preset: Preset, tokenizer=None, backbone_path: str | None = None, device: str | torch.device | None = None
+    preset: Preset, tokenizer=None, backbone_path: str | None = None, device: str | torch.device | None = None,
+    params_dtype: str | torch.dtype | None = None,
 ) -> FlowVLA:
     """The model of a preset. ``device="meta"`` builds full sizes without memory (parameter report).
 
     ``backbone_path`` (or ``preset.backbone.pretrained_path``) loads the VLM with
     ``from_pretrained`` from a local folder; the expert is always random-init here.
+    ``params_dtype`` (default fp32): the VLM's parameter dtype (``backbone.build_backbone``); the rest stays fp32.
     """
     context = torch.device(device) if device is not None else nullcontext()
     with context:
-        vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer)
+        vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer, params_dtype=params_dtype)
         model_cls = QwenVLAModel if preset.family == "qwen-vla" else Pi0Model
         model = model_cls(preset, vlm, tokenizer)
     apply_precision_policy(model)  # fp32 islands under bf16 autocast; nothing changes in fp32
