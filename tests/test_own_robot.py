@@ -30,34 +30,43 @@ TRAIN = ["--set=steps=2", "--set=batch_size=4", "--set=warmup_steps=1", "--set=l
 
 def write_foreign_dataset(root: Path) -> Path:
     """6-DoF arm, cameras ``front`` / ``gripper`` stored as mp4, joint actions in radians, a 0..1 gripper."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     joints = [f"joint_{i}" for i in range(5)] + ["gripper"]
-    image = {"dtype": "video", "shape": (HEIGHT, WIDTH, 3), "names": ["height", "width", "channels"]}
-    features = {
-        "observation.images.front": image,
-        "observation.images.gripper": dict(image),
-        "observation.state": {"dtype": "float32", "shape": (6,), "names": joints},
-        "action": {"dtype": "float32", "shape": (6,), "names": joints},
-    }
-    dataset = LeRobotDataset.create(f"local/{NAME}", fps=FPS, root=root, features=features, use_videos=True,
-                                    robot_type="so100")
-    rng = np.random.default_rng(0)
-    for episode in range(EPISODES):
-        target = rng.uniform(-1.5, 1.5, 5)
-        for frame in range(FRAMES):
-            phase = frame / (FRAMES - 1)
-            joint = (target * phase).astype(np.float32)
-            grip = np.float32(1.0 if phase < 0.5 else 0.0)
-            picture = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
-            picture[:, : int(WIDTH * phase) + 1, episode] = 200  # a bar that grows with the phase
-            dataset.add_frame({"observation.images.front": picture, "observation.images.gripper": picture[::-1].copy(),
-                               "observation.state": np.append(joint, grip).astype(np.float32),
-                               "action": np.append(joint, grip).astype(np.float32), "task": "pick up the cube"})
-        dataset.save_episode()
-    dataset.finalize()
+    write_lerobot_dataset(root, NAME, FPS, {"front": (HEIGHT, WIDTH), "gripper": (HEIGHT, WIDTH)}, joints, joints,
+                          EPISODES, FRAMES, robot_type="so100")
     info = json.loads((root / "meta" / "info.json").read_text())
     assert "uvla_embodiment" not in info and info["features"]["observation.images.front"]["dtype"] == "video"
+    return root
+
+
+def write_lerobot_dataset(root: Path, name: str, fps: int, cameras: dict[str, tuple[int, int]], actions: list[str],
+                          states: list[str], episodes: int, frames: int, robot_type: str) -> Path:
+    """A dataset written with LeRobot's own API, as a user's recording script would: each camera
+    ``observation.images.<key>`` an mp4 of its own ``(height, width)``, joint-like actions that ramp
+    to a per-episode target (radians), the channels named ``*gripper*`` 1 then 0 (open, then closed),
+    the state equal to the action's leading channels."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    features = {f"observation.images.{key}": {"dtype": "video", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
+                for key, (h, w) in cameras.items()}
+    features["observation.state"] = {"dtype": "float32", "shape": (len(states),), "names": states}
+    features["action"] = {"dtype": "float32", "shape": (len(actions),), "names": actions}
+    dataset = LeRobotDataset.create(f"local/{name}", fps=fps, root=root, features=features, use_videos=True,
+                                    robot_type=robot_type)
+    rng = np.random.default_rng(0)
+    grippers = np.array(["gripper" in a for a in actions])
+    for episode in range(episodes):
+        target = rng.uniform(-1.5, 1.5, len(actions))
+        for frame in range(frames):
+            phase = frame / (frames - 1)
+            action = np.where(grippers, 1.0 if phase < 0.5 else 0.0, target * phase).astype(np.float32)
+            row = {"observation.state": action[: len(states)].copy(), "action": action, "task": "pick up the cube"}
+            for i, (key, (h, w)) in enumerate(cameras.items()):
+                picture = np.zeros((h, w, 3), np.uint8)
+                picture[:, : int(w * phase) + 1, (episode + i) % 3] = 200  # a bar that grows with the phase
+                row[f"observation.images.{key}"] = picture
+            dataset.add_frame(row)
+        dataset.save_episode()
+    dataset.finalize()
     return root
 
 

@@ -19,6 +19,16 @@ chunk. The normaliser is the preset's (quantile for Qwen-VLA, z-score for pi0), 
 ``predict`` inverts exactly what the data pipeline applied. Images a prompt's camera list does
 not name are refused; missing views are simply not fed (the prompt tags the ones present).
 
+Every observation is checked before it reaches the model by ``check_observation``, the one check
+``uvla serve`` runs on each request too (``serving.protocol.validate_request``): its keys (another
+protocol's, openpi's ``observation/image`` or LeRobot's ``observation.state``, named with ours), the
+instruction, each view (uint8 ``[H, W, 3]``) and the state (numeric, finite, exactly the prompt's
+``state_channels`` wide). Why here and not in the model: a wrong-width state used to pass silently
+through qwen-vla (which feeds no state) and fail inside pi0's normaliser as a numpy broadcasting
+error that did not say ``state``; and a server that checked on its own drifted from what ``predict``
+took. A missing state is refused only by a preset that feeds one (pi0: its state token would be a
+zero one); the server asks for it always, so that one request fits every checkpoint of the robot.
+
 The prompt states the control frequency of that same dataset: the data pipeline renders every
 training prompt with the dataset's recorded rate (``meta/info.json``'s fps), not the embodiment
 YAML's default, and a chunk un-normalised with a dataset's stats is a chunk at that dataset's
@@ -39,6 +49,7 @@ evaluation and serving, which load a ``Policy`` and never the reverse.
 
 from __future__ import annotations
 
+import difflib
 import json
 import warnings
 from collections.abc import Mapping
@@ -50,12 +61,181 @@ import torch
 
 from unified_vla.action_space import ChannelStats, make_normalizer, pack_state, unpack_actions
 from unified_vla.embodiment import Embodiment, embodiment_files, load_embodiment
-from unified_vla.errors import ConfigError
+from unified_vla.errors import ConfigError, _short_repr
 from unified_vla.models.flow_vla import FlowVLA
-from unified_vla.models.processing import VLASample, check_views
+from unified_vla.models.processing import VLASample
 
 
 CLIP_MODES = ("data", "none")
+OBSERVATION_KEYS = ("embodiment", "instruction", "images", "state", "dataset")
+SHOWN_VALUES = 8  # an error lists a state's values only up to this width (else its dtype and shape)
+
+
+# ---------------------------------------------------------------- the input check
+def check_observation(observation, embodiment_of, *, state_required: bool = False, max_image_side: int | None = None,
+                      extra_keys: tuple[str, ...] = ()) -> dict:
+    """``observation`` checked field by field: a ``ConfigError`` naming the first bad field (``state``,
+    ``images.<view>``, ...), its value (an array as its dtype and shape, never its contents) and the expected
+    shape; else the observation as the model takes it (``images`` {view: uint8 [H, W, 3]} in the given order,
+    ``state`` float64 ``[c_s]`` when given, other keys as they came).
+
+    ``embodiment_of``: name -> ``Embodiment`` (the checkpoint's stored prompt; raises for an unknown name);
+    ``state_required``: a missing state is refused too (the server; a preset that feeds the state);
+    ``max_image_side``: each view's sides at most this (the server's cost bound; None: any size);
+    ``extra_keys``: keys the caller takes besides ``OBSERVATION_KEYS`` (the server's ``noise``, ``seed``).
+    Shared by ``Policy.sample`` and the server, so both refuse alike (tests/test_observation_checks.py)."""
+    if not isinstance(observation, Mapping):
+        raise ConfigError("observation", _described(observation), "expected a map of observation fields "
+                          f"({', '.join(OBSERVATION_KEYS)})")
+    known = (*OBSERVATION_KEYS, *extra_keys)
+    unknown = [key for key in observation if key not in known]
+    if unknown:
+        raise _unknown_key(unknown[0], observation, embodiment_of, known)
+    for key in ("embodiment", "instruction"):
+        if key not in observation:
+            raise ConfigError(key, "<missing>", "this observation key is required")
+    name = observation["embodiment"]
+    if not isinstance(name, str):
+        raise ConfigError("embodiment", _described(name), "must be a string naming the robot's prompt")
+    body = embodiment_of(name)
+    checked = dict(observation)
+    checked["instruction"] = check_instruction(observation["instruction"])
+    checked["images"] = check_images(observation.get("images"), body, max_image_side)
+    state = observation.get("state")
+    if state is None:
+        checked.pop("state", None)
+        if state_required and body.num_state_channels:
+            raise ConfigError("state", "<missing>", f"required; {_state_shape(body)}, native units, in that order")
+    else:
+        checked["state"] = check_state(state, body)
+    return checked
+
+
+def check_instruction(instruction) -> str:
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise ConfigError("instruction", _described(instruction), "must be a non-empty string: the task, "
+                          "e.g. 'pick up the red block'")
+    return instruction
+
+
+def check_images(images, body: Embodiment, max_side: int | None = None) -> dict[str, np.ndarray]:
+    """{view: uint8 [H, W, 3]} of ``body``'s cameras (any subset: a missing view is not fed)."""
+    if images is None:
+        return {}
+    if not isinstance(images, Mapping):
+        raise ConfigError("images", _described(images), f"must map view name -> uint8 [H, W, 3] image; "
+                          f"{body.name}'s views: {', '.join(body.cameras)}")
+    out = {}
+    for view, image in images.items():
+        if not isinstance(view, str) or view not in body.cameras:
+            raise ConfigError("images", _described(view), f"unknown view; {body.name} has cameras: {', '.join(body.cameras)}",
+                              suggestions=difflib.get_close_matches(view, body.cameras, n=2) if isinstance(view, str) else ())
+        field = f"images.{view}"
+        array = _as_array(image)
+        bound = "" if max_side is None else f" with 1 <= H, W <= {max_side} (the model sees every view resized to its " \
+                                            "side, so resize a larger one before sending it)"
+        expected = f"expected a uint8 [H, W, 3] RGB image{bound or ' (any H, W >= 1)'}"
+        if array is None:
+            raise ConfigError(field, _described(image), expected)
+        shape = f"{array.dtype}{list(array.shape)}"
+        if array.dtype != np.uint8:
+            raise ConfigError(field, shape, f"{expected}: the dtype must be uint8 (RGB, 0..255)")
+        if array.ndim != 3 or array.shape[-1] != 3 or min(array.shape[:2]) < 1 or \
+                (max_side is not None and max(array.shape[:2]) > max_side):
+            raise ConfigError(field, shape, expected)
+        out[view] = array if array.flags.writeable else array.copy()  # torch wants a writable buffer (a frame's is not)
+    return out
+
+
+def check_state(state, body: Embodiment) -> np.ndarray:
+    """Native proprio ``float64 [c_s]``: numeric, exactly ``body``'s state channels wide, finite (as float32 too)."""
+    expected = _state_shape(body)
+    array = _as_array(state)
+    if array is None or array.dtype.kind not in "fiu":  # bool, strings, objects: not a measurement
+        what = _described(state) if array is None else f"{array.dtype}{list(array.shape)}"
+        raise ConfigError("state", what, f"must be a numeric array; {expected}")
+    if array.shape != (body.num_state_channels,):
+        raise ConfigError("state", f"{array.dtype}{list(array.shape)}", expected)
+    array = array.astype(np.float64)
+    with np.errstate(over="ignore"):  # the model takes it as float32: 1e300 is finite only before that cast
+        bad = ~np.isfinite(array) | ~np.isfinite(array.astype(np.float32))
+    if bad.any():
+        channels = np.flatnonzero(bad)
+        where = ", ".join(f"channel {i} ({body.state_channels[i].name})" for i in channels[:3]) + \
+            (f" and {len(channels) - 3} more" if len(channels) > 3 else "")
+        value = array.tolist() if array.size <= SHOWN_VALUES else f"float64[{array.size}] with NaN/inf"
+        raise ConfigError("state", value, f"must be finite (no NaN / inf, |state| <= {np.finfo(np.float32).max:.3g} "
+                          f"as float32): {where}")
+    return array
+
+
+def _state_shape(body: Embodiment) -> str:
+    names = [c.name for c in body.state_channels]
+    shown = ", ".join(names[:4]) + (f", ... {names[-1]}" if len(names) > 4 else "")
+    return (f"expected shape [{body.num_state_channels}]: {body.name}'s {body.num_state_channels} state channels"
+            + (f" ({shown})" if names else " (send no state)"))
+
+
+def _as_array(value) -> np.ndarray | None:
+    """``value`` as an array if it is one (or a list / tensor of numbers); None where numpy would make an object
+    array of it (a dict, ragged lists)."""
+    if isinstance(value, np.ndarray):
+        return value
+    if isinstance(value, (str, bytes, Mapping)) or value is None:
+        return None
+    try:
+        array = np.asarray(value)
+    except (ValueError, TypeError):
+        return None
+    return None if array.dtype.kind == "O" else array
+
+
+def _described(value) -> object:
+    """What an error shows of ``value``: an array as its dtype and shape, anything else capped by ``ConfigError``."""
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype}{list(value.shape)}"
+    if isinstance(value, (list, tuple)) and len(value) > SHOWN_VALUES:
+        return f"a {type(value).__name__} of {len(value)} items"
+    return value
+
+
+# keys of another observation layout -> ours: openpi's examples (observation/image, observation/state, prompt),
+# LeRobot's dataset features (observation.images.<camera>, observation.state, task)
+_FOREIGN_PARTS = (("state", "state"), ("image", "images"), ("rgb", "images"), ("camera", "images"))
+_FOREIGN_TEXT_KEYS = ("prompt", "task", "language_instruction", "lang")
+
+
+def _foreign_key(key) -> tuple[bool, str | None]:
+    """Whether ``key`` is another protocol's, and the key of ours it stands for (None: none that we can tell)."""
+    if not isinstance(key, str):
+        return False, None
+    if key in _FOREIGN_TEXT_KEYS:
+        return True, "instruction"
+    if "/" in key or key.startswith("observation."):
+        return True, next((ours for part, ours in _FOREIGN_PARTS if part in key.lower()), None)
+    return False, None
+
+
+def _unknown_key(key, observation: Mapping, embodiment_of, known: tuple[str, ...]) -> ConfigError:
+    foreign, ours = _foreign_key(key)
+    if not foreign:
+        return ConfigError(key if isinstance(key, str) else _short_repr(key, 60), _described(observation[key]),
+                           f"unknown observation key; known: {', '.join(known)}",
+                           suggestions=difflib.get_close_matches(key, known, n=2, cutoff=0.5) if isinstance(key, str) else ())
+    body = None
+    name = observation.get("embodiment")
+    if isinstance(name, str):
+        try:
+            body = embodiment_of(name)
+        except ConfigError:
+            pass
+    views = f"views {', '.join(body.cameras)}" if body is not None else "views of the embodiment's cameras"
+    state = f"float [{body.num_state_channels}]" if body is not None else "float [c_s]"
+    where = f"put it under '{ours}'" if ours else "use the key of ours it stands for"
+    return ConfigError(key, _described(observation[key]), f"a key of another protocol (openpi's observation/..., "
+                       f"LeRobot's observation.* or prompt); {where}. This policy takes: embodiment, instruction "
+                       f"(the task text), images: {{view: uint8 [H, W, 3]}} with {views}, state: {state} (native "
+                       "units), dataset (optional)")
 
 
 class Policy:
@@ -170,15 +350,19 @@ class Policy:
             self.noise_actor.to(self.device)
         return self
 
+    def check(self, observation: Mapping) -> dict:
+        """``check_observation`` against this policy's prompts: a missing state refused where the preset feeds it."""
+        return check_observation(observation, self.embodiment, state_required=self.model.preset.action.use_state)
+
     def sample(self, observation: Mapping) -> VLASample:
+        observation = self.check(observation)
         body = self.embodiment(observation["embodiment"])
         key = self.dataset_key(observation, body)
-        images = observation.get("images") or {}
-        check_views(body, images)
-        views = [(view, np.asarray(images[view])) for view in body.cameras if view in images]
+        images = observation["images"]
+        views = [(view, np.asarray(images[view])) for view in body.cameras if view in images]  # (tests/mutation names this line)
         state = state_mask = None
         if self.model.preset.action.use_state and observation.get("state") is not None:
-            native = np.asarray(observation["state"], dtype=np.float64)
+            native = observation["state"]
             if key in self.state_stats:
                 native = make_normalizer(self.model.preset.action.normalization, self.state_stats[key]).normalize(native)
             state, state_mask = pack_state(native, self.model.preset.action.action_dim)

@@ -75,20 +75,34 @@ def _command() -> list[str] | None:
 
 
 def _print_results(results: dict, out: Path) -> None:
+    """The table, then the verdict per env and split (read off its intervals), then what each latency timed."""
+    from unified_vla.recipes.compare.report import LATENCY_COLUMN, is_smoke_test, smoke_test_line, verdict_lines
+
     console.print(results_table(results))
+    if is_smoke_test(results):
+        console.print(smoke_test_line(results).replace("**", "").replace("`", ""), markup=False)
+    console.print("verdict, from the 95% Wilson intervals (they separate: a difference; they overlap: none this budget "
+                  "can tell):", markup=False)
+    for line in verdict_lines(results):
+        console.print("  " + line.removeprefix("- ").replace("**", ""), markup=False, soft_wrap=True)
+    timed = results["presets"][0]["latency_ms"]
+    console.print(f"{LATENCY_COLUMN}: each preset's trained SFT checkpoint (first training seed), median of "
+                  f"{timed['repeats']} Policy.predict calls on one fixed observation, {timed['threads']} torch "
+                  "thread(s).", markup=False)
     if results.get("sizes"):
-        console.print("sizes (random init, this run): " + "; ".join(
+        console.print("sizes (random-init models, not the trained checkpoints above; the same measurement): " + "; ".join(
             f"{row['preset']} {row['params']:,} params, {row['latency_ms']['median']:.1f} ms / chunk"
-            for row in results["sizes"]))
+            for row in results["sizes"]), markup=False)
     console.print(f"budget: {results['budget']['statement']}")
     console.print(f"results: {out / 'results.json'}, report: {out / 'report.md'}, plots: "
                   f"{out / 'losses.png'}, {out / 'success.png'}, {out / 'latency.png'}")
 
 
 def results_table(results: dict) -> Table:
-    from unified_vla.recipes.compare.report import table_columns, table_rows
+    from unified_vla.recipes.compare.report import is_smoke_test, table_columns, table_rows
 
-    table = Table(title=f"uvla compare — recipe '{results['recipe']['name']}', seeds "
+    smoke = " (--quick: a smoke test that every step runs, not a result)" if is_smoke_test(results) else ""
+    table = Table(title=f"uvla compare — recipe '{results['recipe']['name']}'{smoke}, seeds "
                         f"{len(results['training_seeds'])}, {results['evaluation']['episodes_per_split']} episodes per split",
                   title_justify="left")
     for column in table_columns(results):

@@ -33,15 +33,19 @@ def _open(mixture: str, stage: str | None, preset: str, data_root: Path | None, 
 @user_errors
 def check(mixture: str = MIXTURE_ARG, preset: str = PRESET_OPT, data_root: Path | None = ROOT_OPT) -> None:
     """Validate a mixture file and check each existing dataset against its embodiment prompt (action and
-    state widths, cameras, fps, image sizes) from its meta/info.json, before any training."""
-    from unified_vla.data.dataset import check_dataset_fits_prompt
+    state widths, cameras, fps, image sizes) from its meta/info.json, before any training; say when a prompt's
+    chunk_size exceeds the preset's horizon and when a channel's data leave its declared range."""
+    from unified_vla.cli.prompt import chunk_note
+    from unified_vla.data.dataset import check_dataset_fits_prompt, declared_range_warnings
     from unified_vla.data.mixture import load_mixture
     from unified_vla.embodiment import embodiment_files
     from unified_vla.images import letterbox_geometry
     from unified_vla.presets import get_preset
 
     spec, source = load_mixture(mixture)
-    size = get_preset(preset).backbone.image_size
+    model = get_preset(preset)
+    size = model.backbone.image_size
+    noted: set[str] = set()
     console.print(f"[green]✓[/] {escape(source)}: {spec.name}, {len(spec.datasets)} datasets, stages {', '.join(spec.stages)}")
     if spec.groups:
         console.print("group shares (exact): " + ", ".join(f"{g} {100 * s:.1f}%" for g, s in spec.groups.items()))
@@ -70,6 +74,12 @@ def check(mixture: str = MIXTURE_ARG, preset: str = PRESET_OPT, data_root: Path 
         if abs(fit.fps - body.control_frequency_hz) > 1e-9:
             console.print(f"      fps: the dataset records {fit.fps:g} Hz, the prompt file says {body.control_frequency_hz:g} Hz; "
                           f"training prompts state the dataset's {fit.fps:g} Hz")
+        note = chunk_note(body, model) if body.name not in noted else None
+        noted.add(body.name)
+        if note:
+            console.print(f"      note: {escape(note)}", soft_wrap=True)
+        for warning in declared_range_warnings(path, fit):
+            console.print(f"      [yellow]warning[/]: {escape(warning)}", soft_wrap=True)
 
 
 @app.command()
@@ -79,9 +89,13 @@ def stats(
     data_root: Path | None = ROOT_OPT,
     json_out: Path | None = typer.Option(None, "--json", help="Also write the rows and per-dataset stats as JSON."),
 ) -> None:
-    """Table of the mixture: dataset, embodiment, frames, episodes, weight, effective share."""
+    """Table of the mixture: dataset, embodiment, frames, episodes, weight, effective share; then each dataset's
+    normalisation stats per channel (q01, q99, mean, std, min, max), as a checkpoint stores them."""
     if json_out is not None:  # before the datasets are opened: a bad target fails at once, not after the table
         _check_json_target(json_out)
+    from unified_vla.presets import get_preset
+
+    normalization = get_preset(preset).action.normalization
     opened = _open(mixture, stage, preset, data_root, with_images=False)
     table = Table(title=f"Mixture {opened.spec.name} ({escape(opened.source)})", title_justify="left")
     for column in ("dataset", "embodiment", "loss", "group", "frames", "episodes", "weight", "share", "stages"):
@@ -100,6 +114,9 @@ def stats(
         console.print("group shares: " + ", ".join(f"{g} {100 * s:.2f}% (file: {100 * opened.spec.groups[g]:.1f}%)"
                                                    for g, s in totals.items()))
     console.print("normalisation stats are per dataset (never merged); a checkpoint stores them all.")
+    for source in opened.sources:
+        if source.stats is not None:
+            console.print(stats_table(source, normalization))
     if json_out is not None:
         import json
 
@@ -110,6 +127,27 @@ def stats(
         except OSError as err:
             raise ConfigError("--json", str(json_out), f"cannot be written ({err.strerror})") from None
         console.print(f"wrote {escape(str(json_out))}")
+
+
+def stats_table(source, normalization: str) -> Table:
+    """One dataset's normalisation stats, a row per action and state channel: what its actions are normalised
+    with in training and un-normalised with at inference (``quantile``: q01 -> -1, q99 -> +1; ``zscore``: mean, std)."""
+    import numpy as np
+
+    stats = source.stats
+    table = Table(title=f"normalisation stats of {escape(source.name)} ({stats.embodiment}, {stats.frames} frames; "
+                        f"this preset normalises by {normalization})", title_justify="left")
+    for column in ("part", "channel", "unit", "q01", "q99", "mean", "std", "min", "max"):
+        table.add_column(column, justify="left" if column in ("part", "channel", "unit") else "right")
+    body = source.embodiment
+    for part, channels, values in (("action", body.action_channels, stats.action), ("state", body.state_channels, stats.state)):
+        if values is None:
+            continue
+        for i in range(values.channels):
+            name, unit = (channels[i].name, channels[i].unit) if i < len(channels) else (f"[{i}]", "")
+            table.add_row(part, name, unit, *(f"{float(np.asarray(getattr(values, k))[i]):.4g}"
+                                              for k in ("q01", "q99", "mean", "std", "min", "max")))
+    return table
 
 
 def _check_json_target(path: Path) -> None:

@@ -25,6 +25,9 @@ app = typer.Typer(
 )
 
 
+PRESET_HELP = "Model preset (uvla presets): say when chunk_size exceeds its horizon H, and what is used instead."
+
+
 @app.command()
 @user_errors
 def render(
@@ -32,10 +35,51 @@ def render(
     instruction: str = typer.Option(..., "--instruction", "-i", help="The task, e.g. 'put the spoon on the towel'."),
     fps: float | None = typer.Option(None, "--fps", help="Override the control frequency in Hz."),
     chunk: int | None = typer.Option(None, "--chunk", help="Override the number of predicted steps."),
+    preset: str | None = typer.Option(None, "--preset", help="Render the chunk this model preset is prompted with "
+                                      "(the file's chunk_size, at most the preset's horizon; pi0: all H)."),
 ) -> None:
-    """Print the embodiment prompt sentence on stdout (and nothing else)."""
+    """Print the embodiment prompt sentence on stdout (and nothing else; a note on stderr with --preset)."""
     body = load_embodiment(embodiment)
+    if preset is not None:
+        if chunk is not None:
+            raise ConfigError("--chunk", chunk, "give --chunk or --preset, not both (--preset renders the chunk "
+                              "that preset's model is prompted with)")
+        model = _preset(preset)
+        chunk = prompted_chunk(body, model)
+        note = chunk_note(body, model)
+        if note:
+            err_console.print(f"note: {escape(note)}", soft_wrap=True)
     typer.echo(body.render_prompt(instruction, fps=fps, chunk_size=chunk))
+
+
+def _preset(name: str):
+    from unified_vla.presets import get_preset
+
+    try:
+        return get_preset(name)
+    except ConfigError as err:  # an unknown name: one line naming the option, with the close ones
+        raise ConfigError("--preset", name, err.allowed, suggestions=err.suggestions) from None
+
+
+def prompted_chunk(body, preset) -> int:
+    """The steps a prompt of ``body`` asks ``preset``'s model for: the data pipeline's and the policy's
+    ``label_steps`` (the chunk, at most H; openpi's pi0 supervises, and so prompts, all H)."""
+    horizon = preset.action.horizon
+    return horizon if preset.action.supervised_horizon == "horizon" else min(body.chunk_size, horizon)
+
+
+def chunk_note(body, preset) -> str | None:
+    """One line when ``body``'s chunk_size is more than ``preset`` can predict, else None. Said before training by
+    ``prompt validate / render --preset``, ``data check`` and ``uvla stage``: a 50-step chunk under a 16-step
+    horizon trains, prompts and serves 16 steps, and the user who wrote 50 used to learn it from the served
+    actions' shape."""
+    horizon = preset.action.horizon
+    if body.chunk_size <= horizon:
+        return None
+    steps = min(body.chunk_size, horizon)
+    return (f"{body.name}: chunk_size {body.chunk_size} exceeds {preset.name}'s horizon H = {horizon}: {steps} are "
+            f"used (the prompt asks for the next {prompted_chunk(body, preset)}, a policy returns {steps} actions per "
+            f"chunk); set chunk_size <= {horizon} to say so in the file, or pick a preset with a longer horizon")
 
 
 @app.command("list")
@@ -59,8 +103,13 @@ def embodiments_table() -> Table:
 
 
 @app.command()
-def validate(files: list[Path] = typer.Argument(..., help="YAML files to check.")) -> None:
+@user_errors
+def validate(
+    files: list[Path] = typer.Argument(..., help="YAML files to check."),
+    preset: str | None = typer.Option(None, "--preset", help=PRESET_HELP),
+) -> None:
     """Check embodiment YAML files; exits 1 if any is invalid, naming file, field and value."""
+    model = _preset(preset) if preset is not None else None  # a bad --preset: one line, exit 2, before any file
     failures = 0
     for file in files:
         try:
@@ -70,6 +119,9 @@ def validate(files: list[Path] = typer.Argument(..., help="YAML files to check."
             err_console.print(f"[red]✗[/] {escape(str(err))}")
         else:
             console.print(f"[green]✓[/] {escape(str(file))}: {body.name} ({body.num_action_channels} action channels)")
+            note = chunk_note(body, model) if model is not None else None
+            if note:
+                console.print(f"  note: {escape(note)}")
     if failures:
         raise typer.Exit(1)
 
@@ -120,7 +172,8 @@ waist: false
 mobile_base: false
 # Control frequency in Hz ("The control frequency is <fps> Hz.")
 control_frequency_hz: 10
-# Steps predicted per chunk, at most the preset's horizon H (16 for Qwen-VLA, 50 for pi0).
+# Steps predicted per chunk, at most the preset's horizon H (16 for Qwen-VLA, 50 for pi0); a larger one
+# is cut to H (`uvla prompt validate --preset P` says what is used).
 chunk_size: 16
 # Camera views in the order images are fed. Any lowercase names (a-z, 0-9, _), e.g. [front, gripper];
 # conventional ones: {", ".join(CAMERA_VIEWS)}. A dataset stores view V under observation.images.V,
@@ -132,6 +185,9 @@ cameras: [third_person, cam_wrist]
 # The action channels, in the order they fill the leading columns of the [H, K] tensor
 # (at most K = 32). Each has a name, a unit and a family:
 {families}
+# and optionally a range: [low, high] in its unit, what the body can execute: a policy's outputs are
+# clipped to it (else to the range the training data covered); `uvla data check` warns when the data
+# (q01..q99) leave it -- often a unit mismatch (degrees for rad, 0..100 for 0..1).
 action_channels:
   - {{name: dx, unit: m, family: eef_position_delta}}
   - {{name: dy, unit: m, family: eef_position_delta}}
@@ -140,6 +196,8 @@ action_channels:
   - {{name: dpitch, unit: rad, family: eef_rotation_delta}}
   - {{name: dyaw, unit: rad, family: eef_rotation_delta}}
   - {{name: gripper, unit: dimensionless, family: gripper}}
+  # e.g. the gripper with its range (in place of the line above):
+  # - {{name: gripper, unit: dimensionless, family: gripper, range: [0.0, 1.0]}}
 # Proprio state channels, same format (optional; pi0 feeds them as one state token).
 state_channels:
   - {{name: gripper, unit: dimensionless, family: gripper}}

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 
 from unified_vla.cli._common import console, user_errors
 from unified_vla.errors import ConfigError
@@ -57,7 +58,8 @@ def _stage_command(stage: str):
         mixture: str | None = typer.Option(None, "--mixture", help="Data mixture YAML (default: the config's)."),
         init: str | None = typer.Option(None, "--init", help="Checkpoint or run folder of an earlier stage to start from."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint."),
-        branch: str | None = typer.Option(None, "--branch", help="SFT only: multitask | teleop."),
+        branch: str | None = typer.Option(None, "--branch", help="multitask | teleop (the SFT branch).",
+                                          hidden=stage != "sft"),  # still parsed there, to refuse it in one line
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set steps=200 (repeatable)."),
         nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel processes (torchrun, gloo on CPU)."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Load --init / --resume checkpoints even if their files differ from the sha256 their save recorded, or they predate that record."),
@@ -67,6 +69,9 @@ def _stage_command(stage: str):
             _launch_torchrun(stage, nproc, {"out": out, "preset": preset, "config": config, "mixture": mixture,
                                             "init": init, "resume": resume, "branch": branch, "set": sets,
                                             "no-verify": no_verify})
+        if int(os.environ.get("RANK", "0")) == 0:
+            for note in chunk_notes(resolved):
+                console.print(f"note: {escape(note)}", soft_wrap=True)
         from unified_vla.training.checkpoint import verification
 
         with verification(not no_verify):
@@ -81,6 +86,46 @@ def _stage_command(stage: str):
         "sft": "SFT: fine-tune everything, --branch multitask (balanced) or teleop (one embodiment).",
     }[stage]
     return command
+
+
+def chunk_notes(resolved) -> list[str]:
+    """``prompt.chunk_note`` for each embodiment this stage trains (its mixture's datasets of the stage), before
+    the model is built: a prompt asking 50 steps of a 16-step preset trains 16, and says so here. Best effort:
+    a mixture or dataset that does not open is left to the stage, which names what is wrong."""
+    import json
+
+    from unified_vla.cli.prompt import chunk_note
+    from unified_vla.data.mixture import load_mixture
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.presets import get_preset
+
+    try:
+        spec, _ = load_mixture(resolved.mixture)
+        preset = get_preset(resolved.preset)
+    except ConfigError:
+        return []
+    root = Path(resolved.data_root) if resolved.data_root else Path.cwd()
+    notes, seen = [], set()
+    for entry in spec.datasets:
+        if entry.loss != "action" or resolved.stage not in entry.stages:
+            continue
+        name = entry.embodiment
+        if name is None:  # recorded in the dataset's info.json, if it is there yet
+            path = Path(entry.path) if Path(entry.path).is_absolute() else root / entry.path
+            try:
+                name = json.loads((path / "meta" / "info.json").read_text()).get("uvla_embodiment")
+            except (OSError, ValueError):
+                name = None
+        if not isinstance(name, str) or name in seen:
+            continue
+        seen.add(name)
+        try:
+            note = chunk_note(load_embodiment(name), preset)
+        except ConfigError:
+            continue
+        if note:
+            notes.append(note)
+    return notes
 
 
 def _launch_torchrun(stage: str, nproc: int, options: dict) -> None:

@@ -287,6 +287,50 @@ def check_dataset_fits_prompt(path: str | os.PathLike, embodiment: str | None = 
     return DatasetFit(info, body, width, state_width, keys, float(fps))
 
 
+def declared_range_warnings(path: str | os.PathLike, fit: DatasetFit) -> list[str]:
+    """One line per channel whose declared ``range`` its data leave: the data's q01..q99 (the quantiles the
+    normaliser uses, over every frame) not inside ``[low, high]``. ``uvla data check`` prints them.
+
+    Why: a policy's outputs are clipped to the declared range, so a range that the data leave -- most often a
+    unit mismatch (a gripper declared [0, 1] but recorded 0..100, degrees declared as radians) -- would cut
+    every chunk to its edge without a word. A warning, not an error: a range narrower than what was recorded
+    may be what the body can do. Reads the action / state columns of ``data/*.parquet`` (no frame decoded),
+    and only when the prompt declares a range; ``check_dataset_fits_prompt`` itself reads ``meta/info.json``
+    alone, as it runs on every open of the dataset."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from unified_vla.embodiment import embodiment_files
+
+    body = fit.embodiment
+    columns = [(ACTION_KEY, "action", body.action_channels)]
+    if fit.state_width is not None:
+        columns.append((STATE_KEY, "state", body.state_channels))
+    columns = [(key, kind, channels) for key, kind, channels in columns if any(c.range is not None for c in channels)]
+    files = sorted(Path(path).glob("data/*/*.parquet"))
+    if not columns or not files:
+        return []
+    prompt_file = embodiment_files().get(body.name, f"prompts/{body.name}.yaml")
+    table = pa.concat_tables([pq.read_table(file, columns=[key for key, _, _ in columns]) for file in files])
+    lines = []
+    for key, kind, channels in columns:
+        column = table.column(key).combine_chunks()
+        values = column.flatten().to_numpy(zero_copy_only=False).reshape(len(column), -1).astype(np.float64)
+        if values.shape[0] == 0:
+            continue
+        q01, q99 = np.quantile(values, 0.01, axis=0), np.quantile(values, 0.99, axis=0)
+        for i, channel in enumerate(channels):
+            if channel.range is None:
+                continue
+            low, high = channel.range
+            slack = 1e-6 * max(1.0, abs(low), abs(high))  # float32 storage of a value at the very edge
+            if q01[i] < low - slack or q99[i] > high + slack:
+                lines.append(f"{kind} channel '{channel.name}': its data (q01..q99 = [{q01[i]:.4g}, {q99[i]:.4g}] "
+                             f"{channel.unit}) lie outside its declared range [{low:g}, {high:g}] in {prompt_file}: "
+                             "a policy's outputs are clipped to that range; check the channel's unit or its range")
+    return lines
+
+
 class LeRobotSource:
     """Unified samples from one LeRobot dataset, normalised with that dataset's own stats.
 

@@ -26,7 +26,11 @@ A request (every key but ``embodiment`` / ``instruction`` optional)::
                                        <= 128 tokens of the model's tokenizer, no special token in it
     images        {view: uint8[H, W, 3]}  views of that embodiment's cameras; a missing view is not fed;
                                        H, W <= 10x the model's image side (metadata "limits")
-    state         float[c_s]           native proprio, c_s = the embodiment's state channels, finite
+    state         float[c_s]           native proprio, c_s = the embodiment's state channels, finite;
+                                       required when it has state channels
+
+The embodiment's cameras, state channels and chunk are the checkpoint's (its lineage's stored prompts),
+never a prompt file on disk: a robot's request is checked against what the model trained with.
     dataset       str                  whose stats un-normalise the actions (default: the server's)
     noise         float[H, K]          the flow's initial noise (exactly what ``Policy.predict`` takes),
                                        finite as float32 and |noise| <= 100 (a standard-normal draw)
@@ -52,7 +56,6 @@ chunk that still came out non-finite rather than send it.
 
 from __future__ import annotations
 
-import difflib
 import functools
 import json
 from collections.abc import Callable, Mapping, Sequence
@@ -62,6 +65,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from unified_vla.embodiment import Embodiment
 from unified_vla.errors import ConfigError, _short_repr, unknown_name_error
 
 PROTOCOL = "openpi-websocket/msgpack-numpy"
@@ -187,6 +191,7 @@ class ServedEmbodiment:
     state_channels: int
     datasets: tuple[str, ...]  # the checkpoint's datasets of this embodiment (their stats)
     default_dataset: str
+    body: Embodiment  # the prompt the checkpoint trained with (its lineage's), what a request is checked against
 
 
 @dataclass(frozen=True)
@@ -224,7 +229,15 @@ def validate_request(raw: Any, served: Mapping[str, ServedEmbodiment], noise_sha
     """The request ``raw`` (a decoded frame) checked field by field; a ``ConfigError`` naming the first
     bad field and its value. Everything ``Policy.predict`` could fail on inside a batch is checked here,
     so one client's malformed observation never costs the others their batch, and so is what would make
-    it cost more than a normal one (``limits``)."""
+    it cost more than a normal one (``limits``).
+
+    The observation itself (keys, instruction, images per view, state) goes through ``check_observation``,
+    the check ``Policy.predict`` runs, against the checkpoint's stored prompts: a request is refused here
+    exactly when, and with the words with which, ``predict`` would refuse it. Only what costs the server
+    (the limits), the noise / seed and the dataset are checked here alone; and the state is asked for
+    whatever the preset, so one request fits every checkpoint of that robot."""
+    from unified_vla.policy import check_observation
+
     limits = limits or RequestLimits()
     if not isinstance(raw, dict):
         raise ConfigError("message", raw, f"expected a map of observation fields ({', '.join(REQUEST_KEYS)}), "
@@ -232,33 +245,28 @@ def validate_request(raw: Any, served: Mapping[str, ServedEmbodiment], noise_sha
     for key in raw:
         if not isinstance(key, str):
             raise ConfigError("message", key, "observation keys must be strings")
-        if key not in REQUEST_KEYS:
-            raise ConfigError(key, raw[key], f"unknown observation key; known: {', '.join(REQUEST_KEYS)}",
-                              suggestions=difflib.get_close_matches(key, REQUEST_KEYS, n=2, cutoff=0.5))
-    for key in ("embodiment", "instruction"):
-        if key not in raw:
-            raise ConfigError(key, "<missing>", "this observation key is required")
-    name = raw["embodiment"]
-    if not isinstance(name, str) or name not in served:
-        if isinstance(name, str):
+
+    def embodiment_of(name: str):
+        if name not in served:
             raise unknown_name_error("embodiment", name, served)
-        raise ConfigError("embodiment", name, f"must be a string naming one of: {', '.join(served)}")
-    body = served[name]
-    observation = {"embodiment": name, "instruction": _instruction(raw["instruction"], limits),
-                   "images": _images(raw.get("images", {}), body, limits.max_image_side),
-                   "dataset": _dataset(raw.get("dataset"), body)}
-    if body.state_channels or raw.get("state") is not None:
-        observation["state"] = _state(raw.get("state", "<missing>"), body)
+        return served[name].body
+
+    checked = check_observation(raw, embodiment_of, state_required=True, max_image_side=limits.max_image_side,
+                                extra_keys=("noise", "seed"))
+    body = served[checked["embodiment"]]
+    observation = {"embodiment": body.name, "instruction": _instruction(checked["instruction"], limits),
+                   "images": checked["images"], "dataset": _dataset(raw.get("dataset"), body)}
+    if "state" in checked:
+        observation["state"] = checked["state"]
     noise, seed = _noise(raw.get("noise"), raw.get("seed"), noise_shape, limits.max_noise_abs)
     return Request(observation, noise, seed)
 
 
-def _instruction(instruction: Any, limits: RequestLimits) -> str:
+def _instruction(instruction: str, limits: RequestLimits) -> str:
     """Bytes first (cheap, and they bound the tokenizer's work), then the special tokens, then the tokens
-    (what the prefill costs): 2000 characters may be 8000 bytes and 8000 tokens."""
+    (what the prefill costs): 2000 characters may be 8000 bytes and 8000 tokens. (That it is a non-empty
+    string, ``check_observation`` has checked.)"""
     bytes_limit, token_limit = limits.max_instruction_bytes, limits.max_instruction_tokens
-    if not isinstance(instruction, str) or not instruction.strip():
-        raise ConfigError("instruction", instruction, f"must be a non-empty string of at most {bytes_limit} UTF-8 bytes")
     size = len(instruction.encode("utf-8", errors="surrogatepass"))
     if size > bytes_limit:
         raise ConfigError("instruction", instruction, f"is {size} UTF-8 bytes ({len(instruction)} characters); "
@@ -275,50 +283,12 @@ def _instruction(instruction: Any, limits: RequestLimits) -> str:
     return instruction
 
 
-def _images(images: Any, body: ServedEmbodiment, max_side: int = MAX_IMAGE_SIDE) -> dict[str, np.ndarray]:
-    if not isinstance(images, dict):
-        raise ConfigError("images", images, "must map view name -> uint8 [H, W, 3] image")
-    out = {}
-    for view, image in images.items():
-        if not isinstance(view, str) or view not in body.cameras:
-            raise ConfigError("images", view, f"unknown view; {body.name} has cameras: {', '.join(body.cameras)}")
-        field = f"images.{view}"
-        if not isinstance(image, np.ndarray):
-            raise ConfigError(field, image, "must be a numpy uint8 [H, W, 3] array")
-        shape = f"{image.dtype}{list(image.shape)}"
-        if image.dtype != np.uint8:
-            raise ConfigError(field, shape, "expected dtype uint8 (RGB, 0..255)")
-        if image.ndim != 3 or image.shape[-1] != 3 or not all(1 <= s <= max_side for s in image.shape[:2]):
-            raise ConfigError(field, shape, f"expected shape [H, W, 3] with 1 <= H, W <= {max_side} (the model sees "
-                              "every view resized, so resize a larger one before sending it)")
-        out[view] = np.array(image)  # a writable copy: the decoded one is a view of the read-only frame
-    return out
-
-
 def _dataset(dataset: Any, body: ServedEmbodiment) -> str:
     if dataset is None:
         return body.default_dataset
     if not isinstance(dataset, str) or dataset not in body.datasets:
         raise ConfigError("dataset", dataset, f"the checkpoint's datasets of {body.name}: {', '.join(body.datasets)}")
     return dataset
-
-
-def _state(state: Any, body: ServedEmbodiment) -> np.ndarray:
-    if isinstance(state, (list, tuple)) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in state):
-        state = np.asarray(state, dtype=np.float64)
-    if not isinstance(state, np.ndarray) or state.dtype.kind not in "fiu":
-        raise ConfigError("state", state, f"must be a numeric [{body.state_channels}] array (native units)")
-    if state.shape != (body.state_channels,):
-        raise ConfigError("state", f"{state.dtype}{list(state.shape)}",
-                          f"{body.name} has {body.state_channels} state channels: expected shape [{body.state_channels}]")
-    state = state.astype(np.float64)
-    if not np.isfinite(state).all():
-        raise ConfigError("state", state.tolist(), "must be finite (no NaN / inf)")
-    with np.errstate(over="ignore"):  # the model takes it as float32: 1e300 is finite only before that cast
-        representable = np.isfinite(state.astype(np.float32)).all()
-    if not representable:
-        raise ConfigError("state", state.tolist(), f"must be finite as float32 (|state| <= {np.finfo(np.float32).max:.3g})")
-    return state
 
 
 def _noise(noise: Any, seed: Any, shape: tuple[int, int], max_abs: float = MAX_NOISE_ABS) -> tuple[np.ndarray | None, int | None]:

@@ -11,9 +11,13 @@ open connection has a request queued -- one client never waits for a batch partn
 come, so batching costs a lone robot nothing. Each request carries (or is given) its own noise
 row, so its actions do not depend on what it was batched with (tested bit for bit).
 
-Robustness: a request is checked field by field before it joins a batch (``protocol.validate_request``);
-a malformed one is answered with an error naming the field and the value and that connection goes
-on. A batch that still fails is re-run one request at a time, so only the culprit gets the error; a
+What is served is the checkpoint's: each embodiment's cameras, channels, units and chunk come from the
+prompts its lineage stores (``stored_embodiment``), as ``Policy.predict`` uses them, so the server runs
+where the prompt file is gone and an edited file on disk changes nothing it advertises or accepts.
+
+Robustness: a request is checked field by field before it joins a batch (``protocol.validate_request``,
+whose observation check is ``Policy.predict``'s own ``check_observation``); a malformed one is answered
+with an error naming the field and the value and that connection goes on. A batch that still fails is re-run one request at a time, so only the culprit gets the error; a
 chunk that came out non-finite is refused (field ``actions``), never sent.
 
 Fairness: the loop only moves frames. Decoding and checking a request (its instruction tokenised to
@@ -125,9 +129,8 @@ def max_message_bytes(served: dict[str, ServedEmbodiment], limits: RequestLimits
 
 def served_embodiments(policy, default_dataset: str | None = None) -> dict[str, ServedEmbodiment]:
     """The embodiments a checkpoint can act for: those of the datasets its lineage has stats for
-    (actions are un-normalised with a dataset's stats, so no stats means no native actions)."""
-    from unified_vla.embodiment import load_embodiment
-
+    (actions are un-normalised with a dataset's stats, so no stats means no native actions), each
+    described by the prompt the checkpoint trained with (``stored_embodiment``)."""
     records = _stats_records(policy)
     if default_dataset is not None and default_dataset not in records:
         raise ConfigError("--dataset", default_dataset, f"the checkpoint has stats for: {', '.join(records)}")
@@ -136,14 +139,30 @@ def served_embodiments(policy, default_dataset: str | None = None) -> dict[str, 
         by_body.setdefault(record["embodiment"], []).append(name)
     served = {}
     for body_name, datasets in by_body.items():
-        body = load_embodiment(body_name)
+        body = stored_embodiment(policy, body_name)
         if default_dataset is not None and records[default_dataset]["embodiment"] == body_name:
             default = default_dataset
         else:
             default = _default_dataset(records, body_name, datasets)
         served[body_name] = ServedEmbodiment(body_name, tuple(body.cameras), body.num_state_channels,
-                                             tuple(datasets), default)
+                                             tuple(datasets), default, body)
     return served
+
+
+def stored_embodiment(policy, name: str):
+    """The prompt ``name`` as the checkpoint trained with it -- what ``Policy.predict`` uses -- never the file
+    now on the prompt search path: a server started where the prompt is gone must still serve (it exited 2 with
+    ``unknown embodiment`` before), and one started beside an edited prompt must advertise and accept what the
+    model was trained on (it advertised the edited cameras and chunk, then refused every request). Through
+    ``policy.embodiment`` where there is one, so an edited file gives ``predict``'s one warning; a wrapped policy
+    (tests, benchmarks) is read from its lineage; a checkpoint older than the record from prompts/, as predict does."""
+    lookup = getattr(policy, "embodiment", None)
+    if callable(lookup):
+        return lookup(name)
+    from unified_vla.embodiment import Embodiment, load_embodiment
+
+    stored = (getattr(policy.lineage, "embodiments", None) or {}).get(name)
+    return Embodiment.model_validate(stored) if stored is not None else load_embodiment(name)
 
 
 def _stats_records(policy) -> dict[str, dict]:
@@ -170,8 +189,8 @@ def _default_dataset(records: dict[str, dict], body_name: str, datasets: list[st
 
 def server_metadata(policy, served: dict[str, ServedEmbodiment], batch_window_ms: float, max_batch: int,
                     limits: RequestLimits | None = None) -> dict:
-    """What a client reads on connect: enough to build valid requests and interpret the actions."""
-    from unified_vla.embodiment import load_embodiment
+    """What a client reads on connect: enough to build valid requests and interpret the actions (each
+    embodiment as the checkpoint stores it: ``served``'s prompts)."""
     from unified_vla.training.lineage import lineage_digest
 
     limits = limits or request_limits(policy)
@@ -180,7 +199,7 @@ def server_metadata(policy, served: dict[str, ServedEmbodiment], batch_window_ms
     records = _stats_records(policy)
     embodiments = {}
     for name, spec in served.items():
-        body = load_embodiment(name)
+        body = spec.body
         embodiments[name] = {
             "cameras": list(body.cameras),
             "chunk_steps": policy.processor.chunk_steps(body),  # rows of "actions"

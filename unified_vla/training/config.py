@@ -96,6 +96,19 @@ class StageConfig(BaseModel):
         return self
 
     def with_overrides(self, overrides: dict[str, Any], source: str) -> StageConfig:
+        """``overrides`` applied and re-validated. A ``steps`` override below the file's ``warmup_steps`` (and no
+        ``warmup_steps`` override) clamps the warm-up to ``steps``, with one note: ``--set steps=5`` is how a user
+        smoke-tests a chain, and failing it on the shipped 20-step warm-up made every short run need a second
+        override. A file that says warmup > steps itself, or ``--set warmup_steps`` above ``steps``, is still
+        refused (``_rules``): that one is the user's own number."""
+        steps = overrides.get("steps")
+        if "warmup_steps" not in overrides and isinstance(steps, int) and not isinstance(steps, bool) \
+                and 1 <= steps < self.warmup_steps:
+            from unified_vla.reporting import say
+
+            say(f"warmup_steps {self.warmup_steps} is more than steps {steps}: the warm-up is clamped to {steps} "
+                "steps (set warmup_steps to choose another)")
+            overrides = {**overrides, "warmup_steps": steps}
         return apply_overrides(self, overrides, source, validate_stage_config, "stage-config")
 
 

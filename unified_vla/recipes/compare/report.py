@@ -5,7 +5,13 @@ Numbers per preset, over its training seeds:
   the chain, mean over seeds; samples/s: the training loop's throughput (samples over loop time, from the runs'
   logged rates); final loss per stage: mean (± std over seeds);
 - success per env and split: the episodes of all seeds pooled, with the 95% Wilson interval (and each seed's rate);
-- latency per chunk: median of ``Policy.predict`` calls on one fixed observation (``runner.measure_preset``).
+- latency per chunk: median of ``Policy.predict`` calls on one fixed observation (``runner.measure_preset``), of the
+  first training seed's trained SFT checkpoint; the sizes table's latencies are random-init models (``sizes``).
+
+The report opens with a verdict per env and split (``verdicts``), read off the Wilson intervals alone: a reader who
+sees two rates, 60% and 40%, reads a winner into them whatever the intervals say, so the report says first which
+differences this budget can tell apart. ``--quick`` (recipe ``quick``) is called a smoke test wherever its table is
+shown: its 2 + 2 episodes check that every step runs, never which preset is better.
 """
 
 from __future__ import annotations
@@ -177,11 +183,73 @@ def _success(cell: dict) -> str:
     return text
 
 
+NO_DIFFERENCE = "no difference at this budget"
+
+
+def is_smoke_test(results: dict) -> bool:
+    """``uvla compare --quick``: the smallest budget that runs every step, not a measurement."""
+    return results["recipe"].get("name") == "quick"
+
+
+def smoke_test_line(results: dict) -> str:
+    return (f"**Smoke test** (`--quick`): the smallest budget that runs every step "
+            f"({results['evaluation']['episodes_per_split']} episodes per split); its numbers check that the "
+            "comparison runs end to end, not which preset is better.")
+
+
+def _interval(cell: dict) -> str:
+    low, high = cell["ci95"]
+    return f"{cell['successes']}/{cell['episodes']} [{low:.0%}, {high:.0%}]"
+
+
+def verdicts(results: dict) -> list[dict]:
+    """Per env and split, what the 95% Wilson intervals of the pooled success say: "A above B" for every pair whose
+    intervals separate (A's lower bound above B's upper one), else "no difference at this budget". Nothing else
+    enters (not the rates' order, not a test of its own): the verdict is the table's intervals, stated."""
+    rows = results["table"]
+    out = []
+    for env_id in results["evaluation"]["envs"]:
+        for split in SPLITS:
+            cells = [(row["preset"], row["success"][env_id][split]) for row in rows]
+            separated = []
+            for i, (a, cell_a) in enumerate(cells):
+                for b, cell_b in cells[i + 1:]:
+                    if cell_a["episodes"] and cell_b["episodes"]:
+                        if cell_a["ci95"][0] > cell_b["ci95"][1]:
+                            separated.append(f"{a} above {b}")
+                        elif cell_b["ci95"][0] > cell_a["ci95"][1]:
+                            separated.append(f"{b} above {a}")
+            pairs = len(cells) * (len(cells) - 1) // 2
+            verdict = "; ".join(separated) if separated else NO_DIFFERENCE
+            out.append({"env": env_id, "split": split, "verdict": verdict, "separated": separated,
+                        "all_pairs_separate": len(separated) == pairs,
+                        "intervals": {name: _interval(cell) for name, cell in cells}})
+    return out
+
+
+def verdict_lines(results: dict) -> list[str]:
+    """The report's opening: one line per env and split, saying which way the intervals point and that they do."""
+    lines = []
+    for v in verdicts(results):
+        intervals = ", ".join(f"{name} {text}" for name, text in v["intervals"].items())
+        if not v["separated"]:
+            why = f"the intervals overlap: {intervals}"
+        elif v["all_pairs_separate"]:
+            why = f"the intervals separate: {intervals}"
+        else:
+            why = f"those intervals separate, the other pairs overlap: {intervals}"
+        lines.append(f"- {short_env_name(v['env'])} {SPLIT_NAMES[v['split']]}: **{v['verdict']}** ({why})")
+    return lines
+
+
+LATENCY_COLUMN = "latency / chunk (trained)"  # the trained checkpoint's; the sizes table's are random-init models
+
+
 def table_columns(results: dict) -> list[str]:
     envs = results["evaluation"]["envs"]
     stages = [s for s in STAGES if any(s in row["final_loss"] for row in results["table"])]
     return (["preset", "params", "train time", "samples/s", *[f"loss {s.upper()}" for s in stages],
-             *[f"{short_env_name(e)} {SPLIT_NAMES[split]}" for e in envs for split in SPLITS], "latency / chunk"])
+             *[f"{short_env_name(e)} {SPLIT_NAMES[split]}" for e in envs for split in SPLITS], LATENCY_COLUMN])
 
 
 def table_rows(results: dict) -> list[list[str]]:
@@ -216,13 +284,15 @@ def _size_lines(results: dict) -> list[str]:
     if not sizes:
         return []
     first = sizes[0]
-    lines = ["## Sizes: params and latency per chunk, tiny and small", "",
-             f"Measured in this run, one after another, like the table's latency ({first['latency_ms']['repeats']} "
+    lines = ["## Sizes: params and latency per chunk, tiny and small (random init)", "",
+             f"Measured in this run, one after another, like the first table's latency ({first['latency_ms']['repeats']} "
              f"timed `predict` calls after {first['latency_ms']['warmup']} warm-up, the same observation of "
-             f"{first['observation_env']}, {first['latency_ms']['threads']} torch thread(s)). The models are "
-             "random-init (a parameter count and a forward pass's time do not depend on the weights) behind the "
-             "normalisation stats of the family's compared preset; only the presets in the table above were trained.",
-             "", "| preset | params | latency / chunk, median | p10–p90 | chunk |", "|---|---|---|---|---|"]
+             f"{first['observation_env']}, {first['latency_ms']['threads']} torch thread(s)), but of other models: "
+             "these are random-init models, not the trained checkpoints of the first table (a parameter count and a "
+             "forward pass's time do not depend on the weights), behind the normalisation stats of the family's "
+             "compared preset; only the presets in the first table were trained. So a tiny row here and that preset's "
+             f"`{LATENCY_COLUMN}` time the same computation, a few minutes apart, and differ by the machine's drift.",
+             "", "| preset | params | latency / chunk, median (random init) | p10–p90 | chunk |", "|---|---|---|---|---|"]
     for row in sizes:
         latency = row["latency_ms"]
         lines.append(f"| {row['preset']} | {_params(row['params'])} | {latency['median']:.1f} ms | "
@@ -238,6 +308,12 @@ def markdown(results: dict) -> str:
     seeds = results["training_seeds"]
     columns = table_columns(results)
     lines = [f"# uvla compare: {' vs '.join(names)}", ""]
+    if is_smoke_test(results):
+        lines += [f"> {smoke_test_line(results)}", ""]
+    lines += ["## Verdict, from the 95% Wilson intervals", "", *verdict_lines(results), "",
+              "Stated from the intervals of the table below alone: two presets differ where their intervals separate; "
+              "where they overlap, this budget (episodes, seeds) cannot tell them apart, which is not a finding that "
+              "they are equal.", "", "## Results", ""]
     if results.get("command"):
         lines += ["```bash", " ".join(results["command"]), "```", ""]
     lines += [
@@ -273,9 +349,11 @@ def markdown(results: dict) -> str:
         "resume is counted" + ("; with a time budget, the budget's seconds plus what it does not count"
                                if results["budget"]["kind"] == "seconds" else "") + ".",
         "- **samples/s**: training samples over the training loop's time (the runs' logged rates).",
-        f"- **latency / chunk**: median of {latency['repeats']} `Policy.from_checkpoint(...).predict(obs)` calls after "
-        f"{latency['warmup']} warm-up on one fixed observation of {results['presets'][0]['observation_env']}, "
-        f"{latency['threads']} torch thread(s), this machine (p10–p90 in the plot).",
+        f"- **{LATENCY_COLUMN}**: median of {latency['repeats']} `Policy.from_checkpoint(...).predict(obs)` calls on "
+        f"each preset's first training seed's SFT checkpoint, after {latency['warmup']} warm-up, on one fixed "
+        f"observation of {results['presets'][0]['observation_env']}, {latency['threads']} torch thread(s), this "
+        "machine (p10–p90 in the plot)" + ("; the sizes table below times random-init models of each family at "
+                                          "tiny and small the same way" if results.get("sizes") else "") + ".",
         "- **params**: counted on the loaded model, tied tensors once; the breakdown per component is in results.json.",
         "",
         *_size_lines(results),
@@ -359,7 +437,7 @@ def plot_latency(results: dict, path: Path) -> None:
               [p["latency_ms"]["p90"] - p["latency_ms"]["median"] for p in presets]]
     ax.bar(range(len(presets)), medians, yerr=errors, capsize=4, color=[f"C{i}" for i in range(len(presets))])
     ax.set_xticks(range(len(presets)), [f"{p['name']}\n{_params(p['params'])} params" for p in presets], fontsize=8)
-    ax.set_ylabel("ms per predicted chunk (median, p10–p90)")
+    ax.set_ylabel("ms per chunk, trained checkpoint (median, p10–p90)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
