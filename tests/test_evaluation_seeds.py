@@ -72,3 +72,76 @@ def test_evaluated_episodes_are_the_layouts_of_seeds_one_million_on():
     assert [(env.reset(seed=s)[0]["instruction"], env.unwrapped.goal_xy().tolist()) for s in range(3)] != \
         [(env.reset(seed=r["seed"])[0]["instruction"], env.unwrapped.goal_xy().tolist()) for r in summary["records"]]
     env.close()
+
+
+class NoiseSpy:
+    """The checkpoint's policy, keeping the flow noise each observation was given (by its instruction and image)."""
+
+    def __init__(self, policy) -> None:
+        self.policy, self.processor, self.model = policy, policy.processor, policy.model
+        self.noise: dict[tuple[str, bytes], object] = {}  # -> the [H, K] noise tensor
+
+    def embodiment(self, name):
+        return self.policy.embodiment(name)
+
+    def predict_batch(self, observations, noise=None):
+        assert noise is not None, "evaluate draws each decision's noise itself (per episode seed and decision)"
+        for obs, row in zip(observations, noise, strict=True):
+            self.noise[(obs["instruction"], obs["images"]["ego"].tobytes())] = row.clone()
+        return self.policy.predict_batch(observations, noise=noise)
+
+
+def test_the_same_checkpoint_scores_the_same_episodes_with_the_same_noise_whatever_num_envs(tiny_nav_sft):
+    """Noise drawn per (episode seed, decision), not from one stream the batch shares: 1 env and 2 envs give the
+    same episodes (outcome, length, where it ended) and every decision the same noise, which is the one
+    ``decision_noise`` names, so another checkpoint on these seeds starts each decision from the same numbers."""
+    import torch
+
+    from unified_vla.policy import load_policy
+
+    policy, _, _ = load_policy(tiny_nav_sft)
+    runs = {}
+    for num_envs in (1, 2):
+        spy = NoiseSpy(policy)
+        summary = runner.evaluate(spy, "uvla/MobileNav-v0", 3, dataset="nav", num_envs=num_envs, progress=False)
+        runs[num_envs] = ([(r["seed"], r["success"], r["decisions"], r["distance"]) for r in summary["records"]], spy.noise)
+    assert runs[1][0] == runs[2][0]
+    assert runs[1][1].keys() == runs[2][1].keys()  # the same observations at every decision: the same trajectories
+    assert all(torch.equal(runs[1][1][key], runs[2][1][key]) for key in runs[1][1])
+    action = policy.model.preset.action
+    shape = (action.horizon, action.action_dim)
+    env = gym.make("uvla/MobileNav-v0")
+    firsts = []
+    for seed, *_ in runs[1][0]:
+        obs, _ = env.reset(seed=seed)
+        first = runs[1][1][(obs["instruction"], obs["images"]["ego"].tobytes())]
+        assert torch.equal(first, runner.decision_noise(seed, 0, shape))
+        firsts.append(first)
+    env.close()
+    # one draw per episode and decision, not one reused
+    assert not torch.equal(firsts[0], firsts[1])
+    assert not torch.equal(runner.decision_noise(EVAL_BASE, 0, shape), runner.decision_noise(EVAL_BASE, 1, shape))
+
+
+def test_an_rl_noise_actor_steers_the_per_decision_noise_instead_of_being_bypassed(tiny_nav_sft):
+    """An ``actor: noise`` checkpoint's chunk starts from ``mean + std * eps``: evaluation's per-decision draw is the
+    ``eps``, so passing it as the noise itself would silently evaluate the SFT policy under the RL checkpoint's name."""
+    import torch
+
+    from conftest import nav_observations
+    from unified_vla.policy import load_policy
+    from unified_vla.rl.noise_actor import noise_actor_for
+
+    policy, _, _ = load_policy(tiny_nav_sft)
+    actor = noise_actor_for(policy.model, hidden_width=8, init_std=0.5)
+    with torch.no_grad():
+        actor.net[-1].bias.fill_(0.7)  # a mean away from 0
+    policy.noise_actor = actor
+    observations = nav_observations(2, seed=EVAL_BASE)
+    action = policy.model.preset.action
+    eps = torch.stack([runner.decision_noise(EVAL_BASE + i, 0, (action.horizon, action.action_dim)) for i in range(2)])
+    got = runner.predict(policy, observations, eps)
+    steered = policy.predict_batch(observations, noise=0.7 + 0.5 * eps)
+    plain = policy.predict_batch(observations, noise=eps)
+    assert all(np.allclose(a, b, atol=1e-5) for a, b in zip(got, steered, strict=True))
+    assert not any(np.allclose(a, b, atol=1e-3) for a, b in zip(got, plain, strict=True))

@@ -1,8 +1,13 @@
 """``uvla eval CHECKPOINT --env ID --episodes N``: closed-loop success with a 95% Wilson interval.
 
 ``--server ws://HOST:PORT`` runs the same episodes through a running ``uvla serve`` of that checkpoint
-(refused when the server's lineage is not CHECKPOINT's): the flow noise is drawn on this side from
-the same seeded generator, so the success equals the in-process evaluation's on the same seeds.
+(refused when the server's lineage is not CHECKPOINT's): the flow noise is drawn on this side, from the
+same generator per (episode seed, decision) as in process, so the success equals the in-process
+evaluation's on the same seeds, whatever ``--num-envs``.
+
+``--counterfactual`` runs each of the N rooms once per target it may name (MobileNav, the tabletop) and
+reports success over (room, target) pairs beside the blind bound, the rooms where the policy reached two or
+more targets and where failures ended (``unified_vla.evaluation.counterfactual``).
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from unified_vla.errors import ConfigError
 def eval_command(
     checkpoint: Path = typer.Argument(..., help="A checkpoint folder or a run folder (its newest checkpoint)."),
     env: str = typer.Option(..., "--env", help="Suite env id, e.g. uvla/TabletopPickPlace-v0."),
-    episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes to run."),
+    episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes to run (with --counterfactual: rooms, each run once per target)."),
     split: str = typer.Option("train", "--split", help="Instruction/layout split: train or heldout."),
     num_envs: int = typer.Option(1, "--num-envs", help="Parallel envs (subprocesses for MuJoCo and SUMO)."),
     execute_steps: int | None = typer.Option(None, "--execute-steps", help="Actions executed per predicted chunk before re-planning (default: the env's, e.g. 2 for the tabletop, 4 for MobileNav; else half the chunk)."),
@@ -32,17 +37,25 @@ def eval_command(
     server: str | None = typer.Option(None, "--server", help="Evaluate through a running `uvla serve` of CHECKPOINT at this URL, e.g. ws://127.0.0.1:8000."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="The server's --api-key."),
     no_verify: bool = typer.Option(False, "--no-verify", help="Load the checkpoint even if its files differ from the sha256 its save recorded, or it predates that record."),
+    counterfactual: bool = typer.Option(False, "--counterfactual", help="Run every room once per target it may name: success over (room, target) pairs, the blind bound, rooms that reached 2+ targets, where failures ended."),
 ) -> None:
     """Evaluate a checkpoint closed-loop: success rate, 95% Wilson interval, per-instruction breakdown."""
     import torch
 
     torch.set_num_threads(threads)
     from unified_vla.envs.registration import suite_spec
+    from unified_vla.evaluation.counterfactual import COUNTERFACTUAL_ENVS, counterfactual_evaluate, target_scope
     from unified_vla.evaluation.runner import EVAL_SEED_BASE, RerunRecorder, evaluate, save_results
     from unified_vla.policy import dataset_for_embodiment, load_policy
 
     from unified_vla.training.checkpoint import verification
 
+    suite_spec(env)  # an unknown id, a bad split or an env without targets: refused before any weights load
+    if counterfactual:
+        target_scope(split)
+        if env not in COUNTERFACTUAL_ENVS:
+            raise ConfigError("--env", env, f"--counterfactual runs {', '.join(COUNTERFACTUAL_ENVS)} (their instruction "
+                              "names one target among alternatives)")
     if server is None:
         with verification(not no_verify):
             policy, meta, stats = load_policy(checkpoint)
@@ -50,18 +63,25 @@ def eval_command(
         policy, meta, stats = _served_policy(checkpoint, server, api_key)
     chosen = dataset_for_embodiment(stats, suite_spec(env).embodiment, dataset)
     recorder = RerunRecorder(rerun) if rerun is not None else None
+    run = counterfactual_evaluate if counterfactual else evaluate
     try:
-        summary = evaluate(policy, env, episodes, dataset=chosen, split=split, num_envs=num_envs,
-                           seed=EVAL_SEED_BASE if seed is None else seed, execute_steps=execute_steps, recorder=recorder)
+        summary = run(policy, env, episodes, dataset=chosen, split=split, num_envs=num_envs,
+                      seed=EVAL_SEED_BASE if seed is None else seed, execute_steps=execute_steps, recorder=recorder)
     finally:
         if server is not None:
             policy.close()
     summary.update(checkpoint=str(meta.path), stage=meta.lineage.stage, preset=meta.lineage.preset, step=meta.step)
     if server is not None:
         summary.update(server=server)
-    path = out if out is not None else meta.path / "eval" / f"{env.replace('/', '_')}-{split}.json"
+    name = f"{env.replace('/', '_')}-{split}{'-counterfactual' if counterfactual else ''}.json"
+    path = out if out is not None else meta.path / "eval" / name
     save_results(summary, path)
-    console.print(results_table(summary))
+    if counterfactual:
+        console.print(counterfactual_table(summary))
+        for line in counterfactual_lines(summary):
+            console.print(line)
+    else:
+        console.print(results_table(summary))
     console.print(f"results: {path}")
 
 
@@ -97,3 +117,29 @@ def results_table(summary: dict) -> Table:
     table.add_row("[bold]all[/]", str(summary["episodes"]), f"[bold]{summary['success_rate']:.0%}[/]",
                   f"[{low:.0%}, {high:.0%}]", end_section=True)
     return table
+
+
+def counterfactual_table(summary: dict) -> Table:
+    """Success over (room, target) pairs: each template/pair group, then all pairs together."""
+    table = Table(title=f"{summary['env']} ({summary['split']}, counterfactual: {summary['rooms']} rooms) — "
+                        f"{summary.get('preset', '')} {summary.get('stage', '')}", title_justify="left")
+    for column in ("scored", "pairs", "success", "95% CI"):
+        table.add_column(column)
+    for label, row in summary["groups"].items():
+        lo, hi = row["ci95"]
+        table.add_row(label, str(row["episodes"]), f"{row['success_rate']:.0%}", f"[{lo:.0%}, {hi:.0%}]")
+    low, high = summary["ci95"]
+    table.add_row("[bold]all pairs[/]", str(summary["pairs"]), f"[bold]{summary['success_rate']:.0%}[/]",
+                  f"[{low:.0%}, {high:.0%}]", end_section=True)
+    return table
+
+
+def counterfactual_lines(summary: dict) -> list[str]:
+    """The blind bound, the rooms that reached 2+ targets and the failures' endings, one short line each."""
+    multi, failures = summary["reached_two_or_more"], summary["failures"]
+    return [
+        f"blind bound: {summary['blind_bound']:.0%} ({summary['rooms']} rooms / {summary['pairs']} pairs)",
+        f"reached 2+ targets: {multi['rooms']} of {summary['rooms']} rooms "
+        f"({multi['rooms_offering']} offer 2+)",
+        "failures ended: " + ", ".join(f"{ending} {count}" for ending, count in failures.items()),
+    ]

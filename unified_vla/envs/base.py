@@ -24,6 +24,14 @@ from unified_vla.resources import shipped_dir
 
 ASSETS_DIR = shipped_dir("envs")
 SPLITS = ("train", "heldout")
+# Which targets a ``reset(options={"target": k, "scope": ...})`` may name in envs whose instruction picks one
+# object of the room (MobileNav's landmark, the tabletop's cube and square): "split", the ones whose attribute
+# pair the env's split admits (what a plain reset draws from); "all", every one, so a held-out split can also
+# name train pairs in its held-out phrasing (counterfactual evaluation scores templates and pairs apart).
+TARGET_SCOPES = ("split", "all")
+# Where an episode's final state is, relative to the objects its instruction could name (``info["at"]``).
+AT_NAMED, AT_OTHER, AT_NOWHERE = "named target", "another object", "nowhere"
+ENDINGS = (AT_NAMED, AT_OTHER, AT_NOWHERE)
 INSTRUCTION_CHARSET = string.ascii_lowercase + string.digits + " ,.'-"
 INSTRUCTION_MAX_LENGTH = 160
 
@@ -59,6 +67,21 @@ class InstructionSet:
 
     def allows(self, split: str, pair: tuple[str, str]) -> bool:
         return (pair in self.heldout_pairs) == (check_split(split) == "heldout")
+
+
+def target_options(options: dict[str, Any] | None) -> tuple[int | None, str]:
+    """``(target, scope)`` from a reset's options: the index of the target to name (None: the env's own draw) among
+    the scope's candidates, taken modulo their number (a room may hold fewer), and the scope."""
+    options = options or {}
+    scope = options.get("scope") or "split"
+    if scope not in TARGET_SCOPES:
+        raise ConfigError("scope", scope, f"allowed: {', '.join(TARGET_SCOPES)}")
+    target = options.get("target")
+    if target is None:
+        return None, scope
+    if isinstance(target, bool) or not isinstance(target, (int, np.integer)) or target < 0:
+        raise ConfigError("target", target, "the index of a target of the room: a whole number >= 0")
+    return int(target), scope
 
 
 def observation_space(embodiment: Embodiment, resolution: tuple[int, int], state_low, state_high) -> spaces.Dict:

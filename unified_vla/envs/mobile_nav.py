@@ -11,7 +11,8 @@ from __future__ import annotations
 from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
-from unified_vla.envs.base import InstructionSet, TaskEnv, action_space, asset_path, observation_space
+from unified_vla.envs.base import (AT_NAMED, AT_NOWHERE, AT_OTHER, InstructionSet, TaskEnv, action_space, asset_path,
+                                   observation_space, target_options)
 from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 
 import mujoco
@@ -40,6 +41,9 @@ INSTRUCTIONS = InstructionSet(
 CONTROL_DT = 0.25  # s per waypoint (4 Hz, as prompts/sim_base.yaml says)
 MAX_WAYPOINT = np.array([0.3, 0.15, 0.4])  # |dx|, |dy| in m, |dtheta| in rad per step
 SUCCESS_RADIUS = 0.6  # m between the base centre and the landmark centre
+# A failed episode "ended at" the nearest landmark within this (info["at"]): twice the success radius, still well
+# short of the >= 2.6 m from any start to any landmark, so a base that never drove ends "nowhere".
+NEAR_RADIUS = 2 * SUCCESS_RADIUS
 DOOR_X = 2.46  # doors stand against the far (east) wall
 NUM_LANDMARKS = 3
 ODOMETRY_BOUND = 6.0
@@ -78,10 +82,12 @@ class MobileNavEnv(RendersCameras, TaskEnv):
                 self._geom_rest[name] = self.model.geom(name).pos.copy()
         self.landmarks: list[dict[str, Any]] = []
         self.target = 0
+        self.targets: list[int] = [0]  # the landmarks a ``target`` option may name this episode (its scope's)
         self._start = np.zeros(3)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        target, scope = target_options(options)
         rng = self.np_random
         colours = [str(c) for c in rng.permutation(list(COLOURS))[:NUM_LANDMARKS]]
         kinds = [str(KINDS[int(k)]) for k in rng.integers(len(KINDS), size=NUM_LANDMARKS)]
@@ -90,10 +96,11 @@ class MobileNavEnv(RendersCameras, TaskEnv):
             kinds[0] = str(KINDS[int(rng.integers(len(KINDS)))])
             allowed = [i for i in range(NUM_LANDMARKS) if INSTRUCTIONS.allows(self.split, (colours[i], kinds[i]))]
         self.target = int(allowed[int(rng.integers(len(allowed)))])
-        # Paired demos: the same room, another landmark. The draw above still happens, so the rest
-        # of the room (positions, start pose) comes out of the generator unchanged.
-        if options and options.get("target") is not None:
-            self.target = int(allowed[int(options["target"]) % len(allowed)])
+        # Paired demos and counterfactual evaluation: the same room, another landmark. The draw above still
+        # happens, so the rest of the room (positions, start pose, template) comes out of the generator unchanged.
+        self.targets = allowed if scope == "split" else list(range(NUM_LANDMARKS))
+        if target is not None:
+            self.target = int(self.targets[target % len(self.targets)])
         ys = self._sample_landmark_ys()
         self.landmarks = []
         for i in range(NUM_LANDMARKS):
@@ -157,6 +164,24 @@ class MobileNavEnv(RendersCameras, TaskEnv):
         state = np.clip(self.odometry(), self.observation_space["state"].low, self.observation_space["state"].high)
         return {"images": self.cameras.render(self.data), "state": state.astype(np.float32), "instruction": self.instruction}
 
+    def ending(self, success: bool) -> tuple[str, str]:
+        """``(reached, at)`` of the current state: the landmark inside the success radius ("" none; the named one
+        on success), and where the base is (``AT_*``): at the named landmark, at another (the nearest one within
+        ``NEAR_RADIUS``), or nowhere. What tells a failure that went elsewhere from one that stopped short."""
+        distances = [float(np.linalg.norm(self.pose()[:2] - lm["xy"])) for lm in self.landmarks]
+        nearest = self.target if success else int(np.argmin(distances))
+        reached = _name(self.landmarks[nearest]) if distances[nearest] < SUCCESS_RADIUS else ""
+        if distances[nearest] >= NEAR_RADIUS:
+            return reached, AT_NOWHERE
+        return reached, AT_NAMED if nearest == self.target else AT_OTHER
+
     def _info(self, success: bool) -> dict[str, Any]:
         goal = self.landmarks[self.target]
-        return {"success": bool(success), "task": self.instruction, "distance": self.distance_to_goal(), "goal": f"{goal['colour']} {goal['kind']}"}
+        reached, at = self.ending(success)
+        return {"success": bool(success), "task": self.instruction, "distance": self.distance_to_goal(),
+                "goal": _name(goal), "targets": len(self.targets),
+                "heldout_pair": (goal["colour"], goal["kind"]) in INSTRUCTIONS.heldout_pairs, "reached": reached, "at": at}
+
+
+def _name(landmark: dict[str, Any]) -> str:
+    return f"{landmark['colour']} {landmark['kind']}"

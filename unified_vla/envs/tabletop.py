@@ -4,6 +4,11 @@ Sized for behaviour cloning of a tiny policy on CPU: two cubes and two squares i
 distinct colours, ~25-35 steps per episode at 10 Hz (two or three chunks of 16), actions in
 the ``sim_arm`` channels (dx, dy, dz, gripper). The arm is Cartesian, so an EEF delta maps to
 joint targets exactly and the scripted expert needs no IK.
+
+A plain reset names ``cube_a`` and ``pad_a`` (the drawn pair). ``reset(options={"target": k})`` names
+the k-th (cube, square) combination of the same room instead -- ``(a, a), (a, b), (b, a), (b, b)`` in
+that order, keeping those whose colour pair the split admits (``"scope": "all"``: all four) -- so
+one room can be asked for each of its tasks (counterfactual evaluation, paired demos).
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ from __future__ import annotations
 from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
-from unified_vla.envs.base import InstructionSet, TaskEnv, action_space, asset_path, observation_space
+from unified_vla.envs.base import (AT_NAMED, AT_NOWHERE, AT_OTHER, InstructionSet, TaskEnv, action_space, asset_path,
+                                   observation_space, target_options)
 from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 
 import mujoco
@@ -51,6 +57,9 @@ FINGER_TRAVEL = 0.04  # m; finger joint 0 = open
 CUBE_HALF = 0.025
 PAD_HALF = 0.05
 LAYOUT_HALF = 0.14  # objects spawn in [-LAYOUT_HALF, LAYOUT_HALF]^2
+CUBES, PADS = ("cube_a", "cube_b"), ("pad_a", "pad_b")
+COMBINATIONS = tuple((cube, pad) for cube in CUBES for pad in PADS)  # the room's tasks; (cube_a, pad_a) first
+MOVED = 0.02  # m a cube must leave its start by to count as touched (info["at"])
 MAX_EPISODE_STEPS = 60
 
 
@@ -112,18 +121,26 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
         self.action_space = action_space(self.embodiment, low=[-MAX_DELTA] * 3 + [0.0], high=[MAX_DELTA] * 3 + [1.0])
         self.arm = CartesianArm(self.model, self.data, "arm_", HAND_ORIGIN, WORKSPACE_LOW, WORKSPACE_HIGH)
         self._cube_qpos = {n: self.model.joint(n).qposadr[0] for n in ("cube_a", "cube_b")}
-        self.target_cube = "cube_a"  # the env always names cube_a / pad_a as the target
+        self.target_cube, self.target_pad = "cube_a", "pad_a"  # what the instruction names (a plain reset's)
+        self.targets: list[tuple[str, str]] = [COMBINATIONS[0]]  # what a ``target`` option may name (its scope's)
         self.colours: dict[str, str] = {}
+        self._cube_start: dict[str, np.ndarray] = {}
 
     # ---- gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        target, scope = target_options(options)
         rng = self.np_random
         pair = self._sample_colour_pair()
         other_cube = str(rng.choice([c for c in CUBE_COLOURS if c != pair[0]]))
         other_pad = str(rng.choice([p for p in PAD_COLOURS if p != pair[1]]))
         self.colours = {"cube_a": pair[0], "cube_b": other_cube, "pad_a": pair[1], "pad_b": other_pad}
-        self.instruction = self._pick_instruction(cube=pair[0], pad=pair[1])
+        # The target only changes the names the instruction uses: every draw below happens as in a plain reset,
+        # so the template, the layout and the start are the room's whatever is named.
+        self.targets = [(c, p) for c, p in COMBINATIONS
+                        if scope == "all" or INSTRUCTIONS.allows(self.split, (self.colours[c], self.colours[p]))]
+        self.target_cube, self.target_pad = COMBINATIONS[0] if target is None else self.targets[target % len(self.targets)]
+        self.instruction = self._pick_instruction(cube=self.colours[self.target_cube], pad=self.colours[self.target_pad])
 
         mujoco.mj_resetData(self.model, self.data)
         pads, cubes = self._sample_layout()
@@ -134,6 +151,7 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
             adr = self._cube_qpos[name]
             self.data.qpos[adr : adr + 7] = [xy[0], xy[1], CUBE_HALF, 1, 0, 0, 0]
             self.model.geom(name).rgba[:3] = CUBE_COLOURS[self.colours[name]]
+            self._cube_start[name] = np.array([xy[0], xy[1], CUBE_HALF])
         start = np.array([*rng.uniform(-0.05, 0.05, size=2), rng.uniform(0.1, 0.14)])
         self.arm.place(start)
         mujoco.mj_forward(self.model, self.data)
@@ -161,20 +179,55 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
         return np.array([*self.model.body(name).pos[:2], 0.0])
 
     def is_success(self) -> bool:
-        cube, pad = self.cube_position("cube_a"), self.pad_position("pad_a")
-        on_pad = bool(np.all(np.abs(cube[:2] - pad[:2]) < PAD_HALF - 0.01))
-        resting = cube[2] < CUBE_HALF + 0.006
-        released = self.aperture() > 0.9
-        return on_pad and resting and released
+        return self.placed(self.target_cube, self.target_pad)
+
+    def over(self, cube: str, pad: str) -> bool:
+        """The cube's centre over the square (inside it by 1 cm), at any height."""
+        return bool(np.all(np.abs(self.cube_position(cube)[:2] - self.pad_position(pad)[:2]) < PAD_HALF - 0.01))
+
+    def placed(self, cube: str, pad: str) -> bool:
+        """The task's predicate for one (cube, square): over it, resting on the table, the gripper open."""
+        resting = self.cube_position(cube)[2] < CUBE_HALF + 0.006
+        return self.over(cube, pad) and resting and self.aperture() > 0.9
+
+    def held(self, cube: str) -> bool:
+        """The gripper closed on this cube (the expert's grasp test)."""
+        near = np.all(np.abs(self.cube_position(cube) - self.hand_position()) < np.array([0.02, 0.02, 0.03]))
+        return bool(near and self.aperture() < 0.85)
+
+    def ending(self, success: bool) -> tuple[str, str]:
+        """``(reached, at)`` of the current state: the (cube, square) whose predicate holds ("" none), and where the
+        episode is (``AT_*``). Checked in order: a cube over a square (the named pair: at the named target, any
+        other: at another object), else a cube in the gripper, else a cube moved off its start by ``MOVED`` (the
+        one moved most); else nowhere. What tells "picked the wrong cube" from "fumbled the right one"."""
+        named = (self.target_cube, self.target_pad)
+        if success:
+            return _task_name(self.colours, *named), AT_NAMED
+        order = [named] + [c for c in COMBINATIONS if c != named]
+        reached = next((_task_name(self.colours, *c) for c in order if self.placed(*c)), "")
+        over = [c for c in order if self.over(*c)]
+        if over:
+            return reached, AT_NAMED if over[0] == named else AT_OTHER
+        held = [cube for cube in CUBES if self.held(cube)]
+        if held:
+            return reached, AT_NAMED if self.target_cube in held else AT_OTHER
+        moved = {cube: float(np.linalg.norm(self.cube_position(cube) - self._cube_start[cube])) for cube in CUBES}
+        cube = max(moved, key=moved.get)
+        if moved[cube] > MOVED:
+            return reached, AT_NAMED if cube == self.target_cube else AT_OTHER
+        return reached, AT_NOWHERE
 
     def privileged(self) -> dict[str, Any]:
         return {
             "hand": self.hand_position().copy(),
             "aperture": self.aperture(),
-            "cube": self.cube_position("cube_a"),
-            "pad": self.pad_position("pad_a"),
-            "distractor_cube": self.cube_position("cube_b"),
+            "cube": self.cube_position(self.target_cube),
+            "pad": self.pad_position(self.target_pad),
+            "distractor_cube": self.cube_position(self._other_cube()),
         }
+
+    def _other_cube(self) -> str:
+        return CUBES[1 - CUBES.index(self.target_cube)]
 
     def _sample_colour_pair(self) -> tuple[str, str]:
         pairs = [(c, p) for c in CUBE_COLOURS for p in PAD_COLOURS if INSTRUCTIONS.allows(self.split, (c, p))]
@@ -201,8 +254,16 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
         return {"images": self.cameras.render(self.data), "state": state, "instruction": self.instruction}
 
     def _info(self, success: bool) -> dict[str, Any]:
-        cube = self.cube_position("cube_a")
+        cube = self.cube_position(self.target_cube)
+        reached, at = self.ending(success)
+        pair = (self.colours[self.target_cube], self.colours[self.target_pad])
         return {"success": bool(success), "task": self.instruction,
-                "cube_to_pad": float(np.linalg.norm(cube[:2] - self.pad_position("pad_a")[:2])),
+                "cube_to_pad": float(np.linalg.norm(cube[:2] - self.pad_position(self.target_pad)[:2])),
                 "hand_to_cube": float(np.linalg.norm(self.hand_position() - cube)),
-                "cube_height": float(cube[2] - CUBE_HALF)}
+                "cube_height": float(cube[2] - CUBE_HALF),
+                "goal": _task_name(self.colours, self.target_cube, self.target_pad), "targets": len(self.targets),
+                "heldout_pair": pair in INSTRUCTIONS.heldout_pairs, "reached": reached, "at": at}
+
+
+def _task_name(colours: dict[str, str], cube: str, pad: str) -> str:
+    return f"{colours[cube]} cube on the {colours[pad]} square"

@@ -53,20 +53,28 @@ class ExpertActionInInfo(gym.Wrapper):
 
 
 class ProgressReward(gym.Wrapper):
-    """Adds ``coef x (d_before - d_after)`` to each step's reward, ``d`` = ``info["distance"]`` to the named goal.
+    """Adds ``coef x (d_before - gamma x d_after)`` to each step's reward, ``d`` = ``info["distance"]`` to the named goal.
+
+    Potential-based shaping (Ng et al. 1999) with the potential ``-coef x d`` and the learner's discount ``gamma``:
+    the discounted return of an episode of T steps is the task's plus ``coef x (d_0 - gamma^T d_T)`` whatever the
+    path, so the term cannot make a detour pay (``d - d'`` under ``gamma < 1`` pays ``(1 - gamma) coef d'`` every
+    step, more the longer the drive stays far). ``gamma`` is the discount of the learner's step: wrapped outside
+    ``ChunkedActions`` (``make_vector_env``) one step is one chunk, RL's PPO step; ``gamma`` 1 gives back the plain
+    ``coef x (d_0 - d_end)`` at any granularity.
 
     The sparse task reward (1 on success) is kept and ``info["success"]`` is untouched, so success
     is scored as before; the term only tells a failed drive that ended near its goal from one that
-    went elsewhere. An episode's undiscounted return is ``success + coef x (d_0 - d_end)``: episodes
-    from one layout (GRPO's groups) rank by success first as long as ``coef x success_radius < 1``
-    (the closest a failure ends is the radius), then by how close they ended.
+    went elsewhere. Episodes from one layout (GRPO's groups) rank by success first as long as
+    ``coef x success_radius < 1`` (the closest a failure ends is the radius), then by how close they ended.
     """
 
-    def __init__(self, env: gym.Env, coef: float) -> None:
+    def __init__(self, env: gym.Env, coef: float, gamma: float = 1.0) -> None:
         super().__init__(env)
         if not coef > 0:
             raise ConfigError("progress_reward", coef, "the coefficient of the distance term must be > 0")
-        self.coef = coef
+        if not 0 < gamma <= 1:
+            raise ConfigError("gamma", gamma, "the discount of the progress term's potential is in (0, 1]")
+        self.coef, self.gamma = coef, gamma
         self._distance = None
 
     def reset(self, **kwargs):
@@ -77,7 +85,7 @@ class ProgressReward(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         distance = self._read(info)
-        reward = float(reward) + self.coef * (self._distance - distance)
+        reward = float(reward) + self.coef * (self._distance - self.gamma * distance)
         self._distance = distance
         return obs, reward, terminated, truncated, info
 
@@ -111,16 +119,17 @@ class ChunkedActions(gym.Wrapper):
         return obs, reward, terminated, truncated, {**info, "chunk_steps": steps}
 
 
-def _factory(env_id: str, expert: bool, chunk_size: int | None, progress_reward: float, env_kwargs: dict[str, Any]):
+def _factory(env_id: str, expert: bool, chunk_size: int | None, progress_reward: float, env_kwargs: dict[str, Any],
+             progress_gamma: float = 1.0):
     def make() -> gym.Env:
         register_all()  # a fresh subprocess has not imported unified_vla.envs yet
         env = gym.make(env_id, **env_kwargs)
         if expert:
             env = ExpertActionInInfo(env)
-        if progress_reward:
-            env = ProgressReward(env, progress_reward)  # per low-level step, so a chunk's sum telescopes
         if chunk_size is not None:
             env = ChunkedActions(env, chunk_size)
+        if progress_reward:  # outside the chunking: the potential's step is the learner's (one chunk)
+            env = ProgressReward(env, progress_reward, progress_gamma)
         return env
 
     return make
@@ -133,11 +142,13 @@ def make_vector_env(
     expert: bool = False,
     chunk_size: int | None = None,
     progress_reward: float = 0.0,
+    progress_gamma: float = 1.0,
     **env_kwargs: Any,
 ) -> gym.vector.VectorEnv:
     """``num_envs`` copies of a suite env, with autoreset disabled (see ``reset_envs``).
 
-    ``progress_reward`` > 0 adds the distance-progress term of ``ProgressReward`` (RL's option)."""
+    ``progress_reward`` > 0 adds the distance-progress term of ``ProgressReward`` (RL's option), potential-based
+    with the discount ``progress_gamma`` per step of the returned env (a chunk, given ``chunk_size``)."""
     spec = suite_spec(env_id)
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ConfigError("num_envs", num_envs, "at least 1")
@@ -146,19 +157,58 @@ def make_vector_env(
     if mode == "auto":
         mode = "async" if num_envs > 1 and spec.vector_mode == "async" else "sync"
     check_progress_reward(env_id, progress_reward)
-    factories = [_factory(env_id, expert, chunk_size, progress_reward, dict(env_kwargs)) for _ in range(num_envs)]
+    factories = [_factory(env_id, expert, chunk_size, progress_reward, dict(env_kwargs), progress_gamma)
+                 for _ in range(num_envs)]
     if mode == "async":
         return AsyncVectorEnv(factories, shared_memory=False, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
     return SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
 
 
-def reset_envs(envs: gym.vector.VectorEnv, mask: np.ndarray, seeds: list[int | None]) -> tuple[dict, dict]:
-    """Reset the envs where ``mask`` is True, each with its own episode seed."""
+def reset_envs(envs: gym.vector.VectorEnv, mask: np.ndarray, seeds: list[int | None],
+               options: list[dict[str, Any] | None] | None = None) -> tuple[dict, dict]:
+    """Reset the envs where ``mask`` is True, each with its own episode seed (and, given ``options``, its own
+    reset options, e.g. ``{"target": k}``: one per masked env, in the order of ``seeds``).
+
+    A vector env's ``reset`` hands every env the same options, so envs with different ones are reset in one
+    call per distinct options (the others answer with their current observation); the infos are merged."""
     mask = np.asarray(mask, dtype=bool)
+    indices = np.flatnonzero(mask)
     full = [None] * envs.num_envs
-    for index, seed in zip(np.flatnonzero(mask), seeds, strict=True):
+    for index, seed in zip(indices, seeds, strict=True):
         full[index] = seed
-    return envs.reset(seed=full, options={"reset_mask": mask})
+    if options is None:
+        return envs.reset(seed=full, options={"reset_mask": mask})
+    groups: dict[tuple, list[int]] = {}
+    for index, option in zip(indices, options, strict=True):
+        groups.setdefault(tuple(sorted((option or {}).items())), []).append(int(index))
+    obs, info = None, {}
+    for key, members in groups.items():
+        group = np.zeros(envs.num_envs, dtype=bool)
+        group[members] = True
+        obs, part = envs.reset(seed=[s if group[i] else None for i, s in enumerate(full)],
+                               options={**dict(key), "reset_mask": group})
+        info = _merge_infos(info, part)
+    return obs, info
+
+
+def _merge_infos(into: dict, part: dict) -> dict:
+    """``part``'s per-env entries (where its ``_key`` mask is set) written over ``into``'s (gymnasium's layout)."""
+    out = dict(into)
+    for key, value in part.items():
+        if key.startswith("_"):
+            continue
+        present = part.get(f"_{key}")
+        if isinstance(value, dict):
+            out[key] = _merge_infos(out.get(key, {}), value)
+        elif key not in out or present is None:
+            out[key], out[f"_{key}"] = value, present
+        else:
+            merged, seen = np.array(out[key], copy=True), np.array(out[f"_{key}"], copy=True)
+            if merged.dtype != np.asarray(value).dtype:
+                merged = merged.astype(object)
+            merged[present] = np.asarray(value)[present]
+            out[key], out[f"_{key}"] = merged, seen | present
+    return {k: v for k, v in out.items() if v is not None}
 
 
 def policy_observation(obs: dict, i: int, embodiment: str, dataset: str) -> dict:
