@@ -3,9 +3,10 @@
 The actor is the SFT model's DiT expert; its chunks get a log-probability by turning one Euler
 step into a Gaussian (``unified_vla/rl/flow_sde.py``). The VLM is frozen: its share of each
 observation's context is computed once in the rollout and reused by every PPO epoch. The critic
-is an MLP on the VLM's mean state behind a stop-gradient, at ``critic_lr_mult`` x the actor's
-learning rate. One executed chunk is one PPO step; the reward is 1 on success, else 0 (plus, with
-``progress_reward`` > 0, that many times the chunk's decrease of the distance to the named goal).
+is an MLP on the VLM's mean state, the episode's time and the proprio state behind a stop-gradient,
+at ``critic_lr_mult`` x the actor's learning rate. One executed chunk is one PPO step; the reward is
+1 on success, else 0 (plus, with ``progress_reward`` > 0, the potential-based
+``progress_reward x (d - gamma d')`` of the distance d to the named goal).
 
     uvla stage rl --init runs/nav/sft --env uvla/MobileNav-v0 --out runs/nav/rl [--num-envs 8] [--set k=v]
 
@@ -53,7 +54,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     from unified_vla.rl.ppo import gae, group_advantages
     from unified_vla.rl.rollout import collect_rollout, select_rows
     from unified_vla.rl.update import ppo_update
-    from unified_vla.rl.value import ValueHead, build_rl_optimizer
+    from unified_vla.rl.value import build_rl_optimizer, value_head_for
     from unified_vla.training.checkpoint import (CheckpointManager, checkpoint_step, list_checkpoints, load_checkpoint,
                                                  parent_record)
     from unified_vla.training.distributed import DistContext
@@ -93,11 +94,12 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     if execute_steps > chunk_steps:
         raise ConfigError("execute_steps", execute_steps, f"must be within 1..{chunk_steps} (the predicted chunk)")
     num_steps = config.num_inference_steps or model.preset.flow.num_inference_steps
-    chunks = config.rollout_chunks or -(-spec.max_episode_steps // execute_steps)  # default: one whole episode
+    episode_chunks = -(-spec.max_episode_steps // execute_steps)  # the time limit, in chunks (the critic reads time)
+    chunks = config.rollout_chunks or episode_chunks  # default: one whole episode
 
     # 3. the critic and one optimiser with two groups (critic at critic_lr_mult x the actor's lr);
     #    actor: noise freezes the expert too and trains a latent-noise actor instead (unified_vla/rl/noise_actor.py)
-    value_head = ValueHead(model.vlm.config.text_config.hidden_size, config.value_hidden)  # d_vlm, pooled_context's width
+    value_head = value_head_for(model, config.value_hidden)  # mean VLM state + time + proprio state
     noise_actor = None
     if config.actor == "noise":
         model.requires_grad_(False)
@@ -120,7 +122,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
         set_rng_state(rng)
         start, episode = meta.step, meta.trainer_state["episode"]
         evaluations, history = meta.trainer_state["evaluations"], meta.trainer_state["history"]
-    logger = MetricsLogger(run_dir)
+    logger = MetricsLogger(run_dir, resume_step=start if resume else None)  # drops the rows logged past the checkpoint
     kill_after = int(os.environ.get(FAULT_KILL_ENV, "-1"))
 
     def evaluate_now(iteration: int) -> dict:
@@ -137,7 +139,7 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
     # 5. the envs: async (one process each for MuJoCo / libsumo); one step executes one chunk
     mode = "async" if spec.vector_mode == "async" else "sync"
     envs = make_vector_env(config.env, config.num_envs, mode=mode, chunk_size=execute_steps, split=config.split,
-                           progress_reward=config.progress_reward)
+                           progress_reward=config.progress_reward, progress_gamma=config.gamma)  # potential-based
     bar = _progress(start, config.iterations) if progress else None
     started, wall_offset = time.perf_counter(), (history[-1]["wall_s"] if history else 0.0)  # wall-clock of the run
     try:
@@ -153,7 +155,8 @@ def main(config: RLConfig, out: str | Path, init: str | None = None, resume: boo
                 policy, value_head, envs, embodiment=body.name, dataset=dataset, chunks=chunks,
                 execute_steps=execute_steps, noise_level=config.noise_level, sde_steps=config.sde_steps,
                 num_steps=num_steps, generator=generator, first_episode=episode, config_seed=config.seed,
-                group_size=config.group_size, shared_noise=config.shared_noise, noise_actor=noise_actor)
+                group_size=config.group_size, shared_noise=config.shared_noise, noise_actor=noise_actor,
+                episode_chunks=episode_chunks, sde_kind=config.sde_kind)
             rollout_s = time.perf_counter() - tick
             # 7. advantages: chunk-level GAE over [T, N], bootstrapped from the last observation's value
             #    (group_size > 1: each first episode's return minus its layout group's mean, no critic)

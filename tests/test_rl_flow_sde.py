@@ -89,9 +89,12 @@ def test_rollout_draws_have_the_stated_mean_and_std_and_one_uniform_stochastic_s
     assert drawn.x_t.shape == (b, 1, H, K) and drawn.t.shape == (b, 1)
     t = drawn.t[:, 0]
     assert torch.allclose(t, 1 - drawn.step_index[:, 0].float() / steps)
-    mean, std = sde_step(drawn.x_t[:, 0], _velocity(drawn.x_t[:, 0], t), t, 1 / steps, a)
-    z = ((drawn.x_next[:, 0] - mean) / std)[mask]
+    v = _velocity(drawn.x_t[:, 0], t)
+    mean, std = sde_step(drawn.x_t[:, 0], v, t, 1 / steps, a)
+    z = ((drawn.x_next[:, 0] - mean) / std)[run_mask]  # the credited cells are drawn ...
     assert abs(float(z.mean())) < 0.02 and abs(float(z.std()) - 1) < 0.02
+    rest = mask & ~run_mask  # ... the other valid cells take the Euler step (what the log-prob does not credit)
+    assert torch.allclose(drawn.x_next[:, 0][rest], (drawn.x_t[:, 0] - v / steps)[rest], atol=1e-6)
     counts = torch.bincount(drawn.step_index[:, 0], minlength=steps).float()
     expected = b / steps
     assert (counts - expected).abs().max() < 5 * math.sqrt(expected)  # every step chosen, uniformly

@@ -144,7 +144,7 @@ def test_the_value_loss_moves_neither_the_vlm_nor_the_actor(sft_run):
     batch, _ = policy.model_batch(nav_observations(2))
     model.backbone_frozen = False  # let the backbone build a graph, so a missing stop-gradient would show
     context = model.prepare_context(batch)
-    loss = (value_head(model.pooled_context(context)) - 1.0).pow(2).mean()
+    loss = (value_head(model.pooled_context(context), torch.zeros(2)) - 1.0).pow(2).mean()
     loss.backward()
     assert all(p.grad is None or not p.grad.any() for p in model.parameters())
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in value_head.parameters())
@@ -285,14 +285,14 @@ def test_ppo_through_the_real_sampler_and_update_learns_a_bandit(sft_run):
     batch, _ = policy.model_batch(nav_observations(1) * 32)
     generator = torch.Generator().manual_seed(0)
     config = SimpleNamespace(epochs=4, minibatch_size=32, noise_level=0.5, normalize_advantages=True, clip_eps=0.2,
-                             value_clip_eps=0.2, value_coef=0.5, grad_clip=1.0, target_kl=None)
+                             value_clip_eps=None, value_coef=0.5, grad_clip=1.0, target_kl=None)
     threshold, rewards = None, []
     for _ in range(15):
         model.eval()
         with torch.no_grad():
             frozen = model.frozen_context(batch)
             context = model.context_from_frozen(frozen)
-            value = value_head(model.pooled_context(context))
+            value = value_head(model.pooled_context(context), torch.zeros(32))  # every chunk a first one
             mask, run = batch["action_mask"], executed_mask(batch["action_mask"], 4)
             drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), torch.randn(32, 16, 32, generator=generator),
                                10, 0.5, run, mask, generator=generator)
@@ -302,6 +302,7 @@ def test_ppo_through_the_real_sampler_and_update_learns_a_bandit(sft_run):
         rewards.append(float(reward.mean()))
         buffer = RolloutBuffer(frozen=[frozen], action_mask=[mask], logprob_mask=[run], x_t=[drawn.x_t],
                                x_next=[drawn.x_next], t=[drawn.t], log_prob=[drawn.log_prob], values=[value],
+                               time=[torch.zeros(32)],
                                rewards=[reward], dones=[torch.ones(32)])
         advantages, returns = gae(reward[None], value[None], torch.ones(1, 32), torch.zeros(32), 0.99, 0.95)
         model.train()

@@ -33,14 +33,18 @@ class RLConfig(BaseModel):
     num_inference_steps: int | None = Field(default=None, ge=1, strict=True)  # None: the preset's
     # flow: the DiT expert is the actor, its chunk's log-probability from the Flow-SDE steps (flow_sde); noise: the
     # expert stays frozen too and a small MLP on the VLM's mean state draws each chunk's initial flow noise, PPO on
-    # that Gaussian (DSRL; unified_vla/rl/noise_actor.py). noise_level / sde_steps apply to flow only.
+    # that Gaussian (DSRL; unified_vla/rl/noise_actor.py). noise_level / sde_kind / sde_steps apply to flow only.
     actor: Literal["flow", "noise"] = "flow"
     noise_actor_hidden: int = Field(default=256, ge=1, strict=True)
     noise_actor_init_std: float = Field(default=1.0, gt=0)  # 1: iteration 0 is the SFT policy's N(0, I)
-    # > 0: each chunk's reward also gets progress_reward x (distance to the named goal before - after), the
-    # sparse success reward kept (envs.vector.ProgressReward; the env must report info["distance"]). 0: sparse only.
+    # > 0: each chunk's reward also gets progress_reward x (d - gamma d'), d the distance to the named goal before and
+    # d' after (potential-based, so it telescopes under the discount), the sparse success reward kept
+    # (envs.vector.ProgressReward; the env must report info["distance"]). 0: sparse only.
     progress_reward: float = Field(default=0.0, ge=0)
-    noise_level: float = Field(default=0.5, gt=0)  # a in sigma_t = a sqrt(t / (1 - t))
+    # sde: a in sigma_t = a sqrt(t / (1 - t)), at most flow_sde.MAX_SDE_NOISE_LEVEL (past it the first steps draw off
+    # the flow's marginal); cps: Flow-CPS's eta in (0, 1], on the marginal at any level (flow_sde's docstring)
+    noise_level: float = Field(default=0.5, gt=0)
+    sde_kind: Literal["sde", "cps"] = "sde"
     sde_steps: Literal["one", "first", "all"] = "one"  # which denoising steps are stochastic (flow_sde)
     epochs: int = Field(default=4, ge=1, strict=True)
     minibatch_size: int = Field(default=32, ge=1, strict=True)
@@ -50,7 +54,10 @@ class RLConfig(BaseModel):
     gamma: float = Field(default=0.99, gt=0, le=1)
     gae_lambda: float = Field(default=0.95, ge=0, le=1)
     clip_eps: float = Field(default=0.2, gt=0, lt=1)
-    value_clip_eps: float | None = Field(default=0.2, gt=0)
+    # None: the plain squared error. A clip is in return units: 0.2 against returns of 2-3 (the progress term) keeps V
+    # within 0.2 of its rollout value for a whole update, so the critic lags by iterations (CleanRL's clip comes with
+    # normalised rewards, which this stage does not have).
+    value_clip_eps: float | None = Field(default=None, gt=0)
     value_coef: float = Field(default=0.5, ge=0)
     grad_clip: float = Field(default=1.0, gt=0)
     target_kl: float | None = Field(default=None, gt=0)  # stop an iteration's epochs past this KL
@@ -85,6 +92,17 @@ class RLConfig(BaseModel):
 
     @model_validator(mode="after")
     def _rules(self) -> RLConfig:
+        from unified_vla.rl.flow_sde import MAX_SDE_NOISE_LEVEL
+
+        if self.actor == "flow" and self.sde_kind == "sde" and self.noise_level > MAX_SDE_NOISE_LEVEL:
+            raise ConfigError("noise_level", self.noise_level, f"sde_kind: sde takes at most {MAX_SDE_NOISE_LEVEL} (past "
+                              "it the stochastic first steps draw off the flow's marginal); for more noise use "
+                              "sde_kind: cps, whose eta in (0, 1] keeps it")
+        if self.actor == "flow" and self.sde_kind == "cps" and self.noise_level > 1:
+            raise ConfigError("noise_level", self.noise_level, "sde_kind: cps takes eta in (0, 1] (1: the step's noise "
+                              "part all fresh)")
+        if self.actor == "flow" and self.sde_kind == "cps" and self.num_inference_steps == 1:
+            raise ConfigError("num_inference_steps", 1, "sde_kind: cps needs at least 2 (its last step is deterministic)")
         if self.num_envs % self.group_size:
             raise ConfigError("group_size", self.group_size, f"must divide num_envs = {self.num_envs}")
         if self.shared_noise and self.actor == "noise":

@@ -5,8 +5,8 @@ Pure functions over tensors, in the order CleanRL's ``ppo_continuous_action.py``
 (clipped), and the diagnostics (approximate KL, clip fraction, explained variance).
 
 Rewards are sparse: 1 on the chunk whose execution succeeded (which ends the episode), else 0;
-``progress_reward`` > 0 adds that many times the chunk's decrease of the distance to the goal
-(``envs.vector.ProgressReward``), a dense term GAE credits chunk by chunk.
+``progress_reward`` > 0 adds that many times ``d - gamma d'``, the distance to the goal before and after the chunk
+(``envs.vector.ProgressReward``, potential-based with the discount GAE uses), a dense term GAE credits chunk by chunk.
 A time-limit truncation is a failure of the task and ends the episode without a bootstrap, as
 in CleanRL: the episode's return is what the task scored.
 """

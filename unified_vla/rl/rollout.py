@@ -8,6 +8,8 @@ horizon of ``uvla eval``) and returns the summed reward (sparse, or with the pro
   epoch re-runs the VLM; tokens right-padded to a common length (``frozen_layout``);
 * the stochastic transition ``(x_t, x_next, t)`` and its log-probability, over the entries the
   env executed (``executed_mask``: the first ``execute_steps`` rows x the embodiment's channels);
+* the critic's inputs beside the VLM state: the chunk's index in its episode over the episode's chunks
+  (``time``) and the proprio state (``critic_state``), so V is Markov under the time limit (``value``);
 * value, reward, done.
 
 Every iteration resets all envs with fresh seeds (an episode never spans two iterations; an
@@ -22,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from unified_vla.action_space import make_normalizer, pack_state
 from unified_vla.rl.flow_sde import log_prob, sde_sample
 
 # Rollout episode seeds: disjoint from collection (0.., 100_000.., 200_000..) and evaluation
@@ -38,6 +41,21 @@ def executed_mask(action_mask: torch.Tensor, execute_steps: int) -> torch.Tensor
     """``[B, H, K]``: the action mask restricted to the first ``execute_steps`` rows (what the env runs)."""
     rows = torch.arange(action_mask.shape[1], device=action_mask.device) < execute_steps  # [H]
     return action_mask.bool() & rows[None, :, None]
+
+
+def critic_state(policy, observations: list[dict], samples, width: int) -> torch.Tensor:
+    """``[N, width]``: each observation's proprio state, normalised as the policy normalises it (its dataset's state
+    stats, where the checkpoint has them), zero-padded; ``width`` 0 gives ``[N, 0]`` (a head without that input)."""
+    rows = torch.zeros(len(observations), width)
+    if not width:
+        return rows
+    for row, (obs, sample) in enumerate(zip(observations, samples, strict=True)):
+        native = np.asarray(obs["state"], dtype=np.float64).reshape(-1)
+        key = policy.dataset_key(obs, sample.embodiment)
+        if key in policy.state_stats:
+            native = make_normalizer(policy.model.preset.action.normalization, policy.state_stats[key]).normalize(native)
+        rows[row] = torch.from_numpy(pack_state(native, width)[0])
+    return rows
 
 
 def concat_frozen(parts: list[dict[str, torch.Tensor]], layout: dict[str, tuple[int, float]]) -> dict[str, torch.Tensor]:
@@ -78,6 +96,8 @@ class RolloutBuffer:
     x_next: list[torch.Tensor] = field(default_factory=list)
     t: list[torch.Tensor] = field(default_factory=list)  # [N, S]
     log_prob: list[torch.Tensor] = field(default_factory=list)  # [N]
+    time: list[torch.Tensor] = field(default_factory=list)  # [N] chunk index in its episode / the episode's chunks
+    critic_state: list[torch.Tensor] = field(default_factory=list)  # [N, S] the proprio state the critic reads
     values: list[torch.Tensor] = field(default_factory=list)  # [N]
     rewards: list[torch.Tensor] = field(default_factory=list)  # [N]
     dones: list[torch.Tensor] = field(default_factory=list)  # [N]
@@ -92,7 +112,8 @@ class RolloutBuffer:
 
     def flatten(self, layout: dict[str, tuple[int, float]]) -> dict[str, torch.Tensor | dict]:
         """Everything as ``[T * N, ...]`` rows (step-major), the frozen contexts padded and joined."""
-        names = ("action_mask", "logprob_mask", "x_t", "x_next", "t", "log_prob", "values", "pooled", "noise")
+        names = ("action_mask", "logprob_mask", "x_t", "x_next", "t", "log_prob", "values", "pooled", "noise", "time",
+                 "critic_state")
         flat = {name: torch.cat(getattr(self, name)) for name in names if getattr(self, name)}
         if self.frozen:
             flat["frozen"] = concat_frozen(self.frozen, layout)
@@ -102,9 +123,11 @@ class RolloutBuffer:
 @torch.no_grad()
 def act(policy, value_head, observations: list[dict], execute_steps: int, noise_level: float, sde_steps: str,
         num_steps: int, generator: torch.Generator, noise_group: int = 1,
-        noise_actor=None) -> tuple[list[np.ndarray], dict]:
+        noise_actor=None, time: torch.Tensor | None = None, sde_kind: str = "sde") -> tuple[list[np.ndarray], dict]:
     """One decision for a batch of observations: native chunks and what the buffer stores.
 
+    ``time`` ``[N]``: each observation's chunk index in its episode over the episode's chunks (None: 0, a first
+    chunk), read by the critic with the proprio state.
     ``noise_group`` G > 1: rows ``G k .. G k + G - 1`` start from the same initial noise.
     ``noise_actor`` (``actor: noise``): the initial noise is its Gaussian draw, the chunk the deterministic
     Euler ODE from it, and the log-probability that of the noise over the embodiment's cells."""
@@ -113,7 +136,10 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
     frozen = model.frozen_context(batch)
     context = model.context_from_frozen(frozen)
     pooled = model.pooled_context(context)  # [N, d_vlm]
-    value = value_head(pooled)  # [N]
+    time = torch.zeros(len(observations)) if time is None else time.float()
+    state = critic_state(policy, observations, samples, value_head.state_width)  # [N, S]
+    value = value_head(pooled, time, state)  # [N]
+    critic = {"time": time, "critic_state": state, "values": value}
     mask = batch["action_mask"]  # what the expert is fed (all ones under loss.reduction "mean")
     channels = torch.zeros_like(mask)  # [N, H, K]: the embodiment's active channels only
     for row, sample in enumerate(samples):
@@ -126,31 +152,35 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
         noise = torch.where(cells, mean + std * base, base)
         chunk = model.sample_actions(batch, noise=noise, num_steps=num_steps, context=context)  # [N, H, K]
         record = {"pooled": pooled, "noise": noise, "action_mask": mask, "logprob_mask": cells,
-                  "log_prob": log_prob(noise, mean, std, cells), "values": value}
+                  "log_prob": log_prob(noise, mean, std, cells), **critic}
         return policy.to_native(chunk, observations, samples), record
     run_mask = executed_mask(mask & channels, execute_steps)  # the log-prob covers what the env executes
     groups = -(-shape[0] // noise_group)
     noise = torch.randn((groups, *shape[1:]), generator=generator).repeat_interleave(noise_group, 0)[: shape[0]]
     drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), noise, num_steps, noise_level,
-                       run_mask, mask, sde_steps=sde_steps, generator=generator)
+                       run_mask, mask, sde_steps=sde_steps, generator=generator, kind=sde_kind)
     native = policy.to_native(drawn.chunk, observations, samples)
     record = {"frozen": frozen, "action_mask": mask, "logprob_mask": run_mask, "x_t": drawn.x_t,
-              "x_next": drawn.x_next, "t": drawn.t, "log_prob": drawn.log_prob, "values": value}
+              "x_next": drawn.x_next, "t": drawn.t, "log_prob": drawn.log_prob, **critic}
     return native, record
 
 
 def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, chunks: int, execute_steps: int,
                     noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
                     first_episode: int, config_seed: int, group_size: int = 1,
-                    shared_noise: bool = False, noise_actor=None) -> tuple[RolloutBuffer, torch.Tensor, int]:
+                    shared_noise: bool = False, noise_actor=None, episode_chunks: int | None = None,
+                    sde_kind: str = "sde") -> tuple[RolloutBuffer, torch.Tensor, int]:
     """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index.
 
+    ``episode_chunks``: the chunks of a whole episode (its time limit), what the critic's time is a fraction of
+    (None: ``chunks``).
     ``group_size`` G > 1: the first episodes of envs ``G k .. G k + G - 1`` share one layout seed
     (a group, for group-relative advantages, ``ppo.group_advantages``); ``shared_noise``: a group's envs
     also share each decision's initial flow noise (common random numbers)."""
     from unified_vla.envs.vector import policy_observation, reset_envs
 
     n = envs.num_envs
+    episode_chunks = episode_chunks or chunks
     low, high = envs.single_action_space.low[0], envs.single_action_space.high[0]
     buffer = RolloutBuffer()
     episode = first_episode
@@ -163,7 +193,8 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
     for _ in range(chunks):
         observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
         native, record = act(policy, value_head, observations, execute_steps, noise_level, sde_steps, num_steps, generator,
-                             noise_group=group_size if shared_noise else 1, noise_actor=noise_actor)
+                             noise_group=group_size if shared_noise else 1, noise_actor=noise_actor,
+                             time=torch.as_tensor(lengths / episode_chunks, dtype=torch.float32), sde_kind=sde_kind)
         actions = np.stack([np.clip(c[:execute_steps], low, high) for c in native]).astype(np.float32)  # [N, steps, c]
         obs, reward, terminated, truncated, info = envs.step(actions)
         done = np.logical_or(terminated, truncated)
@@ -190,8 +221,10 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
             obs, _ = reset_envs(envs, done, new_seeds)
     observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
     with torch.no_grad():
-        batch, _ = policy.model_batch(observations)
+        batch, samples = policy.model_batch(observations)
         context = policy.model.context_from_frozen(policy.model.frozen_context(batch))
-        last_value = value_head(policy.model.pooled_context(context))
+        time = torch.as_tensor(lengths / episode_chunks, dtype=torch.float32)
+        last_value = value_head(policy.model.pooled_context(context), time,
+                                critic_state(policy, observations, samples, value_head.state_width))
     buffer.first_returns = first_returns
     return buffer, last_value, episode

@@ -17,22 +17,25 @@ from unified_vla.rl.ppo import explained_variance, normalize_advantages, policy_
 from unified_vla.rl.rollout import select_rows
 
 
-def new_log_prob_and_value(model, value_head, rows: dict, index: torch.Tensor, num_steps: int,
-                           noise_level: float, noise_actor=None) -> tuple[torch.Tensor, torch.Tensor]:
+def new_log_prob_and_value(model, value_head, rows: dict, index: torch.Tensor, num_steps: int, noise_level: float,
+                           noise_actor=None, sde_kind: str = "sde") -> tuple[torch.Tensor, torch.Tensor]:
     """``(log_prob [M], value [M])`` of buffer rows ``index`` under the current weights.
 
     ``noise_actor`` (``actor: noise``): the stored noise under the actor's Gaussian; the expert is not run."""
+    time = rows["time"][index]
+    state = rows["critic_state"][index] if "critic_state" in rows else None
     if noise_actor is not None:
         pooled = rows["pooled"][index]  # [M, d_vlm]
         mean, std = noise_actor(pooled)
-        return gaussian_log_prob(rows["noise"][index], mean, std, rows["logprob_mask"][index]), value_head(pooled)
+        return (gaussian_log_prob(rows["noise"][index], mean, std, rows["logprob_mask"][index]),
+                value_head(pooled, time, state))
     context = model.context_from_frozen(select_rows(rows["frozen"], index))
     stochastic_steps = rows["x_t"].shape[1]
     step_context = repeat_rows(context, stochastic_steps) if stochastic_steps > 1 else context  # step-major rows
     log_prob = transition_log_prob(
         lambda x, tau: model.velocity(step_context, x, tau), rows["x_t"][index], rows["x_next"][index],
-        rows["t"][index], num_steps, noise_level, rows["logprob_mask"][index], rows["action_mask"][index])
-    return log_prob, value_head(model.pooled_context(context))
+        rows["t"][index], num_steps, noise_level, rows["logprob_mask"][index], rows["action_mask"][index], sde_kind)
+    return log_prob, value_head(model.pooled_context(context), time, state)
 
 
 def ppo_update(model, value_head, optimizer, rows: dict, advantages: torch.Tensor, returns: torch.Tensor, *,
@@ -52,8 +55,9 @@ def ppo_update(model, value_head, optimizer, rows: dict, advantages: torch.Tenso
         epoch_kl, epoch_batches = 0.0, 0
         order = torch.randperm(total, generator=generator)
         for index in order.split(config.minibatch_size):
+            sde_kind = getattr(config, "sde_kind", "sde")  # a bench's namespace config may lack it
             new_log_prob, new_value = new_log_prob_and_value(model, value_head, rows, index, num_steps, config.noise_level,
-                                                              noise_actor)
+                                                              noise_actor, sde_kind)
             adv = advantages[index]
             if config.normalize_advantages:
                 adv = normalize_advantages(adv)

@@ -12,7 +12,8 @@ actor: flow  # noise: a latent-noise actor steers the frozen flow policy (DSRL; 
 noise_actor_hidden: 256
 noise_actor_init_std: 1.0
 progress_reward: 0.0  # > 0: + that x the chunk's decrease of the distance to the goal (sparse reward kept)
-noise_level: 0.5
+noise_level: 0.5  # sde: at most 0.7 (past it the first steps leave the marginal); cps: eta in (0, 1]
+sde_kind: sde  # cps: Flow-CPS, on the flow's marginal at any noise level
 sde_steps: first
 epochs: 4
 minibatch_size: 32
@@ -22,7 +23,7 @@ weight_decay: 0.0
 gamma: 0.99
 gae_lambda: 0.95
 clip_eps: 0.2
-value_clip_eps: 0.2
+value_clip_eps: null  # a clip is in raw return units: 0.2 against returns of 2-3 holds the critic back
 value_coef: 0.5
 grad_clip: 1.0
 target_kl: null
