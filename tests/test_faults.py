@@ -883,7 +883,7 @@ def test_collect_out_pointing_at_a_file_is_one_line(tmp_path):
 
 # ---- fuzz: every bad --set value or YAML edit is a one-line ConfigError, never a traceback or a hang ---------------
 
-from hypothesis import given  # noqa: E402
+from hypothesis import assume, example, given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 _SCALARS = st.one_of(
@@ -949,3 +949,305 @@ def test_fuzz_yaml_file_edits_fail_only_as_config_errors(tmp_path_factory, which
     except ConfigError as err:
         assert str(path) in str(err) or err.source == str(path), str(err)
     assert time.perf_counter() - start < 2.0
+
+
+# ---- fuzz, round 2 (issue 38): numbers in every config field, edited info.json, safetensors headers and
+# trainer_state.json. Each example is accepted, or refused with a one-line ConfigError, within 2 s; never another
+# exception. With UVLA_FUZZ_COUNTS=FILE the examples run and their outcomes by kind are written there as JSON. -----
+
+import collections
+import shutil
+import struct
+
+FUZZ_COUNTS: collections.Counter = collections.Counter()  # (generator, outcome) -> examples
+FUZZ_SLOWEST: dict[str, float] = {}  # generator -> the slowest example's seconds
+
+
+@pytest.fixture(scope="module", autouse=True)
+def fuzz_counts():
+    yield
+    target = os.environ.get("UVLA_FUZZ_COUNTS")
+    if target and FUZZ_COUNTS:
+        by_generator: dict = {}
+        for (generator, outcome), count in sorted(FUZZ_COUNTS.items()):
+            by_generator.setdefault(generator, {})[outcome] = count
+        Path(target).write_text(json.dumps({"outcomes": by_generator, "slowest_s": FUZZ_SLOWEST}, indent=2))
+
+
+def _fuzz(generator: str, action, source: str | tuple[str, ...] | None = None) -> str:
+    """Run ``action``; record and return its outcome ("accepted" or the ConfigError's class and field). Anything but a
+    one-line ConfigError naming ``source`` (when given; one of them, for a tuple), or more than 2 s, fails the
+    example."""
+    start = time.perf_counter()
+    try:
+        action()
+        outcome = "accepted"
+    except ConfigError as err:
+        outcome = f"{type(err).__name__}: {err.field}"
+        assert "\n" not in str(err), str(err)
+        sources = (source,) if isinstance(source, str) else source or ()
+        assert not sources or any(where in str(err) for where in sources), (source, str(err))
+    except Exception as err:  # counted, then the example fails with it
+        FUZZ_COUNTS[generator, f"TRACEBACK {type(err).__name__}"] += 1
+        raise
+    finally:
+        elapsed = time.perf_counter() - start
+        FUZZ_SLOWEST[generator] = max(FUZZ_SLOWEST.get(generator, 0.0), round(elapsed, 3))
+    FUZZ_COUNTS[generator, outcome] += 1
+    assert elapsed < 2.0, f"{generator}: {elapsed:.1f} s"
+    return outcome
+
+
+_HUGE = st.sampled_from([float("nan"), float("inf"), float("-inf"), 1e308, -1e308, 1.7976931348623157e308, 5e-324,
+                         -5e-324, 2**31, 2**53 + 1, 2**63, 2**64, -2**63 - 1, 10**100, -10**100, 2**1024, 0, -1])
+_NUMBERS = st.one_of(_HUGE, st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**70, 2**70))
+
+
+def _numeric_fields(schema) -> list[str]:
+    """The fields of a config schema that take an int or a float (bools excepted)."""
+    import typing
+
+    found = []
+    for name, info in schema.model_fields.items():
+        kinds = set(typing.get_args(info.annotation)) or {info.annotation}
+        if kinds & {int, float}:
+            found.append(name)
+    return found
+
+
+@given(stage=st.sampled_from(["t2a", "cpt", "sft", "rl"]), preset=st.sampled_from(["qwen-vla-tiny", "pi0-tiny"]),
+       data=st.data())
+def test_fuzz_non_finite_and_huge_numbers_in_every_numeric_config_field(stage, preset, data):
+    from unified_vla.rl.config import RLConfig, shipped_rl_config
+    from unified_vla.training.config import StageConfig, shipped_stage_config
+
+    schema = RLConfig if stage == "rl" else StageConfig
+    field = data.draw(st.sampled_from(_numeric_fields(schema)), label="field")
+    value = data.draw(_NUMBERS, label="value")
+    if stage == "rl":
+        _fuzz("config numbers", lambda: shipped_rl_config(preset, {field: value}))
+    else:
+        _fuzz("config numbers", lambda: shipped_stage_config(stage, preset, {field: value}))
+
+
+def test_every_numeric_config_field_is_fuzzed():
+    from unified_vla.rl.config import RLConfig
+    from unified_vla.training.config import StageConfig
+
+    assert {"steps", "lr", "max_seconds", "seed", "divergence_factor", "threads"} <= set(_numeric_fields(StageConfig))
+    assert {"iterations", "noise_level", "gamma", "clip_eps", "target_kl"} <= set(_numeric_fields(RLConfig))
+
+
+_JSON_VALUES = st.one_of(
+    st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True, allow_infinity=True),
+    _HUGE, st.text(max_size=12),
+    st.sampled_from(["v2.1", "v3.0", "3", "image", "video", "float32", "bogus", "{episode_index}", "data/{x}.parquet",
+                     "../../../etc/passwd", "/abs/path", "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"]),
+    st.lists(st.integers(-3, 10**12), max_size=4), st.dictionaries(st.text(max_size=5), st.integers(), max_size=2),
+)
+
+
+def _key_paths(data: dict, prefix: str = "", depth: int = 2) -> list[str]:
+    paths = []
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        paths.append(path)
+        if isinstance(value, dict) and depth > 1:
+            paths += _key_paths(value, f"{path}\x1f", depth - 1)  # \x1f: feature names hold dots
+    return paths
+
+
+def _edit_key_path(data: dict, path: str, value, delete: bool) -> None:
+    *parents, last = path.split("\x1f")
+    for key in parents:
+        data = data[key]
+    if delete:
+        del data[last]
+    else:
+        data[last] = value
+
+
+@pytest.fixture(scope="module")
+def info_dataset(workspace) -> Path:
+    """The fake navigation dataset, opened once first: the first open imports LeRobot and ``datasets`` (seconds),
+    which is no part of what an example's 2 s bound measures."""
+    from unified_vla.data.loader import open_mixture
+
+    open_mixture(workspace / "mix.yaml", with_images=True).sources[0].sample(0)
+    return workspace / "nav"
+
+
+@given(data=st.data(), delete=st.booleans(), value=_JSON_VALUES)
+def test_fuzz_edited_info_json_fields_fail_only_as_config_errors(info_dataset, tmp_path_factory, data, delete, value):
+    """One field of ``meta/info.json`` (top level, a feature, or a feature's dtype / shape / names) replaced or
+    deleted: the dataset opens and a sample decodes, or a ConfigError names the dataset."""
+    from unified_vla.data.loader import open_mixture
+
+    root = tmp_path_factory.mktemp("info") / "nav"
+    shutil.copytree(info_dataset, root)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    path = data.draw(st.sampled_from(sorted(_key_paths({**info, "features": info["features"]}, depth=3))),
+                     label="field")
+    # Known, outside this change (data/dataset.py): a total_frames that passes check_info but disagrees with the data
+    # files is believed (np.arange(10**16): MemoryError; 1000 of 8: IndexError at the last frame; 3: 5 frames
+    # silently unused). Pinned by test_faults_round2.py's strict xfail; drop this assume once that is fixed.
+    assume(not (path == "total_frames" and not delete and isinstance(value, int) and not isinstance(value, bool)
+                and value >= info["total_episodes"] and value != info["total_frames"]))
+    _edit_key_path(info, path, value, delete)
+    info_path.write_text(json.dumps(info))
+    mixture = root.parent / "m.yaml"
+    mixture.write_text(f"name: m\ndescription: x\ndatasets:\n  - {{path: {root}, weight: 1.0, stages: [sft]}}\n")
+
+    def read():
+        source = open_mixture(mixture, with_images=True).sources[0]
+        source.sample(0)
+        source.sample(len(source) - 1)  # the last frame the sampler may draw
+
+    _fuzz("info.json", read, source=(str(root), str(mixture)))  # the dataset, or the mixture entry naming it
+
+
+@pytest.fixture(scope="module")
+def toy_checkpoint(tmp_path_factory) -> Path:
+    """A checkpoint of a small two-layer model after one optimiser step."""
+    from unified_vla.training.optim import build_optimizer, build_scheduler
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(4, 6), torch.nn.Linear(6, 2))
+    optimizer = build_optimizer(model, lr=1e-2)
+    model(torch.randn(3, 4)).sum().backward()
+    optimizer.step()
+    return CheckpointManager(tmp_path_factory.mktemp("toy-ckpt")).save(1, model, optimizer,
+                                                                        build_scheduler(optimizer, 0, 10), _toy_lineage())
+
+
+def _toy_parts():
+    from unified_vla.training.optim import build_optimizer, build_scheduler
+
+    model = torch.nn.Sequential(torch.nn.Linear(4, 6), torch.nn.Linear(6, 2))
+    optimizer = build_optimizer(model, lr=1e-2)
+    return model, optimizer, build_scheduler(optimizer, 0, 10)
+
+
+_HEADER_EDITS = st.sampled_from(["dtype", "shape", "data_offsets", "delete", "add", "metadata", "length", "json",
+                                 "rename"])
+
+
+@given(edit=_HEADER_EDITS, which=st.integers(0, 3), value=_JSON_VALUES, length=st.one_of(
+    st.integers(0, 2**64 - 1), st.sampled_from([0, 1, 7, 8, 2**63, 2**64 - 1])), junk=st.binary(max_size=40))
+def test_fuzz_edited_safetensors_headers_fail_only_as_config_errors(toy_checkpoint, tmp_path_factory, edit, which,
+                                                                   value, length, junk):
+    """``model.safetensors`` with one header field edited (a tensor's dtype, shape or offsets, a tensor dropped, added
+    or renamed, the metadata, the 8-byte header length, the JSON itself) and the digests re-recorded: the load refuses
+    it in one line naming the file, or the weights still fit the model."""
+    from test_faults_round2 import re_record_digests
+
+    from unified_vla.training.checkpoint import load_checkpoint, read_safetensors
+
+    folder = tmp_path_factory.mktemp("header") / "step"
+    shutil.copytree(toy_checkpoint, folder)
+    file = folder / "model.safetensors"
+    raw = file.read_bytes()
+    (size,) = struct.unpack("<Q", raw[:8])
+    header, body = json.loads(raw[8:8 + size]), raw[8 + size:]
+    names = sorted(k for k in header if k != "__metadata__")
+    name = names[which % len(names)]
+    prefix = None
+    if edit in ("dtype", "shape", "data_offsets"):
+        header[name][edit] = value
+    elif edit == "delete":
+        del header[name]
+    elif edit == "add":
+        header["extra.weight"] = value if isinstance(value, dict) else {"dtype": "F32", "shape": [1], "data_offsets": [0, 4]}
+    elif edit == "rename":
+        header[f"{name}.renamed"] = header.pop(name)
+    elif edit == "metadata":
+        header["__metadata__"] = value
+    encoded = json.dumps(header).encode()
+    if edit == "json":
+        encoded = junk
+    if edit == "length":
+        prefix = struct.pack("<Q", length)
+    file.write_bytes((prefix or struct.pack("<Q", len(encoded))) + encoded + body)
+    re_record_digests(folder)
+
+    def load():
+        model, optimizer, scheduler = _toy_parts()
+        assert weights_finite(folder) in (True, False)
+        load_checkpoint(folder, model, optimizer, scheduler)
+        read_safetensors(file)
+
+    _fuzz("safetensors header", load, source=str(file))
+
+
+class _RealLoaderState(ToyBatches):
+    """Toy batches whose saved / loaded state is a real ``MixtureLoader``'s (what a resume hands the edited
+    ``data`` field to)."""
+
+    def __init__(self, loader) -> None:
+        super().__init__()
+        self.loader = loader
+
+    def state_dict(self) -> dict:
+        return self.loader.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loader.load_state_dict(state)
+
+
+@pytest.fixture(scope="module")
+def real_loader(workspace):
+    from unified_vla.data.loader import MixtureLoader, open_mixture
+
+    return MixtureLoader(open_mixture(workspace / "mix.yaml", with_images=False), batch_size=4)
+
+
+def _resume_toy(run: Path, loader, resume: bool):
+    from unified_vla.training.run import train_supervised
+
+    model = ToyModel()
+    return train_supervised(stage="t2a", config=_toy_config(steps=3, save_every=2), run_dir=run, model=model,
+                            wrapped=model, batches=_RealLoaderState(loader), to_model_batch=lambda b: b,
+                            lineage=_toy_lineage(), ctx=DistContext(), resume=resume, progress=False)
+
+
+@pytest.fixture(scope="module")
+def toy_run(real_loader, tmp_path_factory) -> Path:
+    """A toy run killed after its step-2 checkpoint (step 3 not reached)."""
+    run = tmp_path_factory.mktemp("state") / "run"
+    run.mkdir()
+    _resume_toy(run, real_loader, resume=False)
+    shutil.rmtree(list_checkpoints(run)[-1])
+    return run
+
+
+_STATE_KEYS = st.sampled_from(["step", "data", "data\x1fseed", "data\x1fposition", "data\x1fworld_size",
+                               "data\x1fsizes", "data\x1fshares", "loss", "train_seconds", "stopped_at_time_limit",
+                               "weights_finite", "lineage_sha256", "bogus"])
+
+
+@given(key=_STATE_KEYS, value=_JSON_VALUES, delete=st.booleans())
+@example(key="loss", value=2**1024, delete=False)  # found: an OverflowError in float() of the resume
+@example(key="data\x1fseed", value=float("nan"), delete=False)  # found: ValueError in the loader's int()
+@example(key="data\x1fsizes", value=None, delete=True)  # found: KeyError 'sizes'
+@example(key="step", value=True, delete=False)  # taken as step 1 of a step-2 checkpoint
+def test_fuzz_edited_trainer_state_fails_only_as_config_errors(toy_run, real_loader, tmp_path_factory, key, value,
+                                                               delete):
+    """``trainer_state.json`` of the checkpoint a resume starts from with one field replaced or deleted, its digests
+    re-recorded (but for ``lineage_sha256`` itself, whose edit is the point): the run resumes, or a ConfigError names
+    the file."""
+    from test_faults_round2 import re_record_digests
+
+    run = tmp_path_factory.mktemp("resume") / "run"
+    shutil.copytree(toy_run, run)
+    checkpoint = list_checkpoints(run)[-1]
+    state_path = checkpoint / "trainer_state.json"
+    state = json.loads(state_path.read_text())
+    if key == "bogus" or key.rpartition("\x1f")[0] in ("", *state):
+        try:
+            _edit_key_path(state, key, value, delete and key != "bogus")
+        except (KeyError, TypeError):
+            pass
+    state_path.write_text(json.dumps(state))
+    re_record_digests(checkpoint, lineage=key != "lineage_sha256")
+    _fuzz("trainer_state.json", lambda: _resume_toy(run, real_loader, resume=True))

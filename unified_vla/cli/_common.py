@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import logging
 import os
@@ -65,5 +66,23 @@ def user_errors(func: F) -> F:
 
             err_console.print(f"[bold red]error:[/] a value is not valid YAML: {escape(yaml_problem(err))}", soft_wrap=True)
             raise typer.Exit(EXIT_USER_ERROR) from None
+        except OSError as err:
+            if err.errno not in DISK_FULL_ERRNOS:
+                raise
+            err_console.print(f"[bold red]error:[/] {escape(disk_full_line(err))}", soft_wrap=True)
+            raise typer.Exit(EXIT_USER_ERROR) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
+def disk_full_line(err: OSError) -> str:
+    """A full disk (or quota) met by a write the library does not wrap itself (a metrics line, a result JSON): the
+    file, the error and the free space, in one line instead of a traceback. Checkpoint saves and ``collect`` catch it
+    themselves first, to remove their partial files and say what was kept."""
+    from unified_vla.training.checkpoint import free_text
+
+    where = err.filename or os.getcwd()
+    return f"{where}: {err.strerror or 'No space left on device'} ({free_text(where)}); free some space and run again"

@@ -37,6 +37,7 @@ def serve_command(
         raise ConfigError("--num-steps", num_steps, "must be >= 1")
     if not 0 <= port <= 65535:
         raise ConfigError("--port", port, "must be within 0..65535")
+    device = serving_device(device)  # before the checkpoint loads: a missing GPU is known at once
     if threads is not None:
         torch.set_num_threads(threads)
     from unified_vla.policy import Policy
@@ -44,7 +45,6 @@ def serve_command(
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # its per-handshake lines repeat ours
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     policy = Policy.from_checkpoint(checkpoint, use_ema=not no_ema, num_steps=num_steps, device=device,
                                     verify=not no_verify)
     server = PolicyServer(policy, host=host, port=port, default_dataset=dataset, batch_window_ms=batch_window_ms,
@@ -57,3 +57,36 @@ def serve_command(
         sys.stdout.flush()  # a supervising process (tests, the bench) reads the URL from this line
 
     server.serve_forever(ready)
+
+
+SERVING_DEVICES = ("cpu", "cuda", "mps")
+
+
+def serving_device(device: str | None) -> str:
+    """The ``--device`` to serve on (None: cuda if available, else cpu), refused in one line unless it is a torch
+    device of a kind serving supports that this machine has: checked before the checkpoint loads, because ``torch``
+    only notices at ``Policy.to`` (a RuntimeError "Expected one of cpu, cuda, ..." for a typo, "Found no NVIDIA
+    driver" or "Torch not compiled with CUDA enabled" without a GPU), as a traceback after the load."""
+    import torch
+
+    if device is None:
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    kinds = "cpu, cuda, cuda:N or mps"
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise ConfigError("--device", device, f"is not a torch device; one of: {kinds}") from None
+    if parsed.type not in SERVING_DEVICES:
+        raise ConfigError("--device", device, f"serving runs on {kinds}")
+    if parsed.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            why = "torch was built without CUDA" if torch.version.cuda is None else "torch sees no GPU or driver"
+            raise ConfigError("--device", device, f"no CUDA GPU is available here ({why}); use --device cpu, "
+                              "or leave --device out (cuda when there is one, else cpu)")
+        if parsed.index is not None and parsed.index >= count:
+            raise ConfigError("--device", device, f"this machine has {count} CUDA device{'s' if count > 1 else ''} "
+                              f"(cuda:0{f'..cuda:{count - 1}' if count > 1 else ''})")
+    if parsed.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("--device", device, "MPS (Apple GPU) is not available here; use --device cpu")
+    return device

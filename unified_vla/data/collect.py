@@ -156,7 +156,14 @@ def _collect_locked(root: Path, env_id, episodes, seed, noise, split, height, wi
                 raise ConfigError("--append", str(root), f"the dataset is an interrupted collection (no {SEEDS_INFO_KEY} "
                                   "in meta/info.json): collect it again with --overwrite")
             previous_seeds = list(info.get(SEEDS_INFO_KEY, []))
-            root = _staging_copy(target)
+            try:
+                root = _staging_copy(target)
+            except OSError as err:  # shutil.Error too: the copy filled the disk, or could not be made
+                full = _disk_full_error(err, target)
+                shutil.rmtree(_staging_path(target), ignore_errors=True)
+                if full is None:
+                    raise
+                raise full from None
             try:  # the copy is read as the dataset: a missing file is named as the dataset's, never downloaded
                 dataset = open_local_lerobot(root, repo_id, info=info, field="--append", shown_as=target)
             except BaseException:
@@ -173,9 +180,12 @@ def _collect_locked(root: Path, env_id, episodes, seed, noise, split, height, wi
     try:
         summary = _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs,
                                 keep_failures, rerun, repo_id, show_progress, features, previous_seeds, body)
-    except BaseException:
+    except BaseException as err:
+        full = _disk_full_error(err, target)
         if root != target:  # the append's copy: the dataset at target was never touched
             shutil.rmtree(root, ignore_errors=True)
+        if full is not None:
+            raise full from None
         raise
     if root != target:
         _swap_in(root, target)
@@ -187,10 +197,43 @@ _STAGING = ".uvla-append-"  # .<name>.uvla-append-<pid>: what a collection write
 _REPLACED = ".uvla-replaced-"  # .<name>.uvla-replaced-<pid>: the old dataset while the copy is renamed in
 
 
+DISK_FULL_WORDS = ("no space left on device", "[errno 28]", "disk quota exceeded", "[errno 122]")
+LOW_FREE_BYTES = 16 << 20  # an OSError with less than this left free: the disk filled up (see _disk_full_error)
+
+
+def _disk_full_error(err: BaseException, target: Path) -> ConfigError | None:
+    """The one line for a collection that filled the disk (None when ``err`` is not that): the dataset's path, the
+    free space (measured before the partial files are removed: what the disk had left when the write failed) and
+    that a dataset already at ``target`` is unchanged (an append or overwrite: its episodes are intact) or that
+    nothing was left there. A full disk is an OSError of errno 28 (122: a quota), in ``shutil.Error`` only in its
+    text; LeRobot's image writer threads print their error and go on, so the first error raised may be another
+    OSError (an image read back missing or torn), told by the few bytes left free."""
+    if not isinstance(err, OSError):
+        return None
+    where = target.parent  # the staging folder beside the dataset: the same file system
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        free = None
+    if not (err.errno in (28, 122) or any(w in str(err).lower() for w in DISK_FULL_WORDS)
+            or (free is not None and free < LOW_FREE_BYTES)):
+        return None
+    shown = "unknown" if free is None else f"{free / (1 << 20):.1f} MiB" if free >= 1 << 20 else f"{free} bytes"
+    kept = (f"the dataset at {target} is unchanged (its episodes are intact)" if target.exists() else
+            f"nothing was left at {target}")
+    return ConfigError("--out", str(target), f"the collection ran out of disk space (No space left on device; "
+                       f"{shown} free on {where}): {kept} and the partial files were removed; free some space and "
+                       "collect again")
+
+
+def _staging_path(root: Path) -> Path:
+    return root.parent / f".{root.name}{_STAGING}{os.getpid()}"
+
+
 def _staging_copy(root: Path) -> Path:
     """A full copy of ``root`` beside it (same file system, so it can be renamed into place); LeRobot
     rewrites its last data file in place when appending, so the original is never opened for writing."""
-    staging = root.parent / f".{root.name}{_STAGING}{os.getpid()}"
+    staging = _staging_path(root)
     shutil.rmtree(staging, ignore_errors=True)
     shutil.copytree(root, staging, symlinks=True)
     return staging

@@ -11,6 +11,7 @@ also turns each batch into the model's batch inside the workers, off the trainer
 from __future__ import annotations
 
 import functools
+import math
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -238,7 +239,39 @@ class MixtureLoader:
                 "sizes": self.mixture.sizes, "shares": self.mixture.shares.tolist()}
 
     def load_state_dict(self, state: dict) -> None:
-        if list(state["sizes"]) != self.mixture.sizes or not np.allclose(state["shares"], self.mixture.shares):
+        """Continue from a ``state_dict``. Its fields are checked first, each refused in one line naming it: a
+        resume hands this the ``data`` record of a checkpoint's ``trainer_state.json``, and one edited (re-signed,
+        or let through by ``--no-verify``) failed with a bare KeyError, TypeError or ValueError (found by the fuzz
+        of tests/test_faults.py)."""
+        check_loader_state(state)
+        if list(state["sizes"]) != self.mixture.sizes or len(state["shares"]) != len(self.mixture.shares) or \
+                not np.allclose(state["shares"], self.mixture.shares):
             raise ConfigError("loader state", {"sizes": state["sizes"]},
                               f"was saved for other data (sizes now {self.mixture.sizes}); resume with the same mixture")
         self.seed, self.position = int(state["seed"]), int(state["position"])
+
+
+LOADER_STATE_KEYS = ("seed", "position", "world_size", "sizes", "shares")
+
+
+def check_loader_state(state: object) -> None:
+    """Refuse a loader state that ``MixtureLoader.state_dict`` cannot have written, naming the key and its value."""
+    def integer(value: object, low: int) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and low <= value < 2**63
+
+    where = "in the 'data' record of the checkpoint's trainer_state.json (edited or damaged): resume from another " \
+            "checkpoint or restore that file"
+    if not isinstance(state, dict):
+        raise ConfigError("loader state", type(state).__name__, f"must be an object {where}")
+    for key in LOADER_STATE_KEYS:
+        if key not in state:
+            raise ConfigError(f"loader state.{key}", "<missing>", f"a resume needs it {where}")
+    for key, low in (("seed", 0), ("position", 0), ("world_size", 1)):
+        if not integer(state[key], low):
+            raise ConfigError(f"loader state.{key}", state[key], f"must be an integer in [{low}, 2**63) {where}")
+    sizes, shares = state["sizes"], state["shares"]
+    if not isinstance(sizes, list) or not all(integer(n, 0) for n in sizes):
+        raise ConfigError("loader state.sizes", sizes, f"must be a list of frame counts {where}")
+    if not isinstance(shares, list) or not all(
+            isinstance(p, int | float) and not isinstance(p, bool) and math.isfinite(p) and p >= 0 for p in shares):
+        raise ConfigError("loader state.shares", shares, f"must be a list of finite shares >= 0 {where}")

@@ -21,11 +21,19 @@ refused, naming the file. ``lineage.json`` is checked by its content digest (``l
 ``trainer_state.json``, itself in the manifest), so re-indenting it changes nothing and editing a value
 is refused. ``--no-verify`` (``verification(False)``, ``verify=False``) loads such a checkpoint anyway.
 The digests catch damage and edits, not a forger: whoever can rewrite the files can rewrite the manifest.
+
+A save that fills the disk (or quota) is one line naming the checkpoint and the free space (``disk_full_error``),
+its partial ``.tmp-*`` folder removed and the previous checkpoint untouched; any other write error keeps its
+traceback, the partial folder removed all the same. ``training_state.pt`` records the preset it was trained as, and a
+resume refuses one of another preset, or whose optimiser groups or moments do not fit the model, before anything loads
+(``_check_training_state``). ``trainer_state.json``'s ``step`` must be the one its folder is named for.
 """
 
 from __future__ import annotations
 
+import errno
 import json
+import math
 import os
 import pickle
 import re
@@ -42,7 +50,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import nn
 
-from unified_vla.errors import ConfigError
+from unified_vla.errors import ConfigError, _short_repr
 from unified_vla.training.lineage import (
     Lineage,
     check_layout,
@@ -98,6 +106,28 @@ class CheckpointManager:
             shutil.rmtree(stale, ignore_errors=True)
         final = self.folder / f"{_PREFIX}{step:08d}"
         tmp = self.folder / f".tmp-{final.name}-{os.getpid()}"
+        from safetensors import SafetensorError
+
+        try:
+            self._write(tmp, step, model, optimizer, scheduler, lineage, trainer_state, rng, ema, extra)
+        except (OSError, RuntimeError, SafetensorError) as err:  # torch.save says RuntimeError, safetensors its own
+            full = disk_full_error(err, final, tmp, self.latest())
+            shutil.rmtree(tmp, ignore_errors=True)  # never a half checkpoint beside the good ones
+            if full is None:
+                raise
+            raise full from None
+        if final.exists():  # re-saving the same step (e.g. after a resume): replace it whole
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_dir(self.folder)
+        self._prune()
+        return final
+
+    @staticmethod
+    def _write(tmp: Path, step: int, model, optimizer, scheduler, lineage: Lineage, trainer_state, rng, ema,
+               extra) -> None:
+        """Every file of the checkpoint into ``tmp``; ``training_state.pt`` records the preset it was trained as, so
+        a resume given another preset's (a copied-in file) says so instead of a ValueError from the optimiser."""
         tmp.mkdir()
         save_model(unwrap(model), str(tmp / "model.safetensors"))
         if ema is not None:
@@ -107,7 +137,8 @@ class CheckpointManager:
         for name, module in (extra or {}).items():
             save_model(unwrap(module), str(tmp / f"{name}.safetensors"))
         torch.save(
-            {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {}},
+            {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {},
+             "preset": lineage.preset},
             tmp / "training_state.pt",
         )
         lineage.step = step
@@ -118,12 +149,6 @@ class CheckpointManager:
         (tmp / "lineage.json").write_text(lineage_text)
         _write_manifest(tmp)  # last: it covers every file above, and the rename below publishes all at once
         _fsync_tree(tmp)
-        if final.exists():  # re-saving the same step (e.g. after a resume): replace it whole
-            shutil.rmtree(final)
-        os.rename(tmp, final)
-        _fsync_dir(self.folder)
-        self._prune()
-        return final
 
     def _prune(self) -> None:
         """Keep the last ``keep_last`` checkpoints, and never the newest one whose weights are all finite
@@ -149,6 +174,59 @@ class CheckpointManager:
     def latest_finite(self) -> Path | None:
         """The newest complete checkpoint whose weights are all finite."""
         return next((p for p in reversed(self.complete()) if weights_finite(p)), None)
+
+
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+DISK_FULL_WORDS = ("no space left on device", "os error 28", "disk quota exceeded", "os error 122", "storagefull")
+LOW_FREE_BYTES = 16 << 20  # a write error with less than this left free on the disk: the disk filled up
+
+
+def disk_full(err: BaseException, folder: str | Path) -> bool:
+    """Whether ``err``, raised by a write under ``folder``, is a full disk (or quota): an ``OSError`` says so by its
+    errno, safetensors only in its message ("I/O error: No space left on device (os error 28)"), and ``torch.save``
+    not at all ("unexpected pos 704 vs 662", measured on a full tmpfs): for that, what is left free tells."""
+    if isinstance(err, OSError) and err.errno in DISK_FULL_ERRNOS:
+        return True
+    if any(words in str(err).lower() for words in DISK_FULL_WORDS):
+        return True
+    free = free_bytes(folder)
+    return free is not None and free < LOW_FREE_BYTES
+
+
+def free_bytes(path: str | Path) -> int | None:
+    """Free bytes on the file system of ``path`` (its nearest existing folder), for this user; None if unknown."""
+    path = Path(path)
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return None
+
+
+def free_text(path: str | Path) -> str:
+    """E.g. "12.0 MiB free on /data" (the nearest existing folder of ``path``)."""
+    free, where = free_bytes(path), Path(path)
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    if free is None:
+        return f"free space unknown on {where}"
+    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if free >= size:
+            return f"{free / size:.1f} {unit} free on {where}"
+    return f"{free} bytes free on {where}"
+
+
+def disk_full_error(err: BaseException, final: Path, tmp: Path, previous: Path | None) -> ConfigError | None:
+    """The one line for a checkpoint save that filled the disk (None: ``err`` is something else). Measured before
+    the partial folder is removed, so the free space shown is what the disk had left when the write failed."""
+    if not disk_full(err, tmp):
+        return None
+    kept = (f"the previous checkpoint {previous} is intact" if previous is not None else
+            "no earlier checkpoint exists")
+    return ConfigError("checkpoint", str(final), f"could not be written: no space left on device ({free_text(tmp.parent)}); "
+                       f"{kept} and the partial files were removed; free some space (or lower keep_last), then "
+                       "--resume")
 
 
 def weights_finite(folder: str | Path) -> bool:
@@ -425,8 +503,14 @@ def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extr
     except ConfigError as err:  # unreadable or invalid: this checkpoint cannot be used
         raise DamagedCheckpoint(err.field, err.value, err.allowed) from None
     trainer_state = _read_json(folder / "trainer_state.json")
-    if not isinstance(trainer_state, dict) or not isinstance(trainer_state.get("step"), int):
-        raise DamagedCheckpoint("checkpoint", str(folder / "trainer_state.json"), "is not a trainer state (no integer step)")
+    step = trainer_state.get("step") if isinstance(trainer_state, dict) else None
+    if not isinstance(step, int) or isinstance(step, bool) or step < 0:
+        raise DamagedCheckpoint("checkpoint", str(folder / "trainer_state.json"), "is not a trainer state (no integer "
+                                f"step >= 0; found {_short_repr(step, 40)})")
+    if re.fullmatch(rf"{_PREFIX}\d+", folder.name) and step != checkpoint_step(folder):
+        # a resume would count on from the wrong step (true passed as step 1): the folder name is what save wrote
+        raise DamagedCheckpoint("checkpoint", str(folder / "trainer_state.json"), f"says step {step}, but its folder "
+                                f"is {folder.name}: it was edited or copied from another checkpoint")
     check_layout(lineage, str(folder))  # an old layout is the likelier story than an edit: it speaks first
     for name in extra or {}:
         if not (folder / f"{name}.safetensors").exists():
@@ -435,6 +519,8 @@ def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extr
     loads_state = training_state or optimizer is not None or scheduler is not None
     if loads_state:
         state = _torch_load(folder / "training_state.pt")
+        if optimizer is not None:  # another run's file says more than its digest would: it speaks first
+            _check_training_state(state, folder / "training_state.pt", optimizer, lineage)
     ema_file = folder / "ema.safetensors"
     if _verifying(verify, folder):
         used = ["trainer_state.json", *(["training_state.pt"] if loads_state else []),
@@ -463,6 +549,44 @@ def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extr
         scheduler.load_state_dict(state["scheduler"])
     meta = LoadedCheckpoint(path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state, lineage=lineage)
     return meta, state.get("rng", {})
+
+
+def _check_training_state(state: dict[str, Any], file: Path, optimizer: torch.optim.Optimizer, lineage: Lineage) -> None:
+    """Refuse, before anything loads, a training state that is not this run's model's: one recording another preset
+    than the checkpoint's lineage (``save`` records it), or, whatever it records, parameter groups of other sizes or
+    moments of other shapes than the optimiser's parameters. A copied-in ``training_state.pt`` of another preset's
+    run failed in ``optimizer.load_state_dict`` with a ValueError traceback, and one of equal sizes but other shapes
+    loaded silently, to fail at the first step."""
+    theirs = state.get("preset")
+    if isinstance(theirs, str) and theirs != lineage.preset:
+        raise ConfigError("checkpoint", str(file), f"is the training state of a preset '{theirs}' run, but this "
+                          f"checkpoint and run are preset '{lineage.preset}': restore the checkpoint's own "
+                          "training_state.pt, or resume from another checkpoint")
+
+    def refuse(what: str) -> ConfigError:
+        return ConfigError("checkpoint", str(file), f"holds the optimiser state of another model than this preset "
+                           f"'{lineage.preset}' run's ({what}): restore the checkpoint's own training_state.pt, or "
+                           "resume from another checkpoint")
+
+    saved = state["optimizer"]
+    groups = saved.get("param_groups") if isinstance(saved, dict) else None
+    moments = saved.get("state") if isinstance(saved, dict) else None
+    if not isinstance(groups, list) or not isinstance(moments, dict) or not all(
+            isinstance(g, dict) and isinstance(g.get("params"), list) for g in groups):
+        raise DamagedCheckpoint("checkpoint", str(file), "is not a training state (its optimizer holds no "
+                                "param_groups / state)")
+    ours = [list(group["params"]) for group in optimizer.param_groups]
+    sizes, wanted = [len(g["params"]) for g in groups], [len(g) for g in ours]
+    if sizes != wanted:
+        raise refuse(f"parameter groups of {sizes} tensors there, {wanted} here")
+    shapes = {index: list(param.shape) for group, saved_group in zip(ours, groups, strict=True)
+              for index, param in zip(saved_group["params"], group, strict=True)}
+    for index, moment in moments.items():
+        if index not in shapes:
+            raise refuse(f"a moment for parameter {index!r}, which no group names")
+        for name, value in (moment.items() if isinstance(moment, dict) else ()):
+            if torch.is_tensor(value) and value.ndim > 0 and list(value.shape) != shapes[index]:
+                raise refuse(f"its '{name}' of parameter {index} is {list(value.shape)} there, {shapes[index]} here")
 
 
 def _check_tensors(file: Path, module: nn.Module, lineage: Lineage, names: str) -> None:
@@ -579,17 +703,28 @@ _REQUIRED_FIELD = object()
 def state_field(meta: LoadedCheckpoint, key: str, kind: type | tuple[type, ...], default: Any = _REQUIRED_FIELD) -> Any:
     """``meta.trainer_state[key]`` (``default`` when absent, if given), refused in one line naming the file and
     the field when it is missing or not a ``kind``: a hand-edited ``trainer_state.json`` that ``--no-verify``
-    let through would otherwise fail the resume with a bare KeyError or ValueError."""
+    let through would otherwise fail the resume with a bare KeyError or ValueError (or, for a ``float`` field, an
+    OverflowError from an integer too large for a float: refused as well)."""
     file = meta.path / "trainer_state.json"
     value = meta.trainer_state.get(key, default)
     if value is _REQUIRED_FIELD:
         raise ConfigError(f"trainer_state.{key}", "<missing>", f"in {file}: a resume needs it; restore the "
                           "checkpoint's original trainer_state.json or resume from another checkpoint")
     kinds = kind if isinstance(kind, tuple) else (kind,)
-    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds) or (
+            float in kinds and isinstance(value, int) and not math.isfinite(_as_float(value))):  # 2**1024: no float
+        fits = " that fits a float" if float in kinds else ""
         raise ConfigError(f"trainer_state.{key}", value, f"in {file}: must be a "
-                          f"{' or '.join(k.__name__ for k in kinds)}; restore the checkpoint's original trainer_state.json")
+                          f"{' or '.join(k.__name__ for k in kinds)}{fits}; restore the checkpoint's original "
+                          "trainer_state.json")
     return value
+
+
+def _as_float(value: int) -> float:
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf
 
 
 def _read_json(path: Path) -> Any:

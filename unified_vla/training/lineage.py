@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from unified_vla import __version__
-from unified_vla.errors import ConfigError
+from unified_vla.errors import ConfigError, _short_repr
 
 STAGE_ORDER = ("t2a", "cpt", "sft", "rl")
 
@@ -101,6 +101,72 @@ def _validate(data: dict, path: str) -> None:
         if where is not None:
             raise ConfigError("lineage.normalization_stats", name, f"in {path}: {where} is NaN/inf; un-normalised "
                               "actions would be NaN (retrain on finite data)")
+        _check_stats_record(name, record, bodies, path)
+
+
+STATISTICS = ("mean", "std", "q01", "q99", "min", "max")  # ChannelStats' per-channel arrays
+
+
+def _check_stats_record(name: str, record: Any, bodies: dict, path: str) -> None:
+    """One dataset's stats, as far as it is written (``DatasetStats.to_dict``): every statistic a list of numbers,
+    counts integers, all statistics of a part one width, and that width the channels of the embodiment's prompt
+    stored in the same lineage. Checked here, when the lineage is read and before any tensor loads: a string made
+    numpy raise a ValueError traceback in ``load_policy``, and stats of another width loaded fine, so that
+    ``uvla serve`` started and then refused every request ("these stats describe 2 channels")."""
+    def bad(where: str, what: str) -> ConfigError:
+        return ConfigError("lineage.normalization_stats", name, f"in {path}: {where} {what}; the lineage was edited "
+                           "or damaged: restore the checkpoint's original lineage.json")
+
+    if not isinstance(record, dict):
+        raise bad("the record", f"is a {type(record).__name__}, not an object of stats")
+    for key in ("frames", "episodes"):
+        if key in record and not _is_int(record[key]):
+            raise bad(key, f"is {_shown(record[key])}, not an integer")
+    if record.get("fps") is not None and not _is_number(record["fps"]):
+        raise bad("fps", f"is {_shown(record['fps'])}, not a number")
+    body = bodies.get(record.get("embodiment")) if isinstance(record.get("embodiment"), str) else None
+    for part, channels_field in (("action", "action_channels"), ("state", "state_channels")):
+        stats = record.get(part)
+        if stats is None:
+            continue
+        if not isinstance(stats, dict):
+            raise bad(part, f"is a {type(stats).__name__}, not an object of per-channel statistics")
+        if "count" in stats and not _is_int(stats["count"]):
+            raise bad(f"{part}.count", f"is {_shown(stats['count'])}, not an integer")
+        widths = {}
+        for key in STATISTICS:
+            if key not in stats:
+                continue
+            values = stats[key]
+            if not isinstance(values, list):
+                raise bad(f"{part}.{key}", f"is {_shown(values)}, not a list of numbers (one per channel)")
+            for i, value in enumerate(values):
+                if not _is_number(value):
+                    raise bad(f"{part}.{key}[{i}]", f"is {_shown(value)}, not a number")
+            widths[key] = len(values)
+        if len(set(widths.values())) > 1:
+            first = next(iter(widths))
+            odd = next(key for key in widths if widths[key] != widths[first])
+            raise bad(f"{part}.{odd}", f"has {widths[odd]} channels but {part}.{first} has {widths[first]}")
+        declared = body.get(channels_field) if isinstance(body, dict) else None
+        if widths and isinstance(declared, list | tuple):
+            width = next(iter(widths.values()))
+            if width != len(declared):
+                raise bad(f"{part}.{next(iter(widths))}", f"has {width} {part} channels but embodiment "
+                          f"'{record['embodiment']}' (its prompt stored in this lineage) declares {len(declared)}: "
+                          "the policy would refuse every request")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _shown(value: Any) -> str:
+    return _short_repr(value, 40)
 
 
 def _non_finite_at(value: Any, at: str = "") -> str | None:

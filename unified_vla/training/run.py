@@ -317,7 +317,7 @@ def train_supervised(
         start = meta.step
         spent_before = float(state_field(meta, TRAIN_SECONDS_KEY, (int, float), 0.0))  # older checkpoints: not recorded
         loss_value = float(state_field(meta, "loss", (int, float), float("nan")))
-    logger = MetricsLogger(run_dir, enabled=ctx.is_main)
+    logger = MetricsLogger(run_dir, enabled=ctx.is_main, resume_step=start if resume else None)  # drops rows past it
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
     warning = precision_warning(config.bf16)
     if warning is not None and ctx.is_main:
