@@ -3,8 +3,8 @@
 The prompts, mixtures, stage scripts and configs and env assets live at the top of the checkout;
 ``unified_vla/_shipped/`` links to them and ``unified_vla.resources`` finds them with
 ``importlib.resources``. These tests build the wheel the way ``pip install .`` does and check that
-it carries every shipped file, and (slow) run the quick demo from an installed copy in another
-directory.
+it carries every shipped file, and (slow) run the quick demo from a fresh venv the wheel is installed
+into, in another directory.
 """
 
 from __future__ import annotations
@@ -64,20 +64,29 @@ def test_the_wheel_carries_every_shipped_file(wheel):
 
 
 @pytest.mark.slow
-def test_an_installed_copy_runs_the_quick_demo_from_another_directory(wheel, tmp_path):
-    """The wheel installed on its own (its dependencies from this environment), run from a folder
-    with no checkout in sight: every prompt, mixture, config and asset must come from the package."""
-    site = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
+def test_a_fresh_venv_with_the_wheel_runs_the_quick_demo_from_another_directory(wheel, tmp_path):
+    """``pip install`` of the wheel into a new venv, run from a folder with no checkout in sight: every prompt,
+    mixture, config and asset must come from the package. The dependencies (torch & co., ~8 GB) are this
+    environment's, reached through a path file; its editable install of the checkout is not (a path file's own
+    path files are never processed), which the first check proves."""
+    import sysconfig
+
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, capture_output=True)
+    python = venv / "bin" / "python"
+    fresh_site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                check=True, capture_output=True, text=True).stdout.strip()
+    ours = sysconfig.get_paths()["purelib"]
+    (Path(fresh_site) / "uvla_dependencies.pth").write_text(ours + "\n")
+    subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--no-deps", "--no-index", str(wheel)],
                    check=True, capture_output=True)
     work = tmp_path / "elsewhere"
     work.mkdir()
-    env = {**os.environ, "PYTHONPATH": str(site)}
-    where = subprocess.run([sys.executable, "-c", "import unified_vla; print(unified_vla.__file__)"],
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    where = subprocess.run([str(python), "-c", "import unified_vla; print(unified_vla.__file__)"],
                            cwd=work, env=env, capture_output=True, text=True, check=True)
-    assert where.stdout.strip().startswith(str(site)), where.stdout
-    demo = subprocess.run([sys.executable, "-c", "from unified_vla.cli.main import main; main()",
-                           "demo", "--quick", "--out", str(work / "demo")],
+    assert where.stdout.strip().startswith(fresh_site), where.stdout
+    demo = subprocess.run([str(venv / "bin" / "uvla"), "demo", "--quick", "--out", str(work / "demo")],
                           cwd=work, env=env, capture_output=True, text=True, timeout=1800)
     assert demo.returncode == 0, demo.stdout[-3000:] + demo.stderr[-3000:]
     assert (work / "demo" / "summary.json").is_file()
