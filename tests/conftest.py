@@ -71,3 +71,31 @@ def nav_observations(count: int, seed: int = 0) -> list[dict]:
     finally:
         envs.close()
     return [policy_observation(obs, i, "sim_base", "nav") for i in range(count)]
+
+
+# ---- a one-dataset workspace and `uvla stage` through the CLI (tests of checkpoints and faults) -------------------
+QUICK_STAGE_SETS = {"batch_size": 4, "warmup_steps": 0, "log_every": 1, "save_every": 1, "num_workers": 0, "threads": 1}
+
+
+def write_stage_workspace(root):
+    """``root/base`` (a fake sim_base dataset of 2 episodes) and ``root/mix.yaml`` over it, for every stage."""
+    import textwrap
+
+    from unified_vla.data.fake import write_fake_dataset
+
+    write_fake_dataset(root / "base", "sim_base", [6, 7], image_size=8)
+    (root / "mix.yaml").write_text(textwrap.dedent(f"""\
+        name: mix
+        datasets:
+          - {{path: {root}/base, weight: 1, stages: [t2a, cpt, sft]}}
+        """))
+    return root
+
+
+def invoke_stage(runner, stage: str, out, workspace, *extra: str, steps: int = 1, **sets):
+    """``uvla stage STAGE --out OUT --mixture WORKSPACE/mix.yaml`` with the quick settings, through typer's runner."""
+    from unified_vla.cli.main import app
+
+    args = [f"--set={k}={v}" for k, v in {**QUICK_STAGE_SETS, "steps": steps, **sets}.items()]
+    return runner.invoke(app, ["stage", stage, "--out", str(out), "--mixture", str(workspace / "mix.yaml"), *args, *extra])
+

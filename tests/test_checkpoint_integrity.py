@@ -11,12 +11,12 @@ from __future__ import annotations
 import json
 import math
 import struct
-import textwrap
 from pathlib import Path
 
 import pytest
 import torch
 from torch import nn
+from conftest import invoke_stage, write_stage_workspace
 from toy_training import ToyBatches, ToyModel
 from typer.testing import CliRunner
 
@@ -302,27 +302,11 @@ def test_resume_with_a_bad_trainer_state_field_is_one_line_naming_it(tmp_path, f
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory) -> Path:
-    from unified_vla.data.fake import write_fake_dataset
-
-    root = tmp_path_factory.mktemp("integrity")
-    write_fake_dataset(root / "base", "sim_base", [6, 7], image_size=8)
-    (root / "mix.yaml").write_text(textwrap.dedent(f"""\
-        name: mix
-        datasets:
-          - {{path: {root}/base, weight: 1, stages: [t2a, cpt, sft]}}
-        """))
-    return root
-
-
-QUICK = {"batch_size": 4, "warmup_steps": 0, "log_every": 1, "save_every": 1, "num_workers": 0, "threads": 1}
+    return write_stage_workspace(tmp_path_factory.mktemp("integrity"))
 
 
 def _stage(stage: str, out: Path, workspace: Path, *extra: str, **sets):
-    from unified_vla.cli.main import app
-
-    args = [f"--set={k}={v}" for k, v in {**QUICK, "steps": 1, **sets}.items()]
-    return runner.invoke(app, ["stage", stage, "--out", str(out), "--mixture", str(workspace / "mix.yaml"),
-                               *args, *extra])
+    return invoke_stage(runner, stage, out, workspace, *extra, **{"steps": 1, **sets})
 
 
 def _error_line(result) -> str:

@@ -13,12 +13,12 @@ import errno
 import hashlib
 import json
 import shutil
-import textwrap
 from pathlib import Path
 from typing import ClassVar
 
 import pytest
 import torch
+from conftest import invoke_stage, write_stage_workspace
 from toy_training import ToyBatches, ToyModel
 from typer.testing import CliRunner
 
@@ -177,27 +177,11 @@ def test_bad_stats_in_a_lineage_are_one_line_naming_the_dataset_before_any_tenso
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory) -> Path:
-    from unified_vla.data.fake import write_fake_dataset
-
-    root = tmp_path_factory.mktemp("faults2")
-    write_fake_dataset(root / "base", "sim_base", [6, 7], image_size=8)
-    (root / "mix.yaml").write_text(textwrap.dedent(f"""\
-        name: mix
-        datasets:
-          - {{path: {root}/base, weight: 1, stages: [t2a, cpt, sft]}}
-        """))
-    return root
-
-
-QUICK = {"batch_size": 4, "warmup_steps": 0, "log_every": 1, "save_every": 1, "num_workers": 0, "threads": 1}
+    return write_stage_workspace(tmp_path_factory.mktemp("faults2"))
 
 
 def _stage(stage: str, out: Path, workspace: Path, *extra: str, **sets):
-    from unified_vla.cli.main import app
-
-    args = [f"--set={k}={v}" for k, v in {**QUICK, "steps": 2, **sets}.items()]
-    return runner.invoke(app, ["stage", stage, "--out", str(out), "--mixture", str(workspace / "mix.yaml"),
-                               *args, *extra])
+    return invoke_stage(runner, stage, out, workspace, *extra, **{"steps": 2, **sets})
 
 
 def test_resume_with_another_presets_training_state_is_one_line_naming_both(workspace, tmp_path):
