@@ -27,6 +27,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from unified_vla.cli.main import app
+from unified_vla.errors import ConfigError
 from unified_vla.serving import protocol
 from unified_vla.serving.server import PolicyServer
 
@@ -449,3 +450,48 @@ def test_remote_policy_batches_over_its_connections_and_reraises_refusals(policy
         again = remote.predict_batch(observations)
     for a, b, c in zip(expected, got, again):
         assert np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def _steered(policy):
+    """The module's policy with an RL ``actor: noise`` attached (a mean away from 0), as load_policy attaches one."""
+    import copy
+
+    from unified_vla.rl.noise_actor import noise_actor_for
+
+    steered = copy.copy(policy)
+    actor = noise_actor_for(policy.model, hidden_width=8, init_std=0.5)
+    with torch.no_grad():
+        actor.net[-1].bias.fill_(0.7)
+    steered.noise_actor = actor.eval()
+    return steered
+
+
+def test_predict_batch_turns_eps_into_the_noise_through_an_rl_noise_actor(policy):
+    steered, obs = _steered(policy), [observation(rng_seed=3)]
+    eps = seeded_noise(11)[None]  # [1, H, K]
+    assert np.allclose(steered.predict_batch(obs, eps=eps)[0], steered.predict_batch(obs, noise=0.7 + 0.5 * eps)[0],
+                       atol=1e-5)
+    assert np.array_equal(policy.predict_batch(obs, eps=eps)[0], policy.predict_batch(obs, noise=eps)[0])  # no actor
+    with pytest.raises(ConfigError, match="not both"):
+        policy.predict_batch(obs, noise=eps, eps=eps)
+
+
+def test_a_served_noise_actor_steers_seeded_requests_and_replays_sent_noise(policy):
+    """Before, the server passed every request's draw as the noise itself: a served ``actor: noise`` checkpoint
+    answered as its SFT parent. A ``seed`` is now the actor's ``eps``; a sent ``noise`` is still replayed exactly."""
+    steered = _steered(policy)
+    seeded, sent = observation(seed=11, rng_seed=5), {**observation(rng_seed=6), "noise": seeded_noise(12).numpy()}
+    with running(steered, batch_window_ms=1500) as server:
+        one, two = WebsocketClientPolicy(server.url), WebsocketClientPolicy(server.url)
+        replies = {}
+        threads = [threading.Thread(target=lambda c, o, k: replies.__setitem__(k, c.infer(o)["actions"]), args=a)
+                   for a in ((one, seeded, "seeded"), (two, sent, "sent"))]  # one batch holding both kinds
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    plain = {k: v for k, v in seeded.items() if k != "seed"}
+    assert np.allclose(replies["seeded"], steered.predict_batch([plain], eps=seeded_noise(11)[None])[0], atol=1e-5)
+    assert not np.allclose(replies["seeded"], policy.predict_batch([plain], noise=seeded_noise(11)[None])[0], atol=1e-3)
+    unsent = {k: v for k, v in sent.items() if k != "noise"}
+    assert np.allclose(replies["sent"], steered.predict_batch([unsent], noise=seeded_noise(12)[None])[0], atol=1e-5)

@@ -377,12 +377,23 @@ class Policy:
         return self.predict_batch([observation], None if noise is None else noise[None])[0]
 
     @torch.no_grad()
-    def predict_batch(self, observations: list[Mapping], noise: torch.Tensor | None = None) -> list[np.ndarray]:
+    def predict_batch(self, observations: list[Mapping], noise: torch.Tensor | None = None,
+                      eps: torch.Tensor | None = None) -> list[np.ndarray]:
+        """``noise [B, H, K]``: the flow's initial noise itself, replayed exactly (an RL noise actor is bypassed).
+        ``eps [B, H, K]``: a N(0, I) draw the policy turns into its initial noise: as it is, or an ``actor: noise``
+        checkpoint's ``mean + std * eps`` (what evaluation's per-decision draws and the server's seeds are).
+        Neither: ``eps`` is drawn here from torch's global generator."""
+        if noise is not None and eps is not None:
+            raise ConfigError("noise", "and eps", "give the initial noise itself or the N(0, I) draw it comes from, not both")
         batch, samples = self.model_batch(observations)
         context = None
         if noise is None and self.noise_actor is not None:
             context = self.model.prepare_context(batch)
-            noise = self.noise_actor.sample(self.model.pooled_context(context)).to(self.device)  # [B, H, K]
+            mean, std = self.noise_actor(self.model.pooled_context(context))  # [B, H, K], [H, K]
+            eps = torch.randn(mean.shape) if eps is None else eps
+            noise = mean + std * eps.to(mean.device)
+        elif noise is None:
+            noise = eps
         chunks = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps, context=context)  # [B, H, K]
         return self.to_native(chunks, observations, samples)
 

@@ -210,24 +210,16 @@ class EvalEnvs:
 
 
 def predict(policy, observations: list[dict], noise: torch.Tensor | None) -> list[np.ndarray]:
-    """The policy's chunks for ``observations`` from this N(0, I) ``noise`` ``[B, H, K]`` (None: it draws its own).
+    """The policy's chunks for ``observations`` from this N(0, I) draw ``[B, H, K]`` (None: it draws its own).
 
-    An RL ``actor: noise`` checkpoint samples its noise from its actor, ``mean + std * eps``: the evaluation's
-    draw is that ``eps`` (the actor's mean and std are applied here, as ``Policy.predict_batch`` does with its
-    own ``eps``), so its episodes are seeded per decision too and the actor is not bypassed."""
+    The draw is the policy's ``eps`` where it takes one (``Policy``: an RL ``actor: noise`` checkpoint turns it into
+    ``mean + std * eps``, so its episodes are seeded per decision too and the actor is not bypassed); a policy that
+    takes only ``noise`` (a ``RemotePolicy``) gets it as the noise."""
     if noise is None:
         return policy.predict_batch(observations)
-    actor = getattr(policy, "noise_actor", None)
-    if actor is None:
-        return policy.predict_batch(observations, noise=noise)
-    model = policy.model
-    with torch.no_grad():
-        batch, samples = policy.model_batch(observations)
-        context = model.prepare_context(batch)
-        mean, std = actor(model.pooled_context(context))
-        steered = mean + std * noise.to(mean.device)  # [B, H, K]
-        chunks = model.sample_actions(batch, noise=steered, num_steps=policy.num_steps, context=context)
-    return policy.to_native(chunks, observations, samples)
+    if "eps" in inspect.signature(policy.predict_batch).parameters:
+        return policy.predict_batch(observations, eps=noise)
+    return policy.predict_batch(observations, noise=noise)
 
 
 def _noise_shape(policy) -> tuple[int, int] | None:

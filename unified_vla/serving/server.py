@@ -44,6 +44,7 @@ import asyncio
 import errno
 import hmac
 import http
+import inspect
 import json
 import logging
 import secrets
@@ -274,6 +275,9 @@ class PolicyServer:
         self.limits = request_limits(policy)
         self.metadata = server_metadata(policy, self.served, batch_window_ms, max_batch, self.limits)
         self.noise_shape = (self.metadata["horizon"], self.metadata["action_dim"])
+        # a Policy turns a N(0, I) draw into its initial noise (``eps``: through an RL noise actor if it has one); a
+        # wrapper that takes only ``noise`` gets the draw as the noise
+        self._policy_takes_eps = "eps" in inspect.signature(policy.predict_batch).parameters
         self._decoder_limits = decoder_limits(self.served, self.noise_shape, self.limits)
         # the noise of requests that bring neither noise nor seed: a generator of its own, seeded at random
         self._generator = torch.Generator().manual_seed(secrets.randbits(63))
@@ -445,24 +449,39 @@ class PolicyServer:
                     job.future.set_result(job.reply)
 
     def _noise(self, request: Request) -> torch.Tensor:
+        """A request's own ``noise`` (the initial noise itself), else its N(0, I) draw (from ``seed`` or the server's
+        generator), which an RL ``actor: noise`` checkpoint steers (``Policy.predict_batch``'s ``eps``)."""
         if request.noise is not None:
             return torch.from_numpy(request.noise)
         generator = self._generator if request.seed is None else torch.Generator().manual_seed(request.seed)
         return torch.randn(self.noise_shape, generator=generator)  # [H, K]
+
+    def _predict(self, jobs: list[_Job], noise: torch.Tensor) -> list[np.ndarray]:
+        """``predict_batch`` over the jobs: those that sent their noise get it exactly, the others' draws go in as
+        ``eps`` (two calls when a batch mixes them; a batch predicts as its requests one at a time)."""
+        chunks: list[np.ndarray | None] = [None] * len(jobs)
+        for sent in (True, False):
+            rows = [i for i, job in enumerate(jobs) if (job.request.noise is not None) is sent]
+            if rows:
+                observations = [jobs[i].request.observation for i in rows]
+                key = "noise" if sent or not self._policy_takes_eps else "eps"
+                for i, chunk in zip(rows, self.policy.predict_batch(observations, **{key: noise[rows]}), strict=True):
+                    chunks[i] = chunk
+        return chunks
 
     def _infer(self, jobs: list[_Job]) -> None:
         """Runs in the worker thread: sets each job's ``reply`` (a reply dict or a ``ConfigError``)."""
         started = time.monotonic()
         noise = torch.stack([self._noise(job.request) for job in jobs])  # [B, H, K]
         try:
-            chunks = self.policy.predict_batch([job.request.observation for job in jobs], noise)
+            chunks = self._predict(jobs, noise)
         except Exception as err:
             if len(jobs) == 1:
                 jobs[0].reply = self._failure(jobs[0], err)
                 return
             for i, job in enumerate(jobs):  # only the request that fails should get the error
                 try:
-                    chunk = self.policy.predict_batch([job.request.observation], noise[i:i + 1])[0]
+                    chunk = self._predict([job], noise[i:i + 1])[0]
                     job.reply = self._reply(job, chunk, started, 1)
                 except Exception as one:
                     job.reply = self._failure(job, one)
