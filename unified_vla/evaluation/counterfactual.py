@@ -50,21 +50,18 @@ def target_scope(split: str) -> str:
         raise ConfigError("--split", split, "allowed: train, heldout") from None
 
 
-def counterfactual_evaluate(
-    policy,
-    env_id: str,
-    rooms: int,
-    *,
-    dataset: str,
-    split: str = "train",
-    num_envs: int = 1,
-    seed: int = EVAL_SEED_BASE,
-    execute_steps: int | None = None,
-    env_kwargs: dict[str, Any] | None = None,
-    recorder: Any | None = None,
-    progress: bool = True,
-) -> dict:
-    """Run ``rooms`` rooms (episode seeds ``seed + i``) once per target; the summary and one record per pair."""
+RUN_OPTIONS = ("execute_steps", "env_kwargs", "recorder", "progress")  # as ``runner.evaluate`` takes them
+
+
+def counterfactual_evaluate(policy, env_id: str, rooms: int, *, dataset: str, split: str = "train", num_envs: int = 1,
+                            seed: int = EVAL_SEED_BASE, **options: Any) -> dict:
+    """Run ``rooms`` rooms (episode seeds ``seed + i``) once per target; the summary and one record per pair.
+    ``options``: ``runner.evaluate``'s ``execute_steps``, ``env_kwargs``, ``recorder`` and ``progress``."""
+    unknown = sorted(set(options) - set(RUN_OPTIONS))
+    if unknown:
+        raise TypeError(f"counterfactual_evaluate() got unexpected options {unknown}; it takes {RUN_OPTIONS}")
+    execute_steps, env_kwargs, recorder = (options.get(k) for k in RUN_OPTIONS[:3])
+    progress = options.get("progress", True)
     if env_id not in COUNTERFACTUAL_ENVS:
         raise ConfigError("--env", env_id, "its instruction names no target among alternatives; --counterfactual "
                           f"runs {', '.join(COUNTERFACTUAL_ENVS)}")
