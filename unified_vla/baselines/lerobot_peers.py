@@ -19,7 +19,7 @@ Three departures from a plain ``lerobot-train`` run, each for a measured reason:
 
 1. **The chunk label is the expert's plan** (``action_plan [chunk, c]``, what ``uvla stage sft``
    trains on), not the next recorded actions: with DART noise the recorded actions along the
-   noisy path depend on noise still to come (``unified_vla/cli/collect.py``), so both families
+   noisy path depend on noise still to come (``unified_vla/data/collect.py``), so both families
    learn from the same clean labels. No label runs past an episode end, so ``action_is_pad`` is
    all False.
 2. **Image stats are recomputed exactly** from the frames (per-channel mean / std / min / max of
