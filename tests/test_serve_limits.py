@@ -263,6 +263,7 @@ def test_the_slowest_request_inside_the_limits_does_not_stall_another_client(pol
     print(f"slow request: median {np.median(slow) * 1000:.0f} ms over {len(slow)}; B idle p50 / p99 "
           f"{np.median(idle) * 1000:.0f} / {idle_p99 * 1000:.0f} ms, beside it {np.median(loaded) * 1000:.0f} / "
           f"{loaded_p99 * 1000:.0f} ms: p99 {loaded_p99 / idle_p99:.2f}x ({len(idle)} / {len(loaded)} requests)")
+    print(f"stall ratio {loaded_p99 / idle_p99:.2f} (idle p99 {idle_p99 * 1000:.0f} ms)")
     assert loaded_p99 <= STALL_FACTOR * idle_p99, (
         f"B's p99 went from {idle_p99 * 1000:.0f} ms idle to {loaded_p99 * 1000:.0f} ms beside the slow client")
 
