@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import functools
 import logging
 import os
@@ -15,6 +14,7 @@ import yaml
 from rich.console import Console
 from rich.markup import escape
 
+from unified_vla.disk_space import DISK_FULL_ERRNOS, free_text
 from unified_vla.errors import ConfigError, TrainingDiverged
 
 # Piped or redirected output (a log, `| tee`) has no terminal width; rich would then fall back to 80 columns and cut
@@ -75,14 +75,9 @@ def user_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
-
-
 def disk_full_line(err: OSError) -> str:
     """A full disk (or quota) met by a write the library does not wrap itself (a metrics line, a result JSON): the
     file, the error and the free space, in one line instead of a traceback. Checkpoint saves and ``collect`` catch it
     themselves first, to remove their partial files and say what was kept."""
-    from unified_vla.training.checkpoint import free_text
-
     where = err.filename or os.getcwd()
     return f"{where}: {err.strerror or 'No space left on device'} ({free_text(where)}); free some space and run again"

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from unified_vla.disk_space import disk_full, free_text
 from unified_vla.errors import ConfigError
 
 FRAME_EXTRA_FEATURES = {
@@ -197,32 +198,19 @@ _STAGING = ".uvla-append-"  # .<name>.uvla-append-<pid>: what a collection write
 _REPLACED = ".uvla-replaced-"  # .<name>.uvla-replaced-<pid>: the old dataset while the copy is renamed in
 
 
-DISK_FULL_WORDS = ("no space left on device", "[errno 28]", "disk quota exceeded", "[errno 122]")
-LOW_FREE_BYTES = 16 << 20  # an OSError with less than this left free: the disk filled up (see _disk_full_error)
-
-
 def _disk_full_error(err: BaseException, target: Path) -> ConfigError | None:
     """The one line for a collection that filled the disk (None when ``err`` is not that): the dataset's path, the
     free space (measured before the partial files are removed: what the disk had left when the write failed) and
     that a dataset already at ``target`` is unchanged (an append or overwrite: its episodes are intact) or that
-    nothing was left there. A full disk is an OSError of errno 28 (122: a quota), in ``shutil.Error`` only in its
-    text; LeRobot's image writer threads print their error and go on, so the first error raised may be another
-    OSError (an image read back missing or torn), told by the few bytes left free."""
-    if not isinstance(err, OSError):
-        return None
+    nothing was left there. LeRobot's image writer threads print their error and go on, so the first error raised
+    may be another OSError (an image read back missing or torn), told by the few bytes left free."""
     where = target.parent  # the staging folder beside the dataset: the same file system
-    try:
-        free = shutil.disk_usage(where).free
-    except OSError:
-        free = None
-    if not (err.errno in (28, 122) or any(w in str(err).lower() for w in DISK_FULL_WORDS)
-            or (free is not None and free < LOW_FREE_BYTES)):
+    if not isinstance(err, OSError) or not disk_full(err, where):
         return None
-    shown = "unknown" if free is None else f"{free / (1 << 20):.1f} MiB" if free >= 1 << 20 else f"{free} bytes"
     kept = (f"the dataset at {target} is unchanged (its episodes are intact)" if target.exists() else
             f"nothing was left at {target}")
     return ConfigError("--out", str(target), f"the collection ran out of disk space (No space left on device; "
-                       f"{shown} free on {where}): {kept} and the partial files were removed; free some space and "
+                       f"{free_text(where)}): {kept} and the partial files were removed; free some space and "
                        "collect again")
 
 

@@ -31,7 +31,6 @@ resume refuses one of another preset, or whose optimiser groups or moments do no
 
 from __future__ import annotations
 
-import errno
 import json
 import math
 import os
@@ -50,6 +49,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import nn
 
+from unified_vla.disk_space import disk_full, free_text
 from unified_vla.errors import ConfigError, _short_repr
 from unified_vla.training.lineage import (
     Lineage,
@@ -174,47 +174,6 @@ class CheckpointManager:
     def latest_finite(self) -> Path | None:
         """The newest complete checkpoint whose weights are all finite."""
         return next((p for p in reversed(self.complete()) if weights_finite(p)), None)
-
-
-DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
-DISK_FULL_WORDS = ("no space left on device", "os error 28", "disk quota exceeded", "os error 122", "storagefull")
-LOW_FREE_BYTES = 16 << 20  # a write error with less than this left free on the disk: the disk filled up
-
-
-def disk_full(err: BaseException, folder: str | Path) -> bool:
-    """Whether ``err``, raised by a write under ``folder``, is a full disk (or quota): an ``OSError`` says so by its
-    errno, safetensors only in its message ("I/O error: No space left on device (os error 28)"), and ``torch.save``
-    not at all ("unexpected pos 704 vs 662", measured on a full tmpfs): for that, what is left free tells."""
-    if isinstance(err, OSError) and err.errno in DISK_FULL_ERRNOS:
-        return True
-    if any(words in str(err).lower() for words in DISK_FULL_WORDS):
-        return True
-    free = free_bytes(folder)
-    return free is not None and free < LOW_FREE_BYTES
-
-
-def free_bytes(path: str | Path) -> int | None:
-    """Free bytes on the file system of ``path`` (its nearest existing folder), for this user; None if unknown."""
-    path = Path(path)
-    while not path.exists() and path != path.parent:
-        path = path.parent
-    try:
-        return shutil.disk_usage(path).free
-    except OSError:
-        return None
-
-
-def free_text(path: str | Path) -> str:
-    """E.g. "12.0 MiB free on /data" (the nearest existing folder of ``path``)."""
-    free, where = free_bytes(path), Path(path)
-    while not where.exists() and where != where.parent:
-        where = where.parent
-    if free is None:
-        return f"free space unknown on {where}"
-    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
-        if free >= size:
-            return f"{free / size:.1f} {unit} free on {where}"
-    return f"{free} bytes free on {where}"
 
 
 def disk_full_error(err: BaseException, final: Path, tmp: Path, previous: Path | None) -> ConfigError | None:
