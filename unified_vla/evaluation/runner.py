@@ -106,6 +106,7 @@ class EvalEnvs:
         # None: a policy that draws its own randomness (a scripted one, a LeRobot peer) gets torch's global
         # generator, seeded from the first episode seed: reproducible for one --num-envs, not across them
         self.noise_shape = _noise_shape(policy)
+        self.noise_keyword = noise_keyword(policy)
         self.num_envs = num_envs
         # Simulators that want a process each (MuJoCo GL, libsumo) never run in this process, even
         # for one env: the trainer's process may already hold GL state from other simulators.
@@ -175,7 +176,7 @@ class EvalEnvs:
                     if self.noise_shape is not None:
                         noise = torch.stack([decision_noise(episodes[running[i]].seed, decisions[i], self.noise_shape)
                                              for i in active])  # [B, H, K]
-                    predicted = predict(policy, [observations[i] for i in active], noise)
+                    predicted = predict(policy, [observations[i] for i in active], noise, self.noise_keyword)
                     chunks = [np.zeros_like(low, shape=(steps, *low.shape)) for _ in range(num_envs)]
                     for i, chunk in zip(active, predicted, strict=True):
                         if not np.isfinite(np.asarray(chunk)[:steps]).all():  # NaN actions never reach a simulator
@@ -209,27 +210,31 @@ class EvalEnvs:
         return records
 
 
-def predict(policy, observations: list[dict], noise: torch.Tensor | None) -> list[np.ndarray]:
+def predict(policy, observations: list[dict], noise: torch.Tensor | None, keyword: str | None = None) -> list[np.ndarray]:
     """The policy's chunks for ``observations`` from this N(0, I) draw ``[B, H, K]`` (None: it draws its own).
 
     The draw is the policy's ``eps`` where it takes one (``Policy``: an RL ``actor: noise`` checkpoint turns it into
     ``mean + std * eps``, so its episodes are seeded per decision too and the actor is not bypassed); a policy that
-    takes only ``noise`` (a ``RemotePolicy``) gets it as the noise."""
+    takes only ``noise`` (a ``RemotePolicy``) gets it as the noise. ``keyword``: ``noise_keyword(policy)``, when the
+    caller has it (an evaluation asks once, not per decision)."""
     if noise is None:
         return policy.predict_batch(observations)
-    if "eps" in inspect.signature(policy.predict_batch).parameters:
-        return policy.predict_batch(observations, eps=noise)
-    return policy.predict_batch(observations, noise=noise)
+    return policy.predict_batch(observations, **{keyword or noise_keyword(policy): noise})
 
 
-def _noise_shape(policy) -> tuple[int, int] | None:
-    """``(H, K)`` of the policy's initial flow noise where its ``predict_batch`` takes ``noise`` (a ``Policy``, a
-    ``RemotePolicy``); None for a policy that takes none (scripted policies, LeRobot peers)."""
+def noise_keyword(policy) -> str | None:
+    """How the policy's ``predict_batch`` takes a N(0, I) draw: ``"eps"``, ``"noise"``, or None (it takes none)."""
     try:
         parameters = inspect.signature(policy.predict_batch).parameters
     except (TypeError, ValueError):
         return None
-    if "noise" not in parameters:
+    return next((name for name in ("eps", "noise") if name in parameters), None)
+
+
+def _noise_shape(policy) -> tuple[int, int] | None:
+    """``(H, K)`` of the policy's initial flow noise where its ``predict_batch`` takes one (a ``Policy``, a
+    ``RemotePolicy``); None for a policy that takes none (scripted policies, LeRobot peers)."""
+    if noise_keyword(policy) is None:
         return None
     shape = getattr(policy, "noise_shape", None)
     preset = getattr(getattr(policy, "model", None), "preset", None)
