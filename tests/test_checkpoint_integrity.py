@@ -17,7 +17,7 @@ import pytest
 import torch
 from torch import nn
 from conftest import invoke_stage, write_stage_workspace
-from toy_training import ToyBatches, ToyModel
+from toy_training import toy_train
 from typer.testing import CliRunner
 
 from unified_vla.errors import ConfigError
@@ -264,23 +264,8 @@ def test_an_ema_file_of_another_model_is_one_line(tmp_path):
     assert str(path / "ema.safetensors") in _one_line(err) and "other.net.0.weight" in str(err.value)
 
 
-def _toy_config(**changes):
-    from unified_vla.training.config import validate_stage_config
-
-    data = {"stage": "t2a", "preset": "qwen-vla-tiny", "mixture": "unused.yaml", "steps": 4, "batch_size": 4,
-            "lr": 1e-2, "log_every": 1, "save_every": 2, "keep_last": 2, **changes}
-    return validate_stage_config(data, source="test")
-
-
 def _toy_train(run_dir: Path, resume: bool, **changes):
-    from unified_vla.training.distributed import DistContext
-    from unified_vla.training.run import train_supervised
-
-    model = ToyModel()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return train_supervised(stage="t2a", config=_toy_config(**changes), run_dir=run_dir, model=model, wrapped=model,
-                            batches=ToyBatches(), to_model_batch=lambda b: b, lineage=_lineage({}), ctx=DistContext(),
-                            resume=resume, progress=False)
+    return toy_train(run_dir, _lineage({}), resume=resume, **{"steps": 4, **changes})
 
 
 @pytest.mark.parametrize("field, change", [("data", lambda d: d.pop("data")),

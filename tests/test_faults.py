@@ -19,11 +19,10 @@ import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
-from toy_training import ToyBatches, ToyModel
+from toy_training import ToyBatches, ToyModel, toy_config, toy_train
 
 from unified_vla.errors import ConfigError, TrainingDiverged
 from unified_vla.training.checkpoint import CheckpointManager, list_checkpoints, weights_finite
-from unified_vla.training.config import validate_stage_config
 from unified_vla.training.distributed import DistContext
 from unified_vla.training.lineage import Lineage
 
@@ -47,20 +46,11 @@ def _toy_lineage() -> Lineage:
                    config={}, mixture=None, normalization_stats={})
 
 
-def _toy_config(**changes):
-    data = {"stage": "t2a", "preset": "qwen-vla-tiny", "mixture": "unused.yaml", "steps": 10, "batch_size": 4,
-            "lr": 1e-2, "log_every": 1, "save_every": 2, "keep_last": 2, **changes}
-    return validate_stage_config(data, source="test")
+_toy_config = toy_config
 
 
 def _toy_train(run_dir: Path, batches: ToyBatches, **changes):
-    from unified_vla.training.run import train_supervised
-
-    model = ToyModel()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return train_supervised(stage="t2a", config=_toy_config(**changes), run_dir=run_dir, model=model, wrapped=model,
-                            batches=batches, to_model_batch=lambda b: b, lineage=_toy_lineage(), ctx=DistContext(),
-                            resume=False, progress=False)
+    return toy_train(run_dir, _toy_lineage(), batches, **changes)
 
 
 def test_a_non_finite_loss_stops_the_run_naming_step_and_datasets_and_keeps_the_finite_checkpoints(tmp_path):

@@ -45,3 +45,24 @@ class ToyBatches:
 
     def load_state_dict(self, state: dict) -> None:
         self.position = state["position"]
+
+
+def toy_config(**changes):
+    """A valid t2a stage config for the toy loop (10 steps, a checkpoint every 2), with ``changes`` over it."""
+    from unified_vla.training.config import validate_stage_config
+
+    data = {"stage": "t2a", "preset": "qwen-vla-tiny", "mixture": "unused.yaml", "steps": 10, "batch_size": 4,
+            "lr": 1e-2, "log_every": 1, "save_every": 2, "keep_last": 2, **changes}
+    return validate_stage_config(data, source="test")
+
+
+def toy_train(run_dir, lineage, batches=None, resume: bool = False, **changes):
+    """The real supervised loop (``train_supervised``) on the toy model, in ``run_dir``, one process."""
+    from unified_vla.training.distributed import DistContext
+    from unified_vla.training.run import train_supervised
+
+    model = ToyModel()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return train_supervised(stage="t2a", config=toy_config(**changes), run_dir=run_dir, model=model, wrapped=model,
+                            batches=ToyBatches() if batches is None else batches, to_model_batch=lambda b: b,
+                            lineage=lineage, ctx=DistContext(), resume=resume, progress=False)
