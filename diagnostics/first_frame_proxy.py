@@ -158,6 +158,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--rooms", type=int, default=6000, help="training rooms / tabletop layouts")
+    parser.add_argument("--paired", action="store_true", help="nav: train on every allowed target of each room")
     parser.add_argument("--test-rooms", type=int, default=60)
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--threads", type=int, default=1)
@@ -188,7 +189,7 @@ def main() -> None:
         train, test = tabletop_start_frames(0, args.rooms), tabletop_start_frames(FRESH_LAYOUTS, args.test_rooms)
         make_sample = tabletop_sample
     else:
-        train = start_frames(0, args.rooms, every_target=False)
+        train = start_frames(0, args.rooms, every_target=args.paired)
         test = start_frames(FRESH_LAYOUTS, args.test_rooms, every_target=True)
         make_sample = to_sample
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
@@ -228,7 +229,7 @@ def main() -> None:
             history.append({"step": step, "loss": round(float(np.mean(losses[-args.eval_every:])), 4), **evaluate()})
             print(json.dumps(history[-1]), file=sys.stderr, flush=True)  # progress; the result is stdout's JSON
     print(json.dumps({"env": args.env, "preset": args.preset, "overrides": overrides, "steps": args.steps, "batch_size": args.batch_size,
-                      "lr": args.lr, "rooms": args.rooms, "history": history,
+                      "lr": args.lr, "rooms": args.rooms, "paired": args.paired, "history": history,
                       "seconds": round(time.perf_counter() - started, 1)}))
 
 

@@ -234,3 +234,52 @@ def test_collect_records_to_rerun(tmp_path):
     collect("uvla/MobileNav-v0", episodes=1, out=tmp_path / "ds", rerun=rrd)
     printed = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True).stdout
     assert "/camera/ego" in printed and "/action/dtheta" in printed and "/trajectory" in printed
+
+
+def _episodes_of(root: Path) -> list[dict]:
+    """Per episode: its first ego image, its instruction and its first recorded action."""
+    dataset = lerobot(root)
+    out = []
+    for index in range(dataset.meta.total_episodes):
+        start = int(dataset.meta.episodes[index]["dataset_from_index"])
+        frame = dataset[start]
+        out.append({"image": np.asarray(frame["observation.images.ego"]), "task": frame["task"],
+                    "action": np.asarray(frame["action"])})
+    return out
+
+
+def test_paired_collection_gives_the_same_room_for_every_target_of_a_seed(tmp_path):
+    """``--paired``: each seed's room once per target its split admits, in (seed, target) order, the same
+    dataset for any ``--num-envs``; the rooms look alike at the start and the instructions and actions differ."""
+    one = collect("uvla/MobileNav-v0", episodes=6, out=tmp_path / "one", seed=5, paired=True)
+    two = collect("uvla/MobileNav-v0", episodes=6, out=tmp_path / "two", seed=5, paired=True, num_envs=2)
+    assert one.seeds == two.seeds and one.targets == two.targets
+    info = json.loads((tmp_path / "one" / "meta" / "info.json").read_text())
+    assert info["uvla_paired"] is True and info["uvla_episode_targets"] == one.targets
+    env = gym.make("uvla/MobileNav-v0")
+    expected = []
+    for seed in range(5, 5 + 6):
+        _, reset_info = env.reset(seed=seed)
+        expected += [(seed, k) for k in range(int(reset_info["targets"]))]
+    env.close()
+    assert list(zip(one.seeds, one.targets)) == expected[:6]
+    episodes, again = _episodes_of(tmp_path / "one"), _episodes_of(tmp_path / "two")
+    for a, b in zip(episodes, again, strict=True):
+        assert a["task"] == b["task"] and np.array_equal(a["image"], b["image"])
+    rooms = {}
+    for (seed, _), episode in zip(expected, episodes):
+        rooms.setdefault(seed, []).append(episode)
+    shared = [room for room in rooms.values() if len(room) > 1]
+    assert shared, "no room of these seeds admits two targets: pick other seeds"
+    for room in shared:
+        assert all(np.array_equal(room[0]["image"], e["image"]) for e in room[1:])  # the same room and start
+        assert len({e["task"] for e in room}) == len(room)  # another landmark named each time
+
+
+def test_paired_collection_is_refused_where_it_means_nothing_and_appends_only_alike(tmp_path):
+    with pytest.raises(ConfigError, match="--paired"):
+        collect("uvla/HighwayParking-v0", episodes=1, out=tmp_path / "park", paired=True)
+    collect("uvla/MobileNav-v0", episodes=1, out=tmp_path / "nav", seed=0)
+    with pytest.raises(ConfigError, match="--paired.*without --paired"):
+        collect("uvla/MobileNav-v0", episodes=1, out=tmp_path / "nav", append=True, paired=True)
+    assert json.loads((tmp_path / "nav" / "meta" / "info.json").read_text())["uvla_episode_seeds"] == [0]

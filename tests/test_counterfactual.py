@@ -154,7 +154,7 @@ def test_tabletop_target_option_gives_the_same_room_for_every_target():
                 obs, info = env.reset(seed=seed, options={"target": k, "scope": scope})
                 assert room(env) == layout and np.array_equal(obs["images"]["third_person"], image)
                 cube, pad = env.colours[env.target_cube], env.colours[env.target_pad]
-                assert f"{cube} " in obs["instruction"] and f"{pad} square" in obs["instruction"]
+                assert f"{cube} " in obs["instruction"] and any(f"{pad} {w}" in obs["instruction"] for w in ("square", "tile"))
                 assert info["goal"] == f"{cube} cube on the {pad} square"
                 assert scope == "all" or INSTRUCTIONS.allows(split, (cube, pad))
                 assert info["heldout_pair"] == ((cube, pad) in INSTRUCTIONS.heldout_pairs)

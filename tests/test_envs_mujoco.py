@@ -14,7 +14,8 @@ from unified_vla.envs.base import execute_chunk
 from unified_vla.envs.experts import make_expert
 from unified_vla.errors import ConfigError
 
-MUJOCO_ENVS = ["uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0", "uvla/BimanualHandover-v0", "uvla/BimanualLiftBar-v0"]
+MUJOCO_ENVS = ["uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0", "uvla/BimanualHandover-v0", "uvla/BimanualLiftBar-v0",
+               "uvla/MobileNavDiffDrive-v0"]
 
 
 def rollout(env: gym.Env, seed: int, max_steps: int = 200) -> tuple[list[np.ndarray], list[np.ndarray], bool]:
@@ -166,7 +167,8 @@ def test_mobile_nav_target_option_keeps_the_layout_and_changes_the_goal():
             layouts.append(([tuple(l["xy"]) for l in env.landmarks], tuple(env.pose()), obs["images"]["ego"].copy()))
             goal = env.landmarks[env.target]
             assert env.instructions.allows("train", (goal["colour"], goal["kind"]))
-            assert goal["colour"] in obs["instruction"] and goal["kind"] in obs["instruction"]
+            kind_words = (goal["kind"], env.instructions.format("{kind_alt}", kind=goal["kind"]))
+            assert goal["colour"] in obs["instruction"] and any(w in obs["instruction"] for w in kind_words)
             goals.add(env.target)
         assert all(l[0] == layouts[0][0] and l[1] == layouts[0][1] for l in layouts)
         assert all(np.array_equal(l[2], layouts[0][2]) for l in layouts)  # the same first image

@@ -25,12 +25,13 @@ def collect_command(
     keep_failures: bool = typer.Option(False, "--keep-failures", help="Also write episodes the expert failed."),
     rerun: Path | None = typer.Option(None, "--rerun", help="Also record the written episodes to this .rrd file."),
     repo_id: str | None = typer.Option(None, "--repo-id", help="LeRobot repo id stored in the dataset (default uvla/<folder name>)."),
+    paired: bool = typer.Option(False, "--paired", help="Collect every room once per target its split may name (same layout, another instruction)."),
 ) -> None:
     """Run the scripted expert and write a LeRobot dataset of its demonstrations."""
     summary = collect(
         env, episodes, out, seed=seed, noise=noise, split=split, resolution=resolution, num_envs=num_envs,
         overwrite=overwrite, append=append, keep_failures=keep_failures, rerun=rerun, repo_id=repo_id,
-        show_progress=True,
+        show_progress=True, paired=paired,
     )
     from rich.table import Table
 

@@ -37,6 +37,8 @@ FRAME_EXTRA_FEATURES = {
 }
 ENV_INFO_KEY = "uvla_env"
 SEEDS_INFO_KEY = "uvla_episode_seeds"
+PAIRED_INFO_KEY = "uvla_paired"  # collected with --paired: every room once per target
+TARGETS_INFO_KEY = "uvla_episode_targets"  # per episode, the target index its reset named (paired only)
 
 
 @dataclass
@@ -49,6 +51,7 @@ class CollectSummary:
     attempts: int
     successes: int
     seeds: list[int] = field(default_factory=list)
+    targets: list[int | None] = field(default_factory=list)  # per written episode (None: not paired)
 
     @property
     def expert_success_rate(self) -> float:
@@ -84,8 +87,13 @@ def collect(
     rerun: str | Path | None = None,
     repo_id: str | None = None,
     show_progress: bool = False,
+    paired: bool = False,
 ) -> CollectSummary:
     """Run the env's expert for ``episodes`` kept episodes and write them to ``out``.
+
+    ``paired``: every room (episode seed) is collected once per target its split may name (``reset(options=
+    {"target": k})``: the same layout, start pose and wording, another landmark / cube and square), so no room
+    is seen with one instruction only and the image alone never predicts the demonstration.
 
     ``append`` is transactional: the episodes are added to a copy of the dataset beside it, which replaces
     it in one atomic rename once complete (info, seeds and stats written). Killed at any point, the
@@ -96,11 +104,14 @@ def collect(
     from unified_vla.data.writer import ACTION_KEY, ACTION_PLAN_KEY, STATE_KEY, dataset_write_lock, image_key
     from unified_vla.embodiment import load_embodiment
     from unified_vla.envs import suite_spec
-    from unified_vla.envs.base import check_split
+    from unified_vla.envs.base import TARGETED_ENVS, check_split
     from unified_vla.envs.rendering import check_resolution
 
     spec = suite_spec(env_id)
     body = load_embodiment(spec.embodiment)
+    if paired and env_id not in TARGETED_ENVS:
+        raise ConfigError("--paired", env_id, f"its instruction names no target among alternatives; envs with "
+                          f"paired collection: {', '.join(TARGETED_ENVS)}")
     if episodes < 1:
         raise ConfigError("episodes", episodes, "at least 1")
     if not 0.0 <= noise <= 1.0:
@@ -125,16 +136,17 @@ def collect(
     # and the second swap threw the first's episodes away; two fresh collects kept only the last one
     with dataset_write_lock(root):
         return _collect_locked(root, env_id, episodes, seed, noise, split, height, width, num_envs, overwrite, append,
-                               keep_failures, rerun, repo_id, show_progress, features, body)
+                               keep_failures, rerun, repo_id, show_progress, features, body, paired)
 
 
 def _collect_locked(root: Path, env_id, episodes, seed, noise, split, height, width, num_envs, overwrite, append,
-                    keep_failures, rerun, repo_id, show_progress, features, body) -> CollectSummary:
+                    keep_failures, rerun, repo_id, show_progress, features, body, paired) -> CollectSummary:
     """``collect`` once it holds the dataset's lock: decide fresh / overwrite / append, write beside the
     dataset, swap the result in."""
     from unified_vla.data.dataset import check_info, open_local_lerobot
 
     previous_seeds: list[int] = []
+    previous_targets: list[int] = []
     dataset = None
     target = root  # where the dataset ends up; an append writes a copy (root) and swaps it in at the end
     roll_back_interrupted_appends(root)
@@ -153,6 +165,10 @@ def _collect_locked(root: Path, env_id, episodes, seed, noise, split, height, wi
         elif append:
             check_info(info, info_path)
             _check_appendable(info, root, env_id, body.name, features)
+            if bool(info.get(PAIRED_INFO_KEY, False)) != paired:
+                raise ConfigError("--paired", paired, f"the dataset at {root} was collected "
+                                  f"{'with' if info.get(PAIRED_INFO_KEY) else 'without'} --paired; append the same way")
+            previous_targets = list(info.get(TARGETS_INFO_KEY, []))
             if collected_episodes(root) is None:
                 raise ConfigError("--append", str(root), f"the dataset is an interrupted collection (no {SEEDS_INFO_KEY} "
                                   "in meta/info.json): collect it again with --overwrite")
@@ -180,7 +196,8 @@ def _collect_locked(root: Path, env_id, episodes, seed, noise, split, height, wi
         root = _staging_folder(target)
     try:
         summary = _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs,
-                                keep_failures, rerun, repo_id, show_progress, features, previous_seeds, body)
+                                keep_failures, rerun, repo_id, show_progress, features, previous_seeds, body,
+                                paired, previous_targets)
     except BaseException as err:
         full = _disk_full_error(err, target)
         if root != target:  # the append's copy: the dataset at target was never touched
@@ -298,7 +315,8 @@ def _pid_alive(pid: int) -> bool:
 
 
 def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs, keep_failures,
-                  rerun, repo_id, show_progress, features, previous_seeds, body) -> CollectSummary:
+                  rerun, repo_id, show_progress, features, previous_seeds, body, paired=False,
+                  previous_targets=()) -> CollectSummary:
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -319,32 +337,34 @@ def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, w
     half_range = (high - low) / 2 * np.array([c.family != "gripper" for c in body.action_channels], dtype=np.float32)
     recorder = _RerunEpisodes(rerun, body) if rerun else None
     summary = CollectSummary(root, env_id, body.name, 0, 0, 0, 0)
-    max_attempts = 2 * episodes + 10
-    next_seed = seed
-    running: list[int | None] = [None] * num_envs  # episode seed per worker (None: idle)
+    counter = _TargetCounter(env_id, split, (height, width)) if paired else None
+    jobs = _Jobs(seed, 2 * episodes + 10, counter)
+    running: list[int | None] = [None] * num_envs  # job index per worker (None: idle)
     buffers: list[list[dict]] = [[] for _ in range(num_envs)]
-    finished: dict[int, tuple[list[dict], bool]] = {}  # seed -> (frames, success)
-    write_seed = seed
+    finished: dict[int, tuple[list[dict], bool]] = {}  # job index -> (frames, success)
+    write_job = 0  # episodes are written in job order: (seed, target) order, whatever --num-envs
 
     def launch(mask: np.ndarray) -> tuple[dict, dict]:
-        nonlocal next_seed
-        seeds = []
+        seeds, options = [], []
         for index in np.flatnonzero(mask):
-            if next_seed - seed < max_attempts:
-                running[index] = next_seed
-                seeds.append(next_seed)
-                next_seed += 1
-            else:
-                running[index] = None
-                seeds.append(None)
+            running[index] = jobs.take()
+            job = jobs.at(running[index]) if running[index] is not None else (None, None)
+            seeds.append(job[0])
+            options.append(None if job[1] is None else {"target": job[1]})
             buffers[index] = []
-        return reset_envs(envs, mask, seeds)
+        return reset_envs(envs, mask, seeds, options if paired else None)
+
+    def noise_rng(index: int) -> np.random.Generator:
+        if running[index] is None:
+            return np.random.default_rng([0, 1])
+        episode_seed, target = jobs.at(running[index])
+        return np.random.default_rng([episode_seed, 1] if target is None else [episode_seed, 1, target])
 
     progress = _progress(show_progress, episodes)
     try:
         obs, info = launch(np.ones(num_envs, dtype=bool))
         current = _split_batch(obs, info, num_envs)
-        rngs = {i: np.random.default_rng([running[i] or 0, 1]) for i in range(num_envs)}
+        rngs = {i: noise_rng(i) for i in range(num_envs)}
         while summary.episodes_written < episodes and (any(r is not None for r in running) or finished):
             actions = np.zeros((num_envs, *low.shape), np.float32)
             for i, (o, inf) in enumerate(current):
@@ -368,9 +388,9 @@ def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, w
                 relaunched = _split_batch(obs, info, num_envs)
                 for i in np.flatnonzero(done):
                     current[i] = relaunched[i]
-                    rngs[i] = np.random.default_rng([running[i] or 0, 1])
-            while write_seed in finished and summary.episodes_written < episodes:
-                frames, success = finished.pop(write_seed)
+                    rngs[i] = noise_rng(i)
+            while write_job in finished and summary.episodes_written < episodes:
+                frames, success = finished.pop(write_job)
                 summary.attempts += 1
                 summary.successes += int(success)
                 if success or keep_failures:
@@ -379,14 +399,18 @@ def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, w
                         recorder.log(frames, summary.episodes_written, success)
                     summary.episodes_written += 1
                     summary.frames_written += len(frames)
-                    summary.seeds.append(write_seed)
-                write_seed += 1
+                    episode_seed, target = jobs.at(write_job)
+                    summary.seeds.append(episode_seed)
+                    summary.targets.append(target)
+                write_job += 1
                 progress.update(summary)
-            if next_seed - seed >= max_attempts and all(r is None for r in running) and write_seed not in finished:
+            if jobs.exhausted and all(r is None for r in running) and write_job not in finished:
                 break
     finally:
         progress.close()
         envs.close()
+        if counter is not None:
+            counter.close()
         dataset.finalize()
         if recorder is not None:
             recorder.close()
@@ -402,10 +426,57 @@ def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, w
         "uvla_resolution": [height, width],
         "uvla_expert_noise": noise,
         SEEDS_INFO_KEY: previous_seeds + summary.seeds,
+        **({PAIRED_INFO_KEY: True, TARGETS_INFO_KEY: [*previous_targets, *summary.targets]} if paired else {}),
     })
     write_exact_stats(root, [ACTION_KEY, STATE_KEY])
     write_file_manifest(root)  # last: it covers everything above
     return summary
+
+
+class _Jobs:
+    """The episodes to attempt, in write order: ``(episode seed, target)``, target None unless paired (then every
+    target of a seed's room, counted by ``count_targets(seed)``, before the next seed). At most ``limit``."""
+
+    def __init__(self, first_seed: int, limit: int, count_targets=None) -> None:
+        self.next_seed, self.limit, self.count_targets = first_seed, limit, count_targets
+        self.jobs: list[tuple[int, int | None]] = []
+        self.taken = 0
+
+    def take(self) -> int | None:
+        if self.taken >= self.limit:
+            return None
+        while self.taken >= len(self.jobs):
+            if self.count_targets is None:
+                self.jobs.append((self.next_seed, None))
+            else:
+                self.jobs += [(self.next_seed, k) for k in range(self.count_targets(self.next_seed))]
+            self.next_seed += 1
+        self.taken += 1
+        return self.taken - 1
+
+    def at(self, index: int) -> tuple[int, int | None]:
+        return self.jobs[index]
+
+    @property
+    def exhausted(self) -> bool:
+        return self.taken >= self.limit
+
+
+class _TargetCounter:
+    """``seed -> how many targets that room's split admits`` (``info["targets"]`` of a plain reset), from an env
+    of its own: known before the room is launched, so the jobs' order never depends on ``--num-envs``."""
+
+    def __init__(self, env_id: str, split: str, resolution: tuple[int, int]) -> None:
+        from unified_vla.envs.vector import make_vector_env
+
+        self.probe = make_vector_env(env_id, 1, mode="sync", split=split, resolution=resolution)
+
+    def __call__(self, seed: int) -> int:
+        _, info = self.probe.reset(seed=[seed])
+        return int(info["targets"][0])
+
+    def close(self) -> None:
+        self.probe.close()
 
 
 MANIFEST_FILE = "meta/uvla_files.json"  # every file of a finished collection -> its size in bytes

@@ -29,6 +29,9 @@ SPLITS = ("train", "heldout")
 # pair the env's split admits (what a plain reset draws from); "all", every one, so a held-out split can also
 # name train pairs in its held-out phrasing (counterfactual evaluation scores templates and pairs apart).
 TARGET_SCOPES = ("split", "all")
+# The suite envs whose reset takes those options, with the most targets a room holds (paired collection and
+# counterfactual evaluation run each room once per target)
+TARGETED_ENVS = {"uvla/MobileNav-v0": 3, "uvla/TabletopPickPlace-v0": 4}
 # Where an episode's final state is, relative to the objects its instruction could name (``info["at"]``).
 AT_NAMED, AT_OTHER, AT_NOWHERE = "named target", "another object", "nowhere"
 ENDINGS = (AT_NAMED, AT_OTHER, AT_NOWHERE)
@@ -50,20 +53,45 @@ def check_split(split: str) -> str:
     return split
 
 
+# Ways to ask that leave the request unchanged: the train split's templates are every phrasing under every one
+# of these, so the wording varies where the meaning does not (characters from INSTRUCTION_CHARSET only).
+POLITE_WRAPPERS = ("{}", "please {}", "{} please", "{}, please", "now {}", "can you {}", "i want you to {}")
+
+
+def compose_templates(*phrases: str, wrappers: tuple[str, ...] = POLITE_WRAPPERS) -> tuple[str, ...]:
+    """Every phrasing under every wrapper, in a fixed order, each once (``compose_templates("go to the {x}")``)."""
+    out: dict[str, None] = {}
+    for phrase in phrases:
+        for wrapper in wrappers:
+            out[wrapper.replace("{}", phrase, 1)] = None
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class InstructionSet:
     """Templates and attribute combinations of a task family, split into train / held-out.
 
     Held-out episodes use templates *and* attribute pairs never seen in training, so a
-    generalisation test measures both paraphrase and compositional transfer.
+    generalisation test measures both paraphrase and compositional transfer. The train templates may
+    be many (``compose_templates``): one room seen under many wordings makes the instruction's
+    *meaning* what the policy must read, not one token sequence per target. ``synonyms`` name another word
+    for an attribute value (``{"kind": {"door": "doorway"}}``), used where a template writes ``{kind_alt}``;
+    every value also appears plainly in some train template, so every attribute word occurs in training.
     """
 
     train_templates: tuple[str, ...]
     heldout_templates: tuple[str, ...]
     heldout_pairs: frozenset[tuple[str, str]]
+    synonyms: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = ()  # (attribute, ((value, other word), ...))
 
     def templates(self, split: str) -> tuple[str, ...]:
         return self.train_templates if check_split(split) == "train" else self.heldout_templates
+
+    def format(self, template: str, **attributes: str) -> str:
+        """``template`` with the attributes filled in, ``{name_alt}`` by the value's synonym (itself if none)."""
+        alternates = {f"{name}_alt": dict(words).get(attributes[name], attributes[name])
+                      for name, words in self.synonyms if name in attributes}
+        return template.format(**attributes, **alternates)
 
     def allows(self, split: str, pair: tuple[str, str]) -> bool:
         return (pair in self.heldout_pairs) == (check_split(split) == "heldout")
@@ -124,7 +152,7 @@ class TaskEnv(gym.Env):
     def _pick_instruction(self, **attributes: str) -> str:
         templates = self.instructions.templates(self.split)
         template = templates[int(self.np_random.integers(len(templates)))]
-        return template.format(**attributes)
+        return self.instructions.format(template, **attributes)
 
     def privileged(self) -> dict[str, Any]:
         """Simulator ground truth the scripted expert plans with (never part of the observation)."""

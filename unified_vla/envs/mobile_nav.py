@@ -12,7 +12,7 @@ from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from unified_vla.envs.base import (AT_NAMED, AT_NOWHERE, AT_OTHER, InstructionSet, TaskEnv, action_space, asset_path,
-                                   observation_space, target_options)
+                                   compose_templates, observation_space, target_options)
 from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 
 import mujoco
@@ -25,17 +25,22 @@ COLOURS = {
     "yellow": (0.95, 0.85, 0.1),
 }
 KINDS = ("door", "pillar", "crate")
+# The train split's wordings: verbs x the landmark named plainly or by its other word x polite wrappers, and
+# three goal-first sentences (213 templates). The held-out templates' verbs ("head over", "navigate", "reach") and their "and stop there" occur
+# in none of them (tests/test_instruction_sets.py), so a held-out wording is a paraphrase never trained on.
+_NAV_VERBS = ("go to", "drive to", "stop next to", "move to", "roll over to", "get to", "make your way to",
+              "park next to", "go up to", "drive up to", "stop by", "pull up at", "approach", "find", "go and find")
+_NAV_TARGETS = ("the {colour} {kind}", "the {colour} {kind_alt}")
 INSTRUCTIONS = InstructionSet(
-    train_templates=(
-        "go to the {colour} {kind}",
-        "stop next to the {colour} {kind}",
-        "drive to the {colour} {kind}",
-    ),
+    train_templates=compose_templates(*(f"{verb} {target}" for target in _NAV_TARGETS for verb in _NAV_VERBS))
+    + compose_templates("the {colour} {kind} is your goal", "your goal is the {colour} {kind_alt}",
+                        "the {colour} {kind_alt}, go there", wrappers=("{}",)),
     heldout_templates=(
         "head over to the {colour} {kind} and stop there",
         "navigate until you reach the {colour} {kind}",
     ),
     heldout_pairs=frozenset({("red", "crate"), ("green", "door"), ("blue", "pillar"), ("yellow", "crate")}),
+    synonyms=(("kind", (("door", "doorway"), ("pillar", "column"), ("crate", "box"))),),
 )
 
 CONTROL_DT = 0.25  # s per waypoint (4 Hz, as prompts/sim_base.yaml says)

@@ -17,7 +17,7 @@ from typing import Any
 
 from unified_vla.envs import rendering  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from unified_vla.envs.base import (AT_NAMED, AT_NOWHERE, AT_OTHER, InstructionSet, TaskEnv, action_space, asset_path,
-                                   observation_space, target_options)
+                                   compose_templates, observation_space, target_options)
 from unified_vla.envs.rendering import CameraRig, DEFAULT_RESOLUTION, RendersCameras, check_resolution
 
 import mujoco
@@ -35,12 +35,18 @@ PAD_COLOURS = {
     "orange": (1.0, 0.5, 0.05),
     "white": (0.97, 0.97, 0.97),
 }
+# The train split's wordings: verb and preposition x the cube as "cube" or "block" x the square as "square" or
+# "tile" x polite wrappers (280 templates; the three of before 2026-12-18 among them). The held-out templates'
+# "pick up", "drop it" and "belongs" occur in none of them (tests/test_instruction_sets.py).
+_TABLETOP_MOVES = ("put {cube} on {pad}", "place {cube} onto {pad}", "move {cube} to {pad}", "set {cube} on {pad}",
+                   "put {cube} on top of {pad}", "bring {cube} to {pad}", "carry {cube} over to {pad}",
+                   "take {cube} to {pad}", "lay {cube} on {pad}", "get {cube} onto {pad}")
+_TABLETOP_CUBES = ("the {cube} cube", "the {cube} block")
+_TABLETOP_PADS = ("the {pad} square", "the {pad} tile")
 INSTRUCTIONS = InstructionSet(
-    train_templates=(
-        "put the {cube} cube on the {pad} square",
-        "place the {cube} block onto the {pad} square",
-        "move the {cube} cube to the {pad} square",
-    ),
+    train_templates=compose_templates(*(
+        move.format(cube=cube, pad=pad) for cube in _TABLETOP_CUBES for pad in _TABLETOP_PADS for move in _TABLETOP_MOVES
+    )),
     heldout_templates=(
         "pick up the {cube} block and drop it on the {pad} square",
         "the {cube} cube belongs on the {pad} square",

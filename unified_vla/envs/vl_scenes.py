@@ -62,7 +62,9 @@ def nav_question(landmarks: list[dict], bearings: list[float], kind: str, allowe
         return f"Where is the {landmarks[i]['colour']} {landmarks[i]['kind']}?", bearing_word(bearings[i])
     if kind == "referring":
         i = int(rng.choice(askable))
-        instruction = str(rng.choice(templates)).format(colour=landmarks[i]["colour"], kind=landmarks[i]["kind"])
+        from unified_vla.envs.mobile_nav import INSTRUCTIONS
+
+        instruction = INSTRUCTIONS.format(str(rng.choice(templates)), colour=landmarks[i]["colour"], kind=landmarks[i]["kind"])
         rank = rank_words(len(visible))[visible.index(i)]
         return (f"Which landmark does '{instruction}' refer to?",
                 f"the {landmarks[i]['colour']} {landmarks[i]['kind']}, {rank}")

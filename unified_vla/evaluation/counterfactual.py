@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from unified_vla.envs.base import ENDINGS, check_split
+from unified_vla.envs.base import ENDINGS, TARGETED_ENVS, check_split
 from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE, EvalEnvs, Episode, save_results
 from unified_vla.evaluation.stats import summarize, wilson_interval
@@ -39,7 +39,7 @@ from unified_vla.evaluation.stats import summarize, wilson_interval
 __all__ = ["COUNTERFACTUAL_ENVS", "counterfactual_evaluate", "counterfactual_summary", "save_results", "target_scope"]
 
 # The suite envs whose instruction picks one object of the room, with the most targets a room holds
-COUNTERFACTUAL_ENVS = {"uvla/MobileNav-v0": 3, "uvla/TabletopPickPlace-v0": 4}
+COUNTERFACTUAL_ENVS = TARGETED_ENVS
 
 
 def target_scope(split: str) -> str:
