@@ -251,14 +251,15 @@ def _episodes_of(root: Path) -> list[dict]:
 def test_paired_collection_gives_the_same_room_for_every_target_of_a_seed(tmp_path):
     """``--paired``: each seed's room once per target its split admits, in (seed, target) order, the same
     dataset for any ``--num-envs``; the rooms look alike at the start and the instructions and actions differ."""
-    one = collect("uvla/MobileNav-v0", episodes=6, out=tmp_path / "one", seed=5, paired=True)
-    two = collect("uvla/MobileNav-v0", episodes=6, out=tmp_path / "two", seed=5, paired=True, num_envs=2)
+    # seed 100000: its room admits 3 targets, so the first launch of 2 envs already resets 2 options groups
+    one = collect("uvla/MobileNav-v0", episodes=6, out=tmp_path / "one", seed=100_000, paired=True)
+    two = collect("uvla/MobileNav-v0", episodes=6, out=tmp_path / "two", seed=100_000, paired=True, num_envs=2)
     assert one.seeds == two.seeds and one.targets == two.targets
     info = json.loads((tmp_path / "one" / "meta" / "info.json").read_text())
     assert info["uvla_paired"] is True and info["uvla_episode_targets"] == one.targets
     env = gym.make("uvla/MobileNav-v0")
     expected = []
-    for seed in range(5, 5 + 6):
+    for seed in range(100_000, 100_000 + 6):
         _, reset_info = env.reset(seed=seed)
         expected += [(seed, k) for k in range(int(reset_info["targets"]))]
     env.close()

@@ -31,7 +31,7 @@ SPLITS = ("train", "heldout")
 TARGET_SCOPES = ("split", "all")
 # The suite envs whose reset takes those options, with the most targets a room holds (paired collection and
 # counterfactual evaluation run each room once per target)
-TARGETED_ENVS = {"uvla/MobileNav-v0": 3, "uvla/TabletopPickPlace-v0": 4}
+TARGETED_ENVS = {"uvla/MobileNav-v0": 3, "uvla/TabletopPickPlace-v0": 4, "uvla/MobileNavDiffDrive-v0": 3}
 # Where an episode's final state is, relative to the objects its instruction could name (``info["at"]``).
 AT_NAMED, AT_OTHER, AT_NOWHERE = "named target", "another object", "nowhere"
 ENDINGS = (AT_NAMED, AT_OTHER, AT_NOWHERE)

@@ -177,7 +177,13 @@ def reset_envs(envs: gym.vector.VectorEnv, mask: np.ndarray, seeds: list[int | N
     for index, seed in zip(indices, seeds, strict=True):
         full[index] = seed
     if options is None:
+        envs._uvla_was_reset = getattr(envs, "_uvla_was_reset", False) or bool(mask.all())
         return envs.reset(seed=full, options={"reset_mask": mask})
+    if not getattr(envs, "_uvla_was_reset", False):
+        # an async vector env answers a masked reset with the others' last observations, and before its first
+        # reset an env has none (the batch fails to assemble): reset them all once, then per options group
+        envs.reset(seed=full)
+        envs._uvla_was_reset = True
     groups: dict[tuple, list[int]] = {}
     for index, option in zip(indices, options, strict=True):
         groups.setdefault(tuple(sorted((option or {}).items())), []).append(int(index))
