@@ -21,7 +21,7 @@ from unified_vla.envs.vector import ChunkedActions, ProgressReward, make_vector_
 from unified_vla.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV_PROMPTS = ["sim_arm", "sim_base", "sim_dual_arm", "sim_car", "sumo_car"]
+ENV_PROMPTS = ["sim_arm", "sim_base", "sim_dual_arm", "sim_car", "sumo_car", "sim_diff_drive"]
 
 
 @pytest.mark.parametrize("name", ENV_PROMPTS)

@@ -13,6 +13,7 @@ from unified_vla.cli import stage
 from unified_vla.cli import baseline
 from unified_vla.cli import serve
 from unified_vla.cli import compare
+from unified_vla.cli import transfer
 
 app = typer.Typer(
     name="uvla",
@@ -32,6 +33,7 @@ app.command("collect")(collect.collect_command)
 app.command("view")(view.view_command)
 app.command("serve")(serve.serve_command)
 app.command("compare")(compare.compare_command)
+app.command("transfer")(transfer.transfer_command)
 
 
 def _version(value: bool) -> None:

@@ -435,3 +435,43 @@ class SumoDriveExpert(Expert):
 
 
 EXPERTS["SumoDriveEnv"] = SumoDriveExpert
+
+
+# ---- differential-drive base in the MobileNav room --------------------------------------------------
+
+
+class DiffDriveNavExpert(Expert):
+    """Turn on the spot toward the landmark while it is well off the heading, else drive the arc through it (pure
+    pursuit: curvature 2 sin(bearing) / distance), stopping inside the success radius."""
+
+    TURN_IN_PLACE = 0.6  # rad of bearing above which the base only turns
+
+    def __init__(self, env: gym.Env, chunk_size: int = 1) -> None:
+        super().__init__(env, chunk_size)
+        from unified_vla.envs.mobile_nav_diff_drive import MAX_ARC
+
+        self.max_arc = MAX_ARC * 0.95
+
+    def rule(self, s: dict[str, Any]) -> np.ndarray:
+        x, y, yaw = s["pose"]
+        gx, gy = s["goal"]
+        c, si = np.cos(yaw), np.sin(yaw)
+        rel = np.array([c * (gx - x) + si * (gy - y), -si * (gx - x) + c * (gy - y)])  # goal in robot frame
+        bearing = float(np.arctan2(rel[1], rel[0]))
+        distance = float(np.linalg.norm(rel))
+        max_forward, max_turn = self.max_arc
+        if abs(bearing) > self.TURN_IN_PLACE:
+            return np.array([0.0, float(np.clip(bearing, -max_turn, max_turn))])
+        forward = min(max(distance - 0.7 * s["success_radius"], 0.0), max_forward)
+        curvature = 2.0 * np.sin(bearing) / max(distance, 1e-6)
+        if abs(curvature * forward) > max_turn:  # too tight at this length: a shorter arc of the same curvature
+            forward = max_turn / abs(curvature)
+        return np.array([forward, curvature * forward])
+
+    def predict(self, s: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
+        from unified_vla.envs.mobile_nav_diff_drive import integrate_arc
+
+        return {**s, "pose": integrate_arc(s["pose"], action)}
+
+
+EXPERTS["MobileNavDiffDriveEnv"] = DiffDriveNavExpert

@@ -44,6 +44,9 @@ SUITE: dict[str, EnvSpec] = {
         EnvSpec("uvla/MobileNav-v0", "unified_vla.envs.mobile_nav:MobileNavEnv", "sim_base", "navigation", 40, "async", replan_every=4, goal_distance=True),
         EnvSpec("uvla/HighwayParking-v0", "unified_vla.envs.highway:HighwayParkingEnv", "sim_car", "navigation", 150, "sync"),
         EnvSpec("uvla/SumoDrive-v0", "unified_vla.envs.sumo:SumoDriveEnv", "sumo_car", "navigation", 120, "async"),
+        # held out of every pretraining mixture: the new robot of `uvla transfer` (the MobileNav room, a diff-drive base)
+        EnvSpec("uvla/MobileNavDiffDrive-v0", "unified_vla.envs.mobile_nav_diff_drive:MobileNavDiffDriveEnv", "sim_diff_drive",
+                "navigation", 20, "async", replan_every=2, goal_distance=True),
     )
 }
 

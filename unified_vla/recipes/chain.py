@@ -206,8 +206,15 @@ def results_mixtures(out: Path, name: str, data: Path) -> tuple[Path, Path]:
 
 
 # ---------------------------------------------------------------- evaluation
-def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int) -> list[dict]:
-    """Train and held-out success of one checkpoint in each env, re-planning at each env's default interval."""
+def eval_file(checkpoint: Path, env_id: str, split: str) -> Path:
+    """Where ``evaluate_checkpoint`` saves one evaluation's summary (every episode's seed and outcome)."""
+    return checkpoint / "eval" / f"{env_id.replace('/', '_')}-{split}.json"
+
+
+def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int,
+                        splits: tuple[str, ...] = ("train", "heldout")) -> list[dict]:
+    """Train and held-out (``splits``) success of one checkpoint in each env, re-planning at each env's default
+    interval; each summary is saved at ``eval_file``."""
     import torch
 
     from unified_vla.envs.registration import suite_spec
@@ -221,9 +228,9 @@ def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int)
         embodiment = suite_spec(env_id).embodiment
         dataset = dataset_for_embodiment(stats, embodiment, None)
         # Receding horizon: each env's default (EnvSpec.replan_every, else half the chunk).
-        for split in ("train", "heldout"):
+        for split in splits:
             summary = evaluate(policy, env_id, episodes, dataset=dataset, split=split, num_envs=num_envs)
-            save_results(summary, checkpoint / "eval" / f"{env_id.replace('/', '_')}-{split}.json")
+            save_results(summary, eval_file(checkpoint, env_id, split))
             rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95",
                                                  "execute_steps")})
     return rows
