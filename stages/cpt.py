@@ -18,9 +18,10 @@ from unified_vla.training.run import StageRun, TrainResult
 STAGE = "cpt"
 
 
-def main(config: StageConfig, out: str | Path, init: str | None = None, resume: bool = False) -> TrainResult:
+def main(config: StageConfig, out: str | Path, init: str | None = None, resume: bool = False,
+         device: str | None = None) -> TrainResult:
     # 1. processes, seeds, the run folder
-    run = StageRun.start(STAGE, config, out, resume)
+    run = StageRun.start(STAGE, config, out, resume, device=device)  # device: --device (None: cuda if available)
     # 2. data: the whole CPT mixture with images; its VL samples feed L_vl
     mixture, batches = run.data(with_images=True)
     # 3. model and freeze rules: nothing is frozen; starts from a T2A checkpoint if --init names one

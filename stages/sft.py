@@ -19,9 +19,10 @@ STAGE = "sft"
 BRANCH_MIXTURES = {"multitask": "data_mixtures/sft-multitask.yaml", "teleop": "data_mixtures/sft-teleop.yaml"}
 
 
-def main(config: StageConfig, out: str | Path, init: str | None = None, resume: bool = False) -> TrainResult:
+def main(config: StageConfig, out: str | Path, init: str | None = None, resume: bool = False,
+         device: str | None = None) -> TrainResult:
     # 1. processes, seeds, the run folder
-    run = StageRun.start(STAGE, config, out, resume)
+    run = StageRun.start(STAGE, config, out, resume, device=device)  # device: --device (None: cuda if available)
     # 2. data: the branch's mixture (balanced multitask, or one embodiment's teleop data), with images
     mixture, batches = run.data(with_images=True)
     if config.branch == "teleop" and len({s.embodiment.name for s in mixture.sources if s.embodiment}) != 1:

@@ -18,9 +18,10 @@ from unified_vla.training.run import StageRun, TrainResult
 STAGE = "t2a"
 
 
-def main(config: StageConfig, out: str | Path, init: str | None = None, resume: bool = False) -> TrainResult:
+def main(config: StageConfig, out: str | Path, init: str | None = None, resume: bool = False,
+         device: str | None = None) -> TrainResult:
     # 1. processes, seeds, the run folder (an existing run is only ever resumed, never overwritten)
-    run = StageRun.start(STAGE, config, out, resume)
+    run = StageRun.start(STAGE, config, out, resume, device=device)  # device: --device (None: cuda if available)
     # 2. data: every action dataset of the mixture, prompt text only — no image is decoded
     mixture, batches = run.data(with_images=False)
     # 3. model and freeze rules: the VLM is frozen and its vision tower is never called;

@@ -60,8 +60,8 @@ def _run_with_spy(stage: str, config, out: Path, monkeypatch, init=None):
     seen = {}
     real_build = modeling.build_model
 
-    def spy(preset):
-        model = real_build(preset)
+    def spy(preset, **kwargs):
+        model = real_build(preset, **kwargs)
         seen["model"] = model
         seen["initial"] = {k: v.detach().clone() for k, v in model.state_dict().items()}
         seen["vision_calls"] = 0

@@ -99,6 +99,12 @@ class ExpertConfig(_Frozen):
     # token sits in its view reaches the expert (its joint attention has no context positions).
     # The number is how many view slots the readout has (the most cameras an embodiment has).
     spatial_readout_views: int = Field(default=0, ge=0, le=8)
+    # What conditions the spatial readout (ours; needs the readout): "none" pools the visual tokens' states as the
+    # VLM wrote them; "instruction" first FiLMs each visual token's state by an attention pool of the text tokens'
+    # states (scale and shift per channel) and passes it through one SiLU layer, so the pool can keep "the token the
+    # instruction names" and drop the others before it reads where that token sits (a small CNN FiLM-ed by the
+    # instruction's words learnt the left / ahead / right probe in 600 steps where the plain readout needed ~1000).
+    readout_conditioning: Literal["none", "instruction"] = "none"
 
 
 class ActionConfig(_Frozen):
@@ -215,6 +221,9 @@ class Preset(_Frozen):
                 "expert.head_dim", self.expert.head_dim,
                 f"width {self.expert.width} must equal num_heads x head_dim ({self.expert.num_heads} x {self.expert.head_dim})",
             )
+        if self.expert.readout_conditioning != "none" and not self.expert.spatial_readout_views:
+            raise ConfigError("expert.readout_conditioning", self.expert.readout_conditioning,
+                              "conditions the spatial readout: set expert.spatial_readout_views > 0 (or conditioning none)")
         if self.size != "full" and self.backbone.pretrained_path is not None:
             raise ConfigError("backbone.pretrained_path", self.backbone.pretrained_path, "only full sizes load pretrained weights")
         return self
@@ -357,6 +366,11 @@ ABLATIONS: dict[str, dict[str, Any]] = {
         "parent": "qwen-vla-tiny",
         "description": "without the spatial readout (the DiT sees the VLM's states through attention only)",
         "overrides": {"expert.spatial_readout_views": 0},
+    },
+    "qwen-vla-tiny-film": {
+        "parent": "qwen-vla-tiny",
+        "description": "the spatial readout conditioned on the instruction (each visual token FiLM-ed by the pooled text)",
+        "overrides": {"expert.readout_conditioning": "instruction"},
     },
     "qwen-vla-tiny-1draw": {
         "parent": "qwen-vla-tiny",

@@ -18,6 +18,7 @@ import typer
 from rich.table import Table
 
 from unified_vla.cli._common import console, user_errors
+from unified_vla.devices import resolve_device
 from unified_vla.errors import ConfigError
 
 
@@ -34,6 +35,7 @@ def eval_command(
     rerun: Path | None = typer.Option(None, "--rerun", help="Record the first env's episodes to this .rrd file."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 1000000, disjoint from collection seeds)."),
     threads: int = typer.Option(1, "--threads", min=1, help="torch threads for the policy (the envs run in their own processes)."),
+    device: str | None = typer.Option(None, "--device", help="Where the policy runs: cuda, cuda:N, cpu or auto (default: auto, cuda if available, else cpu; with --server the server's own --device)."),
     server: str | None = typer.Option(None, "--server", help="Evaluate through a running `uvla serve` of CHECKPOINT at this URL, e.g. ws://127.0.0.1:8000."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="The server's --api-key."),
     no_verify: bool = typer.Option(False, "--no-verify", help="Load the checkpoint even if its files differ from the sha256 its save recorded, or it predates that record."),
@@ -50,6 +52,10 @@ def eval_command(
 
     from unified_vla.training.checkpoint import verification
 
+    if server is not None and device is not None:
+        raise ConfigError("--device", device, "a served policy runs on the server's own --device (uvla serve --device); "
+                          "leave --device out with --server")
+    run_on = resolve_device(device) if server is None else None  # a missing GPU: one line, before any weights load
     suite_spec(env)  # an unknown id, a bad split or an env without targets: refused before any weights load
     if counterfactual:
         target_scope(split)
@@ -59,6 +65,7 @@ def eval_command(
     if server is None:
         with verification(not no_verify):
             policy, meta, stats = load_policy(checkpoint)
+        policy.to(run_on)  # the model; its observations' batches follow it (Policy.model_batch)
     else:
         policy, meta, stats = _served_policy(checkpoint, server, api_key)
     chosen = dataset_for_embodiment(stats, suite_spec(env).embodiment, dataset)

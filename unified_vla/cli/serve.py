@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from unified_vla.cli._common import console, user_errors
+from unified_vla.devices import resolve_device
 from unified_vla.errors import ConfigError
 
 
@@ -25,7 +26,7 @@ def serve_command(
     batch_window_ms: float = typer.Option(5.0, "--batch-window-ms", help="How long the first queued request waits for others to batch with (closed early once every client has one queued)."),
     max_batch: int = typer.Option(16, "--max-batch", help="Requests per predict_batch call at most."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="Require 'Authorization: Api-Key KEY' on connect (openpi-client's api_key=)."),
-    device: str | None = typer.Option(None, "--device", help="torch device (default: cuda if available, else cpu)."),
+    device: str | None = typer.Option(None, "--device", help="cuda, cuda:N, cpu, mps or auto (default: auto, cuda if available, else cpu)."),
     threads: int | None = typer.Option(None, "--threads", min=1, help="torch intra-op threads (default: torch's)."),
     no_ema: bool = typer.Option(False, "--no-ema", help="Serve the raw weights, not the EMA ones."),
     no_verify: bool = typer.Option(False, "--no-verify", help="Load the checkpoint even if its files differ from the sha256 its save recorded, or it predates that record."),
@@ -37,7 +38,7 @@ def serve_command(
         raise ConfigError("--num-steps", num_steps, "must be >= 1")
     if not 0 <= port <= 65535:
         raise ConfigError("--port", port, "must be within 0..65535")
-    device = serving_device(device)  # before the checkpoint loads: a missing GPU is known at once
+    device = resolve_device(device)  # before the checkpoint loads: a missing GPU is known at once
     if threads is not None:
         torch.set_num_threads(threads)
     from unified_vla.policy import Policy
@@ -58,35 +59,3 @@ def serve_command(
 
     server.serve_forever(ready)
 
-
-SERVING_DEVICES = ("cpu", "cuda", "mps")
-
-
-def serving_device(device: str | None) -> str:
-    """The ``--device`` to serve on (None: cuda if available, else cpu), refused in one line unless it is a torch
-    device of a kind serving supports that this machine has: checked before the checkpoint loads, because ``torch``
-    only notices at ``Policy.to`` (a RuntimeError "Expected one of cpu, cuda, ..." for a typo, "Found no NVIDIA
-    driver" or "Torch not compiled with CUDA enabled" without a GPU), as a traceback after the load."""
-    import torch
-
-    if device is None:
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    kinds = "cpu, cuda, cuda:N or mps"
-    try:
-        parsed = torch.device(device)
-    except (RuntimeError, ValueError, TypeError):
-        raise ConfigError("--device", device, f"is not a torch device; one of: {kinds}") from None
-    if parsed.type not in SERVING_DEVICES:
-        raise ConfigError("--device", device, f"serving runs on {kinds}")
-    if parsed.type == "cuda":
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if count == 0:
-            why = "torch was built without CUDA" if torch.version.cuda is None else "torch sees no GPU or driver"
-            raise ConfigError("--device", device, f"no CUDA GPU is available here ({why}); use --device cpu, "
-                              "or leave --device out (cuda when there is one, else cpu)")
-        if parsed.index is not None and parsed.index >= count:
-            raise ConfigError("--device", device, f"this machine has {count} CUDA device{'s' if count > 1 else ''} "
-                              f"(cuda:0{f'..cuda:{count - 1}' if count > 1 else ''})")
-    if parsed.type == "mps" and not torch.backends.mps.is_available():
-        raise ConfigError("--device", device, "MPS (Apple GPU) is not available here; use --device cpu")
-    return device

@@ -126,12 +126,12 @@ class DiTBlock(nn.Module):
         mod: list[torch.Tensor],  # 6 x [B, 1, d] or [B, N, d]
         attn_mask: torch.Tensor,  # [B, 1, N_q, N_k] bool, True = may attend
         kv_prefix: tuple[torch.Tensor, torch.Tensor] | None = None,  # cached context keys/values
-        kv_out: list | None = None,  # when given, this block's own (keys, values) are appended
-    ) -> torch.Tensor:
+        return_kv: bool = False,  # also return this block's own (keys, values): (x, (k, v)); returned, not
+        # appended to a list argument, because FSDP2's forward hooks rebuild the containers they are given
+    ) -> torch.Tensor | tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = mod
         q, k, v = self.qkv_heads(modulate(self.norm1(x), shift_msa, scale_msa))
-        if kv_out is not None:
-            kv_out.append((k, v))
+        own = (k, v)
         if kv_prefix is not None:
             k = torch.cat([kv_prefix[0], k], dim=2)
             v = torch.cat([kv_prefix[1], v], dim=2)
@@ -139,7 +139,7 @@ class DiTBlock(nn.Module):
         attn = attn.transpose(1, 2).reshape(x.shape)
         x = x + gate_msa * self.proj(attn)
         x = x + gate_mlp * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
-        return x
+        return (x, own) if return_kv else x
 
 
 class FinalLayer(nn.Module):
@@ -152,6 +152,9 @@ class FinalLayer(nn.Module):
         self.out_mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, action_dim))
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        dtype = self.out_mlp[0].weight.dtype
+        if cond.dtype != dtype and not torch.is_autocast_enabled(cond.device.type):  # the expert's states into heads
+            x, cond = x.to(dtype), cond.to(dtype)  # of another params_dtype (explicit: no autocast to do it)
         shift, scale = self.adaLN_modulation(cond).unsqueeze(1).chunk(2, dim=-1)
         return self.out_mlp(modulate(self.norm(x), shift, scale))
 
@@ -189,6 +192,12 @@ class DiTActionExpert(nn.Module):
             cells = visual_tokens_per_image(preset)
             self.readout_gate = nn.Parameter(torch.empty(self.readout_views * cells, context_width))  # [V * N, d_vlm]
             self.readout_proj = nn.Linear(context_width, e.width)
+        self.readout_conditioning = e.readout_conditioning
+        if self.readout_views and self.readout_conditioning == "instruction":
+            self.instruction_query = nn.Parameter(torch.zeros(context_width))  # text attention pool; 0: a plain mean
+            self.instruction_norm = nn.LayerNorm(context_width)
+            self.readout_film = nn.Linear(context_width, 2 * context_width)  # -> (scale, shift) per channel
+            self.readout_mix = nn.Linear(context_width, context_width)
         self.action_in = nn.Sequential(nn.Linear(a.action_dim, e.width), nn.SiLU(), nn.Linear(e.width, e.width))
         # Fixed sinusoidal step positions: the action MLP is per step, so tokens need their index.
         self.register_buffer(
@@ -212,6 +221,12 @@ class DiTActionExpert(nn.Module):
                 nn.init.xavier_uniform_(module.weight)
                 if module.bias is not None:
                     nn.init.zeros_(module.bias)
+        if self.readout_conditioning == "instruction" and self.readout_views:
+            # FiLM starts as the identity (scale 1, shift 0), as FiLM-ed blocks usually do; the query at 0 pools
+            # the text tokens by their plain mean until it learns which ones to read
+            nn.init.zeros_(self.instruction_query)
+            nn.init.zeros_(self.readout_film.weight)
+            nn.init.zeros_(self.readout_film.bias)
         for layer in (self.time_embed.mlp[0], self.time_embed.mlp[2]):
             nn.init.normal_(layer.weight, std=0.02)
         for block in self.blocks:
@@ -224,7 +239,8 @@ class DiTActionExpert(nn.Module):
 
     # ---- context ------------------------------------------------------------------------------
     def encode_context(
-        self, hidden: torch.Tensor, mask: torch.Tensor, build_cache: bool = True, visual_index: torch.Tensor | None = None
+        self, hidden: torch.Tensor, mask: torch.Tensor, build_cache: bool = True, visual_index: torch.Tensor | None = None,
+        instruction_mask: torch.Tensor | None = None,
     ) -> DiTContext:
         """Adapt VLM states ``[B, T, d_vlm]``; in the cached variant also run the context stream.
 
@@ -235,7 +251,8 @@ class DiTActionExpert(nn.Module):
         """
         tokens = self.adapter(hidden.to(self.adapter.weight.dtype))  # [B, T, d]
         mask = mask.bool()
-        observation = self.spatial_readout(hidden, visual_index) if self.readout_views else None
+        text = mask if instruction_mask is None else instruction_mask  # the readout's FiLM reads these text tokens
+        observation = self.spatial_readout(hidden, visual_index, text) if self.readout_views else None
         if not (self.context_cached and build_cache):
             return DiTContext(tokens, mask, observation=observation)
         kv: list[tuple[torch.Tensor, torch.Tensor]] = []
@@ -243,11 +260,14 @@ class DiTActionExpert(nn.Module):
         ctx_mask = mask[:, None, None, :]  # [B, 1, 1, T]
         unmodulated = _identity_modulation(x)
         for block in self.blocks:
-            x = block(x, unmodulated, ctx_mask, kv_out=kv)
+            x, block_kv = block(x, unmodulated, ctx_mask, return_kv=True)
+            kv.append(block_kv)
         return DiTContext(tokens, mask, kv, observation=observation)
 
-    def spatial_readout(self, hidden: torch.Tensor, visual_index: torch.Tensor | None) -> torch.Tensor:
-        """``[B, d]``: the gated mean of the visual tokens' states, projected (0 without images)."""
+    def spatial_readout(self, hidden: torch.Tensor, visual_index: torch.Tensor | None,
+                        text_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``[B, d]``: the gated mean of the visual tokens' states, projected (0 without images). ``text_mask [B, T]``:
+        the text tokens the instruction FiLM pools (the instruction's own, or every unpadded non-visual token)."""
         b = hidden.shape[0]
         if visual_index is None:
             return hidden.new_zeros(b, self.width, dtype=self.readout_proj.weight.dtype)
@@ -255,8 +275,23 @@ class DiTActionExpert(nn.Module):
             self.check_views(visual_index)
         is_visual = (visual_index >= 0).unsqueeze(-1)  # [B, T, 1]
         gate = self.readout_gate[visual_index.clamp(min=0)] * is_visual  # [B, T, d_vlm]
-        pooled = (gate * hidden.to(gate.dtype)).sum(1) / is_visual.sum(1).clamp(min=1)  # [B, d_vlm]
+        states = hidden.to(gate.dtype)  # [B, T, d_vlm]
+        if self.readout_conditioning == "instruction":
+            is_text = visual_index < 0 if text_mask is None else (visual_index < 0) & text_mask.bool()  # [B, T]
+            states = self.instruction_film(states, is_text)
+        pooled = (gate * states).sum(1) / is_visual.sum(1).clamp(min=1)  # [B, d_vlm]
         return self.readout_proj(pooled) * is_visual.any(1)  # no image: exactly 0, bias included
+
+    def instruction_film(self, states: torch.Tensor, is_text: torch.Tensor) -> torch.Tensor:
+        """``[B, T, d_vlm]``: every token's state scaled and shifted per channel by the pooled text, then one SiLU
+        layer. Before the readout's linear pool a FiLM would only rescale the pooled channels; the nonlinearity is
+        what lets "this token matches the instruction" gate the token itself (the visual tokens read only the
+        text before them, through the VLM's causal attention, and need not have written that match)."""
+        scores = (self.instruction_norm(states) @ self.instruction_query) / math.sqrt(states.shape[-1])  # [B, T]
+        weights = torch.softmax(scores.masked_fill(~is_text, -1e4), dim=1) * is_text  # [B, T]; no text: all 0
+        text = (weights.unsqueeze(-1) * states).sum(1)  # [B, d_vlm]
+        scale, shift = self.readout_film(self.instruction_norm(text)).chunk(2, dim=-1)  # [B, d_vlm] each
+        return F.silu(self.readout_mix(states * (1 + scale[:, None]) + shift[:, None]))
 
     def check_views(self, visual_index: torch.Tensor | None) -> None:
         """Refuse a batch with more camera views than the readout has slots for (reads a value)."""
@@ -277,7 +312,9 @@ class DiTActionExpert(nn.Module):
 
     def action_tokens(self, noisy_actions: torch.Tensor) -> torch.Tensor:
         x = self.action_in(noisy_actions.to(self.action_in[0].weight.dtype))  # [B, H, d]
-        return x + self.step_positions.to(x.dtype)
+        x = x + self.step_positions.to(x.dtype)
+        expert = self.adapter.weight.dtype  # heads (action_in) and expert may hold other params_dtype: cast explicitly
+        return x if self.action_in[0].weight.dtype == expert else x.to(expert)
 
     def joint_attention_mask(self, ctx_mask: torch.Tensor) -> torch.Tensor:
         """``[B, 1, T + H, T + H]`` bool: padding never attended; cached variant: context blind to actions."""

@@ -29,10 +29,16 @@ from unified_vla.presets import Preset
 
 WEIGHTS_FILE = "model.safetensors"
 PRESET_FILE = "preset.json"
+# The module groups whose parameter dtype is chosen separately (``StageConfig.params_dtype``, ``set_params_dtype``).
+MODULE_GROUPS = ("vlm", "expert", "heads")
 
 
 class FlowVLA(nn.Module):
     """Shared flow-matching logic; subclasses provide ``prepare_context`` and ``velocity``."""
+
+    # Parameter-name prefixes of the ``heads`` group (the layers that read / write the action chunk); ``vlm.`` is
+    # the VLM group, every other parameter the expert's.
+    HEAD_PREFIXES: tuple[str, ...] = ()
 
     def __init__(self, preset: Preset, tokenizer) -> None:
         super().__init__()
@@ -63,8 +69,58 @@ class FlowVLA(nn.Module):
         Not detached here: the value head applies the stop-gradient (docs/design.md, "RL").
         """
         hidden, valid = self.context_states(context)
+        hidden = hidden.float()  # a bf16 VLM's states: the value head reads fp32 (a no-op for an fp32 VLM)
         weights = valid.to(hidden.dtype).unsqueeze(-1)  # [B, T, 1]
         return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1)
+
+    # ---- parameter dtype per module group (issue 37) ---------------------------------------------------
+    def module_group(self, name: str) -> str:
+        """``vlm``, ``expert`` or ``heads``: the group of the parameter called ``name``."""
+        if name.startswith("vlm."):
+            return "vlm"
+        return "heads" if name.startswith(self.HEAD_PREFIXES) else "expert"
+
+    def group_dtypes(self) -> dict[str, torch.dtype]:
+        """Each group's parameter dtype (the first parameter's: ``set_params_dtype`` keeps a group uniform)."""
+        found: dict[str, torch.dtype] = {}
+        for name, param in self.named_parameters():
+            found.setdefault(self.module_group(name), param.dtype)
+        return found
+
+    def group_reference(self, group: str) -> torch.Tensor:
+        """One parameter of ``group`` (its dtype is the group's): read at every boundary, so not a scan of them all."""
+        if group == "vlm":
+            return next(self.vlm.parameters())
+        raise NotImplementedError
+
+    def group_dtype(self, group: str) -> torch.dtype:
+        return self.group_reference(group).dtype
+
+    def set_params_dtype(self, dtypes: dict[str, torch.dtype]) -> None:
+        """Cast each named group's parameters (not its buffers: RoPE tables and step positions stay as built)."""
+        unknown = set(dtypes) - set(MODULE_GROUPS)
+        if unknown:
+            raise ConfigError("params_dtype", sorted(unknown), f"the module groups are: {', '.join(MODULE_GROUPS)}")
+        with torch.no_grad():
+            for name, param in self.named_parameters():
+                dtype = dtypes.get(self.module_group(name))
+                if dtype is not None and param.dtype != dtype:
+                    param.data = param.data.to(dtype)
+
+    def to_group(self, x: torch.Tensor, src: str, dst: str) -> torch.Tensor:
+        """``x``, computed by group ``src``, as group ``dst`` reads it: an explicit cast where their parameter dtypes
+        differ (a bf16 VLM's states into the fp32 expert), whether or not autocast is on (autocast casts only the
+        inputs of its own ops, and a bf16 tensor into an fp32 layer without it is an error); ``x`` itself where
+        they match, so an all-fp32 model (and its golden values, autocast included) is unchanged."""
+        source, target = self.group_dtype(src), self.group_dtype(dst)
+        return x if source == target else x.to(target)
+
+    # ---- FSDP2 (training/distributed.py): which modules are sharded one by one --------------------------
+    def fsdp_units(self) -> list[tuple[str, nn.Module | list[nn.Module], tuple[str, ...]]]:
+        """``(group, unit, forward methods)`` per block, in forward order: ``unit`` a module whose ``forward`` runs the
+        whole block, or a list of modules (one FSDP group) for a block the model runs piece by piece; the methods are
+        those of ``unit`` that read its parameters outside ``forward`` (FSDP's ``register_fsdp_forward_method``)."""
+        return []
 
     # ---- RL: the frozen backbone's share of a context ---------------------------------------------
     # RL keeps the VLM frozen, so what it computes for an observation never changes during PPO: the

@@ -21,14 +21,20 @@ are exactly zero in padded cells.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from contextlib import nullcontext
 from pathlib import Path
 
 import torch
 
 from unified_vla.errors import ConfigError
-from unified_vla.models.backbone import build_backbone
-from unified_vla.models.flow_vla import PRESET_FILE, WEIGHTS_FILE, FlowVLA
+from unified_vla.models.backbone import build_backbone, resolve_params_dtype
+from unified_vla.models.flow_vla import (
+    MODULE_GROUPS,
+    PRESET_FILE,
+    WEIGHTS_FILE,
+    FlowVLA,
+)
 from unified_vla.models.pi0_model import Pi0Model
 from unified_vla.models.precision import apply_precision_policy
 from unified_vla.models.qwen_vla_model import QwenVLAModel
@@ -37,19 +43,29 @@ from unified_vla.presets import Preset, validate_preset
 
 def build_model(
     preset: Preset, tokenizer=None, backbone_path: str | None = None, device: str | torch.device | None = None,
-    params_dtype: str | torch.dtype | None = None,
+    params_dtype: str | torch.dtype | Mapping[str, str | torch.dtype | None] | None = None,
 ) -> FlowVLA:
     """The model of a preset. ``device="meta"`` builds full sizes without memory (parameter report).
 
     ``backbone_path`` (or ``preset.backbone.pretrained_path``) loads the VLM with
     ``from_pretrained`` from a local folder; the expert is always random-init here.
-    ``params_dtype`` (default fp32): the VLM's parameter dtype (``backbone.build_backbone``); the rest stays fp32.
+    ``params_dtype`` (default fp32): the VLM's parameter dtype (``backbone.build_backbone``, which builds or loads
+    it in that dtype directly, never as an fp32 copy first), the rest fp32; or a mapping per module group
+    ``{"vlm": "bf16", "expert": "fp32", "heads": "fp32"}`` (``StageConfig.params_dtype``; a group left out is fp32).
     """
+    groups = params_dtype if isinstance(params_dtype, Mapping) else {"vlm": params_dtype}
+    if set(groups) - set(MODULE_GROUPS):
+        raise ConfigError("params_dtype", sorted(set(groups) - set(MODULE_GROUPS)),
+                          f"the module groups are: {', '.join(MODULE_GROUPS)}")
+    dtypes = {group: resolve_params_dtype(value) for group, value in groups.items()}
     context = torch.device(device) if device is not None else nullcontext()
     with context:
-        vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer, params_dtype=params_dtype)
+        vlm, tokenizer = build_backbone(preset, backbone_path, tokenizer, params_dtype=dtypes.get("vlm"))
         model_cls = QwenVLAModel if preset.family == "qwen-vla" else Pi0Model
         model = model_cls(preset, vlm, tokenizer)
+    rest = {group: dtype for group, dtype in dtypes.items() if group != "vlm" and dtype != torch.float32}
+    if rest:
+        model.set_params_dtype(rest)  # the expert / heads are built in fp32 (their init), then cast
     apply_precision_policy(model)  # fp32 islands under bf16 autocast; nothing changes in fp32
     return model
 

@@ -59,6 +59,8 @@ class Pi0Context:
 class Pi0Model(FlowVLA):
     """PaliGemma + Gemma expert with shared attention, block-causal mask and prefix KV cache."""
 
+    HEAD_PREFIXES = ("state_proj.", "action_in_proj.", "action_time_mlp_in.", "action_time_mlp_out.", "action_out_proj.")
+
     def __init__(self, preset: Preset, vlm: nn.Module, tokenizer) -> None:
         super().__init__(preset, tokenizer)
         if preset.loss.lambda_vl > 0:
@@ -77,6 +79,25 @@ class Pi0Model(FlowVLA):
         self.action_out_proj = nn.Linear(w, k)
         self.num_heads = preset.expert.num_heads
         self.head_dim = preset.expert.head_dim
+
+    def group_reference(self, group: str) -> torch.Tensor:
+        if group == "expert":
+            return self.expert.norm.weight
+        if group == "heads":
+            return self.action_in_proj.weight
+        return super().group_reference(group)
+
+    def fsdp_units(self) -> list[tuple[str, nn.Module | list[nn.Module], tuple[str, ...]]]:
+        """Each SigLIP block (its ``forward`` runs it), then each Gemma layer of both streams as one FSDP group of its
+        parameter-holding modules (norms, Q / K / V / O, the MLP's linears): ``run_layers`` calls those one by one
+        around the shared attention, never the layer's own ``forward``."""
+        def pieces(layer: nn.Module) -> list[nn.Module]:
+            return [m for m in layer.modules() if next(m.parameters(recurse=False), None) is not None]
+
+        vision = self.vlm.model.vision_tower.encoder.layers
+        return [*(("vlm", block, ()) for block in vision),
+                *(("vlm", pieces(layer), ()) for layer in self.language_model.layers),
+                *(("expert", pieces(layer), ()) for layer in self.expert.layers)]
 
     # ---- pieces --------------------------------------------------------------------------------
     @property
@@ -154,7 +175,12 @@ class Pi0Model(FlowVLA):
         streams = [prefix, suffix]
         layer_sets = [self.language_model.layers, self.expert.layers]
         reference = prefix if prefix is not None else suffix
-        cos, sin = self.language_model.rotary_emb(reference, positions)
+        # A bf16 VLM beside an fp32 expert: both streams' q / k / v meet in one attention, explicitly in the wider
+        # dtype (RoPE tables too: rotary_emb reads only its input's dtype); each stream's output is cast back to its
+        # own dtype before its o_proj.
+        mixed = prefix is not None and suffix is not None and prefix.dtype != suffix.dtype
+        shared = torch.promote_types(prefix.dtype, suffix.dtype) if mixed else None
+        cos, sin = self.language_model.rotary_emb(reference[:, :0].to(shared) if mixed else reference, positions)
         collected = []
         for i in range(len(self.expert.layers)):
             layers = [layer_set[i] for layer_set in layer_sets]
@@ -166,9 +192,13 @@ class Pi0Model(FlowVLA):
                 b, n, _ = h.shape
                 x = layer.input_layernorm(h)
                 attn = layer.self_attn
-                qs.append(attn.q_proj(x).view(b, n, -1, self.head_dim).transpose(1, 2))
-                ks.append(attn.k_proj(x).view(b, n, -1, self.head_dim).transpose(1, 2))
-                vs.append(attn.v_proj(x).view(b, n, -1, self.head_dim).transpose(1, 2))
+                q, k, v = (proj(x).view(b, n, -1, self.head_dim).transpose(1, 2)
+                           for proj in (attn.q_proj, attn.k_proj, attn.v_proj))
+                if mixed:
+                    q, k, v = q.to(shared), k.to(shared), v.to(shared)
+                qs.append(q)
+                ks.append(k)
+                vs.append(v)
                 lengths.append(n)
             q, k = apply_rotary_pos_emb(torch.cat(qs, 2), torch.cat(ks, 2), cos, sin)
             v = torch.cat(vs, 2)
@@ -213,7 +243,7 @@ class Pi0Model(FlowVLA):
     def velocity(self, context: Pi0Context, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         b, p = context.prefix_valid.shape
         h = self.preset.action.horizon
-        suffix = self.embed_suffix(context.state, noisy_actions, tau)  # [B, S, w]
+        suffix = self.to_group(self.embed_suffix(context.state, noisy_actions, tau), "heads", "expert")  # [B, S, w]
         s = suffix.shape[1]
         blocks = torch.cat([torch.zeros(b, p, dtype=torch.long, device=suffix.device),
                             self.suffix_blocks(b, suffix.device)], dim=1)  # [B, P + S]
@@ -225,7 +255,7 @@ class Pi0Model(FlowVLA):
         else:
             mask = self.block_causal_mask(blocks, valid)
             _, out, _ = self.run_layers(context.prefix_embs, suffix, mask, positions)
-        return self.action_out_proj(out[:, -h:]).float()  # [B, H, K]
+        return self.action_out_proj(self.to_group(out[:, -h:], "expert", "heads")).float()  # [B, H, K]
 
     def frozen_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The whole cached prefix: with the VLM frozen nothing trainable enters it (the state token is the expert's)."""

@@ -59,8 +59,8 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, **kwargs) -> to
     return F.scaled_dot_product_attention(q, k, v, **kwargs)
 
 
-def _fp32_args(args: tuple) -> tuple:
-    return tuple(a.float() if isinstance(a, torch.Tensor) and a.is_floating_point() else a for a in args)
+def _fp32_args(args: tuple, dtype: torch.dtype = torch.float32) -> tuple:
+    return tuple(a.to(dtype) if isinstance(a, torch.Tensor) and a.is_floating_point() else a for a in args)
 
 
 def _transformers_sdpa_island(original):
@@ -96,8 +96,12 @@ def _fp32_class(base: type[nn.Module]) -> type[nn.Module]:
 
     def forward(self, *args, **kwargs):
         if _autocast_on():
+            # the weights' own dtype: fp32 as built; bf16 where params_dtype made the VLM bf16 (an fp32 input
+            # against bf16 weights was "Input type (float) and bias type (c10::BFloat16) should be the same")
+            weight = getattr(self, "weight", None)
+            dtype = weight.dtype if isinstance(weight, torch.Tensor) and weight.is_floating_point() else torch.float32
             with torch.autocast("cpu", enabled=False):
-                return base.forward(self, *_fp32_args(args), **kwargs)
+                return base.forward(self, *_fp32_args(args, dtype), **kwargs)
         return base.forward(self, *args, **kwargs)
 
     name = f"Fp32{base.__name__}"

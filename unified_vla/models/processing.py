@@ -123,6 +123,16 @@ def check_views(body: Embodiment, views) -> None:
             raise ConfigError("images.view", view, f"{body.name} has cameras: {', '.join(body.cameras)}")
 
 
+def instruction_tokens(text: str, instruction: str, offsets) -> list[bool]:
+    """Per token of ``text``: whether it overlaps the instruction's characters (its last occurrence: the prompt
+    ends with the task). All False if the instruction is not in the text as written."""
+    start = text.rfind(instruction) if instruction else -1
+    if start < 0:
+        return [False] * len(offsets)
+    end = start + len(instruction)
+    return [bool(b > start and a < end) for a, b in offsets]
+
+
 class VLAProcessor:
     """Turns ``VLASample``s into the batch dict the models take (see the module docstring)."""
 
@@ -199,10 +209,15 @@ class VLAProcessor:
         if not samples:
             raise ConfigError("samples", [], "a batch needs at least one sample")
         h, k = self.preset.action.horizon, self.preset.action.action_dim
-        rows, label_rows, masks, num_views, images = [], [], [], [], []
+        rows, label_rows, masks, num_views, images, instruction_rows = [], [], [], [], [], []
+        mark_instruction = self.preset.expert.readout_conditioning == "instruction"
         for sample in samples:
             body = load_embodiment(sample.embodiment) if isinstance(sample.embodiment, str) else sample.embodiment
-            ids = self.tokenizer(self.prompt_text(sample, body), add_special_tokens=False)["input_ids"]
+            text = self.prompt_text(sample, body)
+            encoded = self.tokenizer(text, add_special_tokens=False, return_offsets_mapping=mark_instruction)
+            ids = encoded["input_ids"]
+            if mark_instruction:
+                instruction_rows.append(instruction_tokens(text, sample.instruction, encoded["offset_mapping"]))
             labels = [IGNORE_INDEX] * len(ids)
             if sample.answer is not None:
                 answer = self.tokenizer(" " + sample.answer + self.tokenizer.eos_token, add_special_tokens=False)["input_ids"]
@@ -245,6 +260,10 @@ class VLAProcessor:
                 batch["image_grid_thw"] = torch.tensor([[1, grid, grid]] * len(images), dtype=torch.long)
             else:
                 batch["pixel_values"] = torch.stack(images)
+        if mark_instruction:  # [B, T] bool: the instruction's own tokens (what the readout's FiLM is conditioned on)
+            batch["instruction_mask"] = torch.zeros((len(rows), length), dtype=torch.bool)
+            for i, marked in enumerate(instruction_rows):
+                batch["instruction_mask"][i, : len(marked)] = torch.tensor(marked, dtype=torch.bool)
         if any(s.answer is not None for s in samples):
             batch["labels"] = labels
         if any(s.actions is not None for s in samples):

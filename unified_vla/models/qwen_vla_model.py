@@ -19,10 +19,27 @@ from unified_vla.presets import Preset
 class QwenVLAModel(FlowVLA):
     """Qwen3.5 backbone -> adapter -> single-stream DiT flow expert (seed 004)."""
 
+    HEAD_PREFIXES = ("expert.action_in.", "expert.final.")  # the action chunk's input MLP and output layer
+
     def __init__(self, preset: Preset, vlm: nn.Module, tokenizer) -> None:
         super().__init__(preset, tokenizer)
         self.vlm = vlm
         self.expert = DiTActionExpert(preset, context_width=vlm.config.text_config.hidden_size)
+
+    def group_reference(self, group: str) -> torch.Tensor:
+        if group == "expert":
+            return self.expert.adapter.weight
+        if group == "heads":
+            return self.expert.final.out_mlp[0].weight
+        return super().group_reference(group)
+
+    def fsdp_units(self) -> list[tuple[str, nn.Module | list[nn.Module], tuple[str, ...]]]:
+        """Each ViT block and decoder layer (transformers calls their ``forward``), then each DiT block, whose
+        adaLN ``modulation`` runs before its ``forward``."""
+        model = self.vlm.model
+        return [*(("vlm", block, ()) for block in model.visual.blocks),
+                *(("vlm", layer, ()) for layer in model.language_model.layers),
+                *(("expert", block, ("modulation",)) for block in self.expert.blocks)]
 
     def encode(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Backbone hidden states over [tagged views + prompt], ``[B, T, d_vlm]`` (after the final norm)."""
@@ -39,14 +56,15 @@ class QwenVLAModel(FlowVLA):
         return out.last_hidden_state
 
     def prepare_context(self, batch: dict[str, torch.Tensor], use_cache: bool = True) -> DiTContext:
-        hidden = self.encode(batch)
-        context = self.expert.encode_context(hidden, batch["attention_mask"].bool(), build_cache=use_cache,
-                                             visual_index=visual_token_index(batch))
+        hidden = self.encode(batch)  # [B, T, d_vlm], in the VLM's dtype (L_vl reads it through the VLM's lm_head)
+        context = self.expert.encode_context(self.to_group(hidden, "vlm", "expert"), batch["attention_mask"].bool(),
+                                             build_cache=use_cache, visual_index=visual_token_index(batch),
+                                             instruction_mask=batch.get("instruction_mask"))
         context.backbone_hidden = hidden
         return context
 
     def velocity(self, context: DiTContext, noisy_actions: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        return self.expert(context, noisy_actions, tau)
+        return self.expert(context, noisy_actions, tau).float()  # [B, H, K]: the loss and the Euler steps in fp32
 
     def check_inputs(self, batch: dict[str, torch.Tensor]) -> None:
         super().check_inputs(batch)
@@ -60,21 +78,28 @@ class QwenVLAModel(FlowVLA):
         index = visual_token_index(batch)
         if index is not None:
             frozen["visual_index"] = index
+        if "instruction_mask" in batch:
+            frozen["instruction_mask"] = batch["instruction_mask"]
         return frozen
 
     def context_from_frozen(self, frozen: dict[str, torch.Tensor]) -> DiTContext:
         context = self.expert.encode_context(frozen["hidden"], frozen["mask"], build_cache=True,
-                                             visual_index=frozen.get("visual_index"))
+                                             visual_index=frozen.get("visual_index"),
+                                             instruction_mask=frozen.get("instruction_mask"))
         context.backbone_hidden = frozen["hidden"]
         return context
 
     def frozen_layout(self) -> dict[str, tuple[int, float]]:
-        return {"hidden": (1, 0.0), "mask": (1, False), "visual_index": (1, -1)}
+        return {"hidden": (1, 0.0), "mask": (1, False), "visual_index": (1, -1), "instruction_mask": (1, False)}
 
     def image_only_parameters(self) -> list[nn.Parameter]:
         if not self.expert.readout_views:
             return []
-        return [self.expert.readout_gate, *self.expert.readout_proj.parameters()]
+        film = []
+        if self.expert.readout_conditioning == "instruction":
+            film = [self.expert.instruction_query, *self.expert.instruction_norm.parameters(),
+                    *self.expert.readout_film.parameters(), *self.expert.readout_mix.parameters()]
+        return [self.expert.readout_gate, *self.expert.readout_proj.parameters(), *film]
 
     def context_states(self, context: DiTContext) -> tuple[torch.Tensor, torch.Tensor]:
         return context.backbone_hidden, context.mask

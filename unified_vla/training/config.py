@@ -40,6 +40,25 @@ def known_preset(preset: str) -> str:
     return preset
 
 
+ParamsDtypeName = Literal["fp32", "bf16"]
+
+
+class ParamsDtype(BaseModel):
+    """The dtype each module group's parameters are kept in (``FlowVLA.module_groups``): ``vlm`` the backbone,
+    ``expert`` the action expert (DiT blocks + adapter / Gemma expert layers), ``heads`` the layers that read and
+    write the action chunk (action / state projections, the DiT's input MLP and output layer).
+
+    Separate from ``bf16`` (autocast, the compute dtype): a group in bf16 *stores* bf16 weights (half the memory;
+    a frozen VLM loses nothing, a trained one is updated in bf16, AdamW's moments too). Casts between groups are
+    explicit, whatever autocast does; the loss, log-probs and normalisation stay fp32."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vlm: ParamsDtypeName = "fp32"
+    expert: ParamsDtypeName = "fp32"
+    heads: ParamsDtypeName = "fp32"
+
+
 class StageConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # inf / NaN: refused, naming the field
 
@@ -67,6 +86,9 @@ class StageConfig(BaseModel):
     # bf16 autocast with fp32 attention / convolutions (unified_vla/models/precision.py); pays only on a
     # CPU with native bf16 matmul (AMX): measured several times slower than fp32 without (docs/throughput.md).
     bf16: bool = Field(default=False, strict=True)
+    # Parameter dtype per module group (vlm / expert / heads): what the weights are stored in, not autocast's
+    # compute dtype (``ParamsDtype``); ``--set params_dtype.vlm=bf16`` changes one group.
+    params_dtype: ParamsDtype = Field(default_factory=ParamsDtype)
     # torch.compile the model's loss (FlowVLA.enable_compile): the first step compiles (minutes on CPU,
     # needs a C++ compiler), later steps run the fused graph; losses / gradients match eager (tests/test_compile.py).
     compile: bool = Field(default=False, strict=True)
@@ -133,6 +155,10 @@ def apply_overrides(config: BaseModel, overrides: dict[str, Any], source: str,
     """``config`` with ``overrides`` applied and re-validated; an unknown key is named with close matches."""
     data = config.model_dump()
     for key, value in overrides.items():
+        head, _, sub = key.partition(".")
+        if sub and isinstance(data.get(head), dict) and sub in data[head]:  # a nested field: params_dtype.vlm=bf16
+            data[head] = {**data[head], sub: value}
+            continue
         if key not in data:
             import difflib
 

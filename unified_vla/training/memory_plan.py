@@ -13,11 +13,12 @@ here is counted or derived on the ``meta`` device; nothing is allocated:
   stage config sets ``ema_decay`` (``training/ema.py``);
 * DDP (``gpus > 1``): torch's reducer keeps its gradient buckets as a second copy of the gradients
   (``wrap_model`` leaves ``gradient_as_bucket_view`` at its default, False);
-* FSDP2 full sharding, as ``training/distributed.wrap_model`` wraps today (each top-level child with
-  trainable parameters is a unit, the root holds the rest): parameters, gradients, optimiser and
-  EMA divided by ``gpus``, plus the two largest units gathered at once (FSDP2 issues the next unit's
-  all-gather while one computes) and the largest trainable unit's unsharded gradients before its
-  reduce-scatter. Per-block wrapping would shrink those two terms to about two blocks;
+* FSDP2 full sharding, as ``training/distributed.wrap_model`` wraps (one unit per block: each ViT block,
+  VLM decoder layer and DiT / Gemma-expert block; the root holds the rest: embeddings, heads, adapter):
+  parameters, gradients, optimiser and EMA divided by ``gpus``, plus the two largest units gathered at
+  once (FSDP2 issues the next unit's all-gather while one computes; pi0's shared layers, run piece by piece,
+  stay gathered from forward to backward: all of them count) and the largest trainable unit's unsharded
+  gradients before its reduce-scatter;
 * activations: per sample (below) times the stage config's ``batch_size``, which is per process
   (``MixtureLoader``); ``grad_accum`` runs micro-batches one after another and adds nothing;
 * a fixed reserve of ``RESERVE_GIB`` for the CUDA context, cuBLAS workspaces and NCCL buffers (an
@@ -197,14 +198,14 @@ def memory_plan(preset: Preset, gpus: int, gpu_memory_gib: float, params_dtype: 
             "optimizer": "AdamW, two fp32 moments (8 bytes / trainable param)", "ema": "fp32 shadow when ema_decay is set",
             "reserve_gib": RESERVE_GIB, "batch": "the stage config's batch_size, per GPU (grad_accum adds nothing)",
             "ddp": "grad buckets: a second copy of the gradients (gradient_as_bucket_view=False)",
-            "fsdp2": "wrap_model's units (each top-level child with trainable params, then the root): states / gpus, "
+            "fsdp2": "wrap_model's units (one per block, then the root): states / gpus, "
                      "+ the two largest units gathered, + the largest trainable unit's unsharded gradients",
         },
     )
 
 
 def _stage_plan(stage: str, config, gpus: int, gpu_memory_gib: float, param_bytes: int, n_trainable: int,
-                grad_bytes: int, units: list[tuple[int, int]], act_bytes: int, terms: list[ActivationTerm]) -> StagePlan:
+                grad_bytes: int, units: list[tuple[int, int, bool]], act_bytes: int, terms: list[ActivationTerm]) -> StagePlan:
     optimizer = ADAM_BYTES * n_trainable
     ema = EMA_BYTES * n_trainable if config.ema_decay else 0
     per_sample = sum(t.bytes for t in terms)
@@ -221,8 +222,10 @@ def _stage_plan(stage: str, config, gpus: int, gpu_memory_gib: float, param_byte
 
     ddp = strategy("ddp", {"params": param_bytes, "grads": grad_bytes,
                            "grad_buckets": grad_bytes if gpus > 1 else 0, "optimizer": optimizer, "ema": ema})
-    gathered = sum(sorted((b for b, _ in units), reverse=True)[:2])
-    unsharded_grads = max((g for _, g in units), default=0)
+    # the two largest units that reshard after their forward, plus every unit kept gathered to its backward
+    gathered = (sum(sorted((b for b, _, kept in units if not kept), reverse=True)[:2])
+                + sum(b for b, _, kept in units if kept))
+    unsharded_grads = max((g for _, g, _ in units), default=0)
 
     def shard(n: int) -> int:
         return -(-n // gpus)  # ceil: the last rank's padded shard
@@ -233,18 +236,21 @@ def _stage_plan(stage: str, config, gpus: int, gpu_memory_gib: float, param_byte
     return StagePlan(stage, config.batch_size, config.grad_accum, act_bytes, n_trainable, terms, ddp, fsdp)
 
 
-def fsdp_units(model) -> list[tuple[int, int]]:
-    """(parameter bytes, trainable-gradient bytes) of each unit ``wrap_model(strategy="fsdp2")`` makes:
-    each top-level child with a trainable parameter, and the root holding every other parameter."""
+def fsdp_units(model) -> list[tuple[int, int, bool]]:
+    """(parameter bytes, trainable-gradient bytes, kept gathered from forward to backward) of each unit
+    ``wrap_model(strategy="fsdp2")`` makes (``distributed.fsdp2_units``: one per block, then the root holding every
+    other parameter; a block run piece by piece, pi0's shared layers, is kept gathered)."""
+    from unified_vla.training.distributed import fsdp2_units
+
     units, inside = [], set()
-    for child in model.children():
-        params = list(child.parameters())
-        if any(p.requires_grad for p in params):
-            units.append(params)
-            inside |= {id(p) for p in params}
-    units.append([p for p in model.parameters() if id(p) not in inside])
+    for unit, _ in fsdp2_units(model):
+        params = list(dict.fromkeys(p for module in (unit if isinstance(unit, list) else [unit])
+                                    for p in module.parameters()))
+        units.append((params, isinstance(unit, list)))
+        inside |= {id(p) for p in params}
+    units.append(([p for p in model.parameters() if id(p) not in inside], False))
     return [(sum(p.numel() * p.element_size() for p in unit),
-             sum(p.numel() * p.element_size() for p in unit if p.requires_grad)) for unit in units if unit]
+             sum(p.numel() * p.element_size() for p in unit if p.requires_grad), kept) for unit, kept in units if unit]
 
 
 def activation_terms(model, stage: str, act_bytes: int, views: int, text_tokens: int) -> list[ActivationTerm]:

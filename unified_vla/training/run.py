@@ -209,20 +209,31 @@ class StageRun:
     resume: bool
     preset: Any = None
     parent: dict[str, Any] | None = None
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
 
     @classmethod
-    def start(cls, stage: str, config: StageConfig, out: str | Path, resume: bool) -> StageRun:
+    def start(cls, stage: str, config: StageConfig, out: str | Path, resume: bool,
+              device: str | None = None) -> StageRun:
+        """``device``: ``--device`` (cuda, cuda:N, cpu, auto / None: cuda if available); under torchrun each
+        process takes ``cuda:LOCAL_RANK`` and the group joins over nccl (gloo for cpu)."""
+        from unified_vla.devices import rank_device, resolve_device
         from unified_vla.presets import get_preset
         from unified_vla.training.distributed import init_distributed
         from unified_vla.training.seeding import seed_everything
 
-        ctx = init_distributed()
+        chosen = resolve_device(device)  # before any process group, folder or data: a missing GPU is one line
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            chosen = rank_device(chosen, int(os.environ.get("LOCAL_RANK", "0")))
+        chosen = torch.device(chosen)
+        if chosen.type == "cuda":
+            torch.cuda.set_device(chosen)  # before nccl joins: each process its own GPU
+        ctx = init_distributed("nccl" if chosen.type == "cuda" else "gloo")
         if config.threads is not None:
             torch.set_num_threads(config.threads)
         seed_everything(config.seed + ctx.rank)
         run_dir = prepare_run_dir(out, config, resume, ctx)
         return cls(stage=stage, config=config, run_dir=run_dir, ctx=ctx, resume=resume,
-                   preset=get_preset(config.preset))
+                   preset=get_preset(config.preset), device=chosen)
 
     def data(self, with_images: bool):
         """The config's mixture (its datasets that feed this stage) and a resumable loader over it."""
@@ -239,10 +250,11 @@ class StageRun:
         """A fresh model of the preset, initialised from ``init`` (lineage-checked), with the freeze rules."""
         from unified_vla.models.modeling import build_model
 
-        model = build_model(self.preset)
-        self.parent = init_from(model, init, self.stage, self.config.preset)
+        # each group in its params_dtype from the start (a bf16 VLM is built / loaded in bf16, no fp32 copy first)
+        model = build_model(self.preset, params_dtype=self.config.params_dtype.model_dump())
+        self.parent = init_from(model, init, self.stage, self.config.preset)  # the parent's weights, cast on copy
         model.configure_stage(freeze_backbone=freeze_backbone, text_only=text_only)
-        return model
+        return model.to(self.device)
 
     def train(self, model: nn.Module, mixture: Any, batches: Any) -> TrainResult:
         from unified_vla.training.batches import batch_converter
@@ -252,9 +264,9 @@ class StageRun:
         try:
             result = train_supervised(
                 stage=self.stage, config=self.config, run_dir=self.run_dir, model=model,
-                wrapped=wrap_model(model, self.ctx, self.config.distributed), batches=batches,
+                wrapped=wrap_model(model, self.ctx, self.config.distributed, bf16=self.config.bf16), batches=batches,
                 to_model_batch=batch_converter(model.processor(), self.config.seed), lineage=lineage,
-                ctx=self.ctx, resume=self.resume,
+                ctx=self.ctx, resume=self.resume, device=self.device,
             )
         finally:
             release_run_dir(self.run_dir)
@@ -291,6 +303,7 @@ def train_supervised(
     ctx: DistContext,
     resume: bool,
     progress: bool = True,
+    device: str | torch.device | None = None,
 ) -> TrainResult:
     """The loop shared by T2A, CPT and SFT.
 
@@ -302,7 +315,11 @@ def train_supervised(
     With ``config.max_seconds`` the loop also ends, checkpointed, at the first step at which the run's
     training seconds (``_clock``, summed over its resumes) reach it: a budget of wall-clock rather than steps,
     on a schedule still shaped by ``config.steps``.
+
+    ``device`` (default: where the model's parameters are): each batch is moved there before its forward;
+    ``bf16`` autocasts on that device's kind (cuda or cpu).
     """
+    device = torch.device(device) if device is not None else _model_device(model)
     if config.compile:  # before the first forward: DDP's wrapper calls the same model, now compiled
         model.enable_compile(training=True, sampling=False)
     optimizer = build_optimizer(model, config.lr, config.weight_decay)
@@ -318,8 +335,8 @@ def train_supervised(
         spent_before = float(state_field(meta, TRAIN_SECONDS_KEY, (int, float), 0.0))  # older checkpoints: not recorded
         loss_value = float(state_field(meta, "loss", (int, float), float("nan")))
     logger = MetricsLogger(run_dir, enabled=ctx.is_main, resume_step=start if resume else None)  # drops rows past it
-    autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if config.bf16 else nullcontext
-    warning = precision_warning(config.bf16)
+    autocast = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if config.bf16 else nullcontext
+    warning = precision_warning(config.bf16) if device.type == "cpu" else None  # the CPU's bf16 matmul, not a GPU's
     if warning is not None and ctx.is_main:
         import warnings
 
@@ -343,7 +360,7 @@ def train_supervised(
         metrics_sum: dict[str, float] = {}
         ends: list[int] = []  # where this step's batches end in the loader's sequence: names their datasets
         for _ in range(config.grad_accum):
-            batch = next(stream)
+            batch = to_device(next(stream), device)
             ends.append(getattr(batches, "position", 0))
             with autocast():
                 loss, metrics = _forward_loss(wrapped, batch)
@@ -353,6 +370,8 @@ def train_supervised(
             samples += batch["action_mask"].shape[0] * ctx.world_size
             samples_total += batch["action_mask"].shape[0] * ctx.world_size
         grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], config.grad_clip)
+        if hasattr(grad_norm, "full_tensor"):  # FSDP2: a DTensor over the shards; the global norm on every rank
+            grad_norm = grad_norm.full_tensor()
         lr = optimizer.param_groups[0]["lr"]
         loss_value = float(all_reduce_mean(torch.tensor(metrics_sum["loss"]), ctx))  # the same on every rank
         diverged = guard.check(step + 1, loss_value, float(grad_norm), lambda: _batch_datasets(batches, ends))
@@ -463,10 +482,25 @@ def precision_warning(bf16: bool) -> str | None:
 
 
 def _forward_loss(wrapped: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-    # DDP must see a forward() call to synchronise gradients; the bare model exposes compute_loss.
-    if hasattr(wrapped, "module") and isinstance(wrapped.module, nn.Module):
+    # DDP must see a forward() call to synchronise gradients, and FSDP2's root must too (its hooks gather the
+    # parameters it holds itself); the bare model exposes compute_loss.
+    from torch.distributed.fsdp import FSDPModule
+
+    if (hasattr(wrapped, "module") and isinstance(wrapped.module, nn.Module)) or isinstance(wrapped, FSDPModule):
         return wrapped(batch)
     return wrapped.compute_loss(batch)
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    """``batch`` with every tensor on ``device`` (the loader builds batches on the CPU, in its workers)."""
+    if device.type == "cpu":
+        return batch
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+def _model_device(model: nn.Module) -> torch.device:
+    param = next(model.parameters(), None)
+    return param.device if param is not None else torch.device("cpu")
 
 
 def _progress(stage: str, start: int, total: int):
