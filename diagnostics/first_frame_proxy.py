@@ -159,6 +159,8 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--rooms", type=int, default=6000, help="training rooms / tabletop layouts")
     parser.add_argument("--paired", action="store_true", help="nav: train on every allowed target of each room")
+    parser.add_argument("--room-batches", action="store_true",
+                        help="with --paired: each batch holds whole rooms (every target of a room together)")
     parser.add_argument("--test-rooms", type=int, default=60)
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--threads", type=int, default=1)
@@ -215,9 +217,20 @@ def main() -> None:
         expert = np.array([r["chunk"][:2, 2].sum() for r in test])
         return turn_agreement(np.array(turns), expert, np.array([r["room"] for r in test]))
 
+    by_room: list[list[dict]] = []
+    for row in train:
+        if not by_room or by_room[-1][0]["room"] != row["room"]:
+            by_room.append([])
+        by_room[-1].append(row)
     history, losses, started = [], [], time.perf_counter()
     for step in range(1, args.steps + 1):
-        rows = [train[j] for j in rng.integers(len(train), size=args.batch_size)]
+        if args.room_batches:
+            rows = []
+            while len(rows) < args.batch_size:
+                rows += by_room[int(rng.integers(len(by_room)))]
+            rows = rows[: args.batch_size]
+        else:
+            rows = [train[j] for j in rng.integers(len(train), size=args.batch_size)]
         loss, _ = model.compute_loss(processor([make_sample(r, h, k) for r in rows]))
         optimizer.zero_grad()
         loss.backward()
@@ -229,7 +242,7 @@ def main() -> None:
             history.append({"step": step, "loss": round(float(np.mean(losses[-args.eval_every:])), 4), **evaluate()})
             print(json.dumps(history[-1]), file=sys.stderr, flush=True)  # progress; the result is stdout's JSON
     print(json.dumps({"env": args.env, "preset": args.preset, "overrides": overrides, "steps": args.steps, "batch_size": args.batch_size,
-                      "lr": args.lr, "rooms": args.rooms, "paired": args.paired, "history": history,
+                      "lr": args.lr, "rooms": args.rooms, "paired": args.paired, "room_batches": args.room_batches, "history": history,
                       "seconds": round(time.perf_counter() - started, 1)}))
 
 

@@ -428,7 +428,7 @@ def test_the_rl_bench_prints_its_time_split_as_json():
     """bench/rl.py (the issue's time split of a PPO iteration) runs against the current rollout API."""
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, str(root / "bench" / "rl.py"), "--num-envs", "1", "--chunks", "2", "--epochs", "1",
-                          "--minibatch", "2"], capture_output=True, text=True, timeout=300, cwd=root)
+                          "--minibatch", "2", "--nproc", "0"], capture_output=True, text=True, timeout=300, cwd=root)
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads(out.stdout)
     assert report["decisions"] == 2 and report["rollout_policy_s"] > 0 and report["update_s"] > 0

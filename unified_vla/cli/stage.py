@@ -1,4 +1,4 @@
-"""``uvla stage {t2a,cpt,sft,rl}``: run one training stage (supervised ones single-process or ``--nproc N`` via torchrun).
+"""``uvla stage {t2a,cpt,sft,rl}``: run one training stage (single-process or ``--nproc N`` via torchrun).
 
 The same options parse ``python stages/<stage>.py ...`` and ``torchrun ... stages/<stage>.py ...``
 (see ``run_script``), so a stage behaves identically however it is launched.
@@ -63,19 +63,23 @@ def _stage_command(stage: str):
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set steps=200 (repeatable)."),
         nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel processes (torchrun, gloo on CPU)."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Load --init / --resume checkpoints even if their files differ from the sha256 their save recorded, or they predate that record."),
+        device: str = typer.Option("auto", "--device", help="cuda, cuda:N, cpu or auto (cuda if available, else cpu); with --nproc each process takes cuda:LOCAL_RANK (nccl)."),
     ) -> None:
+        from unified_vla.devices import resolve_device
+
+        resolve_device(device)  # refused in one line before the config, the data or the model is read
         resolved = resolve_config(stage, preset, config, mixture, branch, sets)
         if nproc > 1 and "WORLD_SIZE" not in os.environ:
             _launch_torchrun(stage, nproc, {"out": out, "preset": preset, "config": config, "mixture": mixture,
                                             "init": init, "resume": resume, "branch": branch, "set": sets,
-                                            "no-verify": no_verify})
+                                            "no-verify": no_verify, "device": device})
         if int(os.environ.get("RANK", "0")) == 0:
             for note in chunk_notes(resolved):
                 console.print(f"note: {escape(note)}", soft_wrap=True)
         from unified_vla.training.checkpoint import verification
 
         with verification(not no_verify):
-            result = load_stage_module(stage).main(resolved, out, init=init, resume=resume)
+            result = load_stage_module(stage).main(resolved, out, init=init, resume=resume, device=device)
         if int(os.environ.get("RANK", "0")) == 0:
             console.print(f"[bold green]{stage}[/] done: step {result.step}, loss {result.final_loss:.4f}, "
                           f"checkpoint {result.checkpoint}")
@@ -147,6 +151,30 @@ def _launch_torchrun(stage: str, nproc: int, options: dict) -> None:
     raise typer.Exit(subprocess.call(cmd))
 
 
+RL_DEVICE_KINDS = ("cpu", "cuda")  # the RL stage's (its rollouts, update and evaluation are checked on these)
+
+
+def rl_device(device: str, nproc: int) -> str:
+    """``uvla stage rl --device`` (cpu | cuda | cuda:N | auto) checked before the checkpoint loads
+    (``unified_vla.devices.resolve_device``), and against ``--nproc``: one GPU a process, each ``cuda:LOCAL_RANK``.
+    ``auto`` is cuda when there is a GPU for every process, else cpu."""
+    import torch
+
+    from unified_vla.devices import AUTO, resolve_device
+
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if device == AUTO:
+        return "cuda" if count >= nproc else "cpu"
+    chosen = resolve_device(device, kinds=RL_DEVICE_KINDS)
+    if chosen.startswith("cuda") and nproc > 1:
+        if chosen != "cuda":
+            raise ConfigError("--device", device, "with --nproc each process takes cuda:LOCAL_RANK: pass --device cuda")
+        if count < nproc:
+            raise ConfigError("--device", device, f"--nproc {nproc} needs {nproc} GPUs (one a process); this machine "
+                              f"has {count}")
+    return chosen
+
+
 def resolve_rl_config(preset: str, config: Path | None, env: str | None, num_envs: int | None, sets: list[str]):
     """The RL config: the shipped one for the preset or ``--config``, then ``--env`` / ``--num-envs`` / ``--set``."""
     from unified_vla.rl.config import load_rl_config, shipped_rl_config
@@ -174,17 +202,26 @@ def _rl_command():
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its newest complete checkpoint "
                                     "(with a larger --set iterations=N: extend it to N)."),
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set lr=1e-5 --set noise_level=0.3 (repeatable; fields in the config YAML)."),
+        nproc: int = typer.Option(1, "--nproc", min=1, help="Processes (torchrun), each with --num-envs envs of its own; the PPO update is one process's on all their rollouts."),
+        device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto (cuda when there is a GPU for each process, else cpu); with --nproc each process takes cuda:LOCAL_RANK (nccl)."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Load --init / --resume checkpoints even if their files differ from the sha256 their save recorded, or they predate that record."),
     ) -> None:
         """RL: PPO on the flow policy in sim (VLM frozen; DiT actor + stop-gradient value head), from an SFT checkpoint."""
         from unified_vla.training.checkpoint import load_checkpoint, verification
 
         resolved = resolve_rl_config(preset, config, env, num_envs, sets)
+        device = rl_device(device, int(os.environ.get("WORLD_SIZE", nproc)))
+        if nproc > 1 and "WORLD_SIZE" not in os.environ:
+            _launch_torchrun("rl", nproc, {"out": out, "init": init, "env": env, "preset": preset, "config": config,
+                                           "num-envs": num_envs, "resume": resume, "set": sets, "device": device,
+                                           "no-verify": no_verify})
         init_path = init
         with verification(not no_verify):
             if init_path is None and resume:  # a resumed run finds its parent in its own lineage
                 init_path = load_checkpoint(out)[0].lineage.parent["path"]
-            result = load_stage_module("rl").main(resolved, out, init=init_path, resume=resume)
+            result = load_stage_module("rl").main(resolved, out, init=init_path, resume=resume, device=device)
+        if int(os.environ.get("RANK", "0")) != 0:
+            return
         last = result.evaluations[-1] if result.evaluations else None
         score = f", eval success {last['success_rate']:.0%} at iteration {last['iteration']}" if last else ""
         console.print(f"[bold green]rl[/] done: iteration {result.step}{score}, checkpoint {result.checkpoint}")

@@ -60,29 +60,38 @@ def normalize_advantages(advantages: torch.Tensor, eps: float = 1e-8) -> torch.T
     return (advantages - advantages.mean()) / (advantages.std() + eps)
 
 
+def _mean(values: torch.Tensor, count: int | None) -> torch.Tensor:
+    """The mean over ``count`` rows of which ``values`` holds this process's share (None: ``values`` are all)."""
+    return values.mean() if count is None else values.sum() / count
+
+
 def policy_loss(new_log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantages: torch.Tensor,
-                clip_eps: float) -> tuple[torch.Tensor, dict[str, float]]:
-    """The clipped surrogate ``-E[min(r A, clip(r, 1 - eps, 1 + eps) A)]`` and its diagnostics."""
+                clip_eps: float, count: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """The clipped surrogate ``-E[min(r A, clip(r, 1 - eps, 1 + eps) A)]`` and its diagnostics.
+
+    ``count``: the minibatch's rows over all processes, of which these are one process's (``--nproc``): the loss and
+    diagnostics are then this share's sums over ``count``, so summed over processes they are the global means."""
     log_ratio = new_log_prob - old_log_prob
     ratio = log_ratio.exp()
     unclipped = -advantages * ratio
     clipped = -advantages * ratio.clamp(1 - clip_eps, 1 + clip_eps)
-    loss = torch.max(unclipped, clipped).mean()
+    loss = _mean(torch.max(unclipped, clipped), count)
     with torch.no_grad():
-        approx_kl = ((ratio - 1) - log_ratio).mean()  # the k3 estimator (CleanRL, Schulman's blog)
-        clip_fraction = ((ratio - 1).abs() > clip_eps).float().mean()
+        approx_kl = _mean((ratio - 1) - log_ratio, count)  # the k3 estimator (CleanRL, Schulman's blog)
+        clip_fraction = _mean(((ratio - 1).abs() > clip_eps).float(), count)
     return loss, {"approx_kl": float(approx_kl), "clip_fraction": float(clip_fraction),
-                  "ratio_mean": float(ratio.detach().mean())}
+                  "ratio_mean": float(_mean(ratio.detach(), count))}
 
 
 def value_loss(new_values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor,
-               clip_eps: float | None) -> torch.Tensor:
-    """``0.5 E[max((V - R)^2, (V_clipped - R)^2)]``; ``clip_eps`` None: the plain squared error."""
+               clip_eps: float | None, count: int | None = None) -> torch.Tensor:
+    """``0.5 E[max((V - R)^2, (V_clipped - R)^2)]``; ``clip_eps`` None: the plain squared error.
+    ``count``: as ``policy_loss``'s."""
     unclipped = (new_values - returns) ** 2
     if clip_eps is None:
-        return 0.5 * unclipped.mean()
+        return 0.5 * _mean(unclipped, count)
     clipped = old_values + (new_values - old_values).clamp(-clip_eps, clip_eps)
-    return 0.5 * torch.max(unclipped, (clipped - returns) ** 2).mean()
+    return 0.5 * _mean(torch.max(unclipped, (clipped - returns) ** 2), count)
 
 
 def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:

@@ -37,6 +37,22 @@ def rollout_seed(config_seed: int, episode: int) -> int:
     return ROLLOUT_SEED_BASE + config_seed * SEEDS_PER_RUN_SEED + episode
 
 
+def first_episodes(first_episode: int, num_envs: int, group_size: int = 1, rank: int = 0) -> list[int]:
+    """The episode index of each of this rank's ``num_envs`` envs' first episode of an iteration.
+
+    Under ``--nproc`` rank ``r``'s env ``i`` is env ``r * num_envs + i`` of one process running them all: the
+    ranks together play the first episodes (the layouts, the groups) that one process with all their envs would.
+    ``group_size`` divides ``num_envs``, so a group never spans two ranks."""
+    return [first_episode + (rank * num_envs + i) // group_size for i in range(num_envs)]
+
+
+def later_episode(base: int, k: int, rank: int = 0, world_size: int = 1) -> int:
+    """The episode index of this rank's ``k``-th episode after the first ones: the ranks interleave past ``base``
+    (the first index no first episode took), so they never share a layout without having to ask each other; the
+    next iteration starts past every rank's (``base + world_size x`` the most any rank played)."""
+    return base + k * world_size + rank
+
+
 def executed_mask(action_mask: torch.Tensor, execute_steps: int) -> torch.Tensor:
     """``[B, H, K]``: the action mask restricted to the first ``execute_steps`` rows (what the env runs)."""
     rows = torch.arange(action_mask.shape[1], device=action_mask.device) < execute_steps  # [H]
@@ -136,8 +152,9 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
     frozen = model.frozen_context(batch)
     context = model.context_from_frozen(frozen)
     pooled = model.pooled_context(context)  # [N, d_vlm]
-    time = torch.zeros(len(observations)) if time is None else time.float()
-    state = critic_state(policy, observations, samples, value_head.state_width)  # [N, S]
+    device = pooled.device  # the policy's; the generator draws on the CPU and its draws move there
+    time = (torch.zeros(len(observations)) if time is None else time.float()).to(device)
+    state = critic_state(policy, observations, samples, value_head.state_width).to(device)  # [N, S]
     value = value_head(pooled, time, state)  # [N]
     critic = {"time": time, "critic_state": state, "values": value}
     mask = batch["action_mask"]  # what the expert is fed (all ones under loss.reduction "mean")
@@ -148,7 +165,7 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
     if noise_actor is not None:
         cells = (mask & channels).bool()  # every noise cell of the body feeds the chunk (the DiT attends across rows)
         mean, std = noise_actor(pooled)  # [N, H, K], [H, K]
-        base = torch.randn(shape, generator=generator)  # N(0, I): cells the actor does not own keep the SFT's noise
+        base = torch.randn(shape, generator=generator).to(device)  # N(0, I): cells the actor does not own keep the SFT's noise
         noise = torch.where(cells, mean + std * base, base)
         chunk = model.sample_actions(batch, noise=noise, num_steps=num_steps, context=context)  # [N, H, K]
         record = {"pooled": pooled, "noise": noise, "action_mask": mask, "logprob_mask": cells,
@@ -156,7 +173,7 @@ def act(policy, value_head, observations: list[dict], execute_steps: int, noise_
         return policy.to_native(chunk, observations, samples), record
     run_mask = executed_mask(mask & channels, execute_steps)  # the log-prob covers what the env executes
     groups = -(-shape[0] // noise_group)
-    noise = torch.randn((groups, *shape[1:]), generator=generator).repeat_interleave(noise_group, 0)[: shape[0]]
+    noise = torch.randn((groups, *shape[1:]), generator=generator).repeat_interleave(noise_group, 0)[: shape[0]].to(device)
     drawn = sde_sample(lambda x, tau: model.velocity(context, x, tau), noise, num_steps, noise_level,
                        run_mask, mask, sde_steps=sde_steps, generator=generator, kind=sde_kind)
     native = policy.to_native(drawn.chunk, observations, samples)
@@ -169,8 +186,12 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
                     noise_level: float, sde_steps: str, num_steps: int, generator: torch.Generator,
                     first_episode: int, config_seed: int, group_size: int = 1,
                     shared_noise: bool = False, noise_actor=None, episode_chunks: int | None = None,
-                    sde_kind: str = "sde") -> tuple[RolloutBuffer, torch.Tensor, int]:
-    """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index.
+                    sde_kind: str = "sde", rank: int = 0, world_size: int = 1) -> tuple[RolloutBuffer, torch.Tensor, int]:
+    """``chunks`` decisions in each of the ``N`` envs; returns the buffer, ``last_value [N]`` and the next episode index
+    (``--nproc``: this rank's; the next iteration's is the largest over ranks, ``later_episode``).
+
+    ``rank`` / ``world_size``: this rank's envs are envs ``rank N .. rank N + N - 1`` of the ``world_size N`` that
+    one process would run (their layouts, ``first_episodes``). The buffer's tensors are on the policy's device.
 
     ``episode_chunks``: the chunks of a whole episode (its time limit), what the critic's time is a fraction of
     (None: ``chunks``).
@@ -182,13 +203,13 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
     n = envs.num_envs
     episode_chunks = episode_chunks or chunks
     low, high = envs.single_action_space.low[0], envs.single_action_space.high[0]
+    device = policy.device
     buffer = RolloutBuffer()
-    episode = first_episode
-    seeds = [rollout_seed(config_seed, episode + i // group_size) for i in range(n)]
+    seeds = [rollout_seed(config_seed, e) for e in first_episodes(first_episode, n, group_size, rank)]
     running_seed, returns, lengths = list(seeds), np.zeros(n), np.zeros(n, dtype=int)
     first = np.ones(n, dtype=bool)  # each env's first episode of the iteration (all end inside it by default)
     first_returns = torch.zeros(n)
-    episode += -(-n // group_size)
+    later_base, later = first_episode + -(-n * world_size // group_size), 0  # the episodes after the first ones
     obs, _ = reset_envs(envs, np.ones(n, dtype=bool), seeds)
     for _ in range(chunks):
         observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
@@ -200,9 +221,9 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
         done = np.logical_or(terminated, truncated)
         for key, value in record.items():
             getattr(buffer, key).append(value)
-        buffer.in_first.append(torch.as_tensor(first.copy()))
-        buffer.rewards.append(torch.as_tensor(reward, dtype=torch.float32))
-        buffer.dones.append(torch.as_tensor(done, dtype=torch.float32))
+        buffer.in_first.append(torch.as_tensor(first.copy(), device=device))
+        buffer.rewards.append(torch.as_tensor(reward, dtype=torch.float32, device=device))
+        buffer.dones.append(torch.as_tensor(done, dtype=torch.float32, device=device))
         returns += reward
         lengths += 1
         if done.any():
@@ -214,17 +235,17 @@ def collect_rollout(policy, value_head, envs, *, embodiment: str, dataset: str, 
                 if first[i]:
                     first_returns[i] = float(returns[i])
                 first[i] = False
-                running_seed[i] = rollout_seed(config_seed, episode)
+                running_seed[i] = rollout_seed(config_seed, later_episode(later_base, later, rank, world_size))
                 new_seeds.append(running_seed[i])
                 returns[i], lengths[i] = 0.0, 0
-                episode += 1
+                later += 1
             obs, _ = reset_envs(envs, done, new_seeds)
     observations = [policy_observation(obs, i, embodiment, dataset) for i in range(n)]
     with torch.no_grad():
         batch, samples = policy.model_batch(observations)
         context = policy.model.context_from_frozen(policy.model.frozen_context(batch))
-        time = torch.as_tensor(lengths / episode_chunks, dtype=torch.float32)
+        time = torch.as_tensor(lengths / episode_chunks, dtype=torch.float32, device=device)
         last_value = value_head(policy.model.pooled_context(context), time,
-                                critic_state(policy, observations, samples, value_head.state_width))
-    buffer.first_returns = first_returns
-    return buffer, last_value, episode
+                                critic_state(policy, observations, samples, value_head.state_width).to(device))
+    buffer.first_returns = first_returns.to(device)
+    return buffer, last_value, later_base + later * world_size
