@@ -13,7 +13,7 @@ from unified_vla.training.checkpoint import list_checkpoints
 
 SMOKE = budgets.ResultsBudget("smoke", episodes=2, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
                                steps={env: 3 for env in budgets.RESULTS_DEMOS}, batch_size=2, start_lr=2e-3, lr=1e-3,
-                               warmup_steps=1, eval_episodes=1, save_every=1)
+                               warmup_steps=1, eval_episodes=1, save_every=1, counterfactual_rooms=1)
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +28,12 @@ def test_each_env_gets_its_own_demos_start_stage_sft_and_evaluation(results_run)
         (f"{phase} {env.removeprefix('uvla/').removesuffix('-v0')}", steps)
         for env in budgets.RESULTS_DEMOS for phase, steps in (("start", 2), ("sft", 3))]
     assert sorted((row["env"], row["split"]) for row in summary["evaluations"]) == sorted(
-        (env, split) for env in budgets.RESULTS_DEMOS for split in ("train", "heldout"))
-    assert all(row["episodes"] == SMOKE.eval_episodes for row in summary["evaluations"])
+        (env, split) for env in budgets.RESULTS_DEMOS for split in ("train", "heldout", "counterfactual"))
+    plain = [row for row in summary["evaluations"] if row["split"] != "counterfactual"]
+    assert all(row["episodes"] == SMOKE.eval_episodes for row in plain)
+    for row in summary["evaluations"]:  # one room, once per target: the blind bound is 1 / its targets
+        if row["split"] == "counterfactual":
+            assert row["episodes"] >= 1 and row["blind_bound"] == 1 / row["episodes"]
     assert json.loads((out / "summary.json").read_text())["evaluations"] == summary["evaluations"]
     for env_id, demos in budgets.RESULTS_DEMOS.items():
         name = env_id.removeprefix("uvla/").removesuffix("-v0").lower()

@@ -72,7 +72,8 @@ def summary_table(summary: dict) -> Table:
     for row in summary["evaluations"]:
         low, high = row["ci95"]
         short = short_env_name(row["env"])
-        table.add_row("eval", "", "", short, row["split"],
+        split = row["split"] if "blind_bound" not in row else f"{row['split']} (blind <= {row['blind_bound']:.0%})"
+        table.add_row("eval", "", "", short, split,
                       f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%})", f"[{low:.0%}, {high:.0%}]")
     return table
 

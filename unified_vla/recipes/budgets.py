@@ -25,13 +25,16 @@ class Budget:
     batch_size: int
     eval_episodes: int
     save_every: int
+    counterfactual_rooms: int = 0  # train rooms run once per target in the envs that name one (0: none)
 
 
 BUDGETS = {
     "quick": Budget("quick", eval_env_episodes=4, other_episodes=2, hands_episodes=2, vl_samples=32,
-                    steps={"t2a": 6, "cpt": 6, "sft": 6}, batch_size=4, eval_episodes=2, save_every=3),
+                    steps={"t2a": 6, "cpt": 6, "sft": 6}, batch_size=4, eval_episodes=2, save_every=3,
+                    counterfactual_rooms=1),
     "demo": Budget("demo", eval_env_episodes=60, other_episodes=10, hands_episodes=8, vl_samples=256,
-                   steps={"t2a": 200, "cpt": 200, "sft": 300}, batch_size=16, eval_episodes=20, save_every=100),
+                   steps={"t2a": 200, "cpt": 200, "sft": 300}, batch_size=16, eval_episodes=20, save_every=100,
+                   counterfactual_rooms=10),
 }
 
 
@@ -47,6 +50,7 @@ class ResultsBudget:
     warmup_steps: int
     eval_episodes: int  # per split
     save_every: int
+    counterfactual_rooms: int = 100  # train rooms run once per target (MobileNav, the tabletop)
 
 
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).

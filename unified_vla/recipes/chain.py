@@ -212,12 +212,16 @@ def eval_file(checkpoint: Path, env_id: str, split: str) -> Path:
 
 
 def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int,
-                        splits: tuple[str, ...] = ("train", "heldout")) -> list[dict]:
+                        splits: tuple[str, ...] = ("train", "heldout"), counterfactual_rooms: int = 0) -> list[dict]:
     """Train and held-out (``splits``) success of one checkpoint in each env, re-planning at each env's default
-    interval; each summary is saved at ``eval_file``."""
+    interval; each summary is saved at ``eval_file``. ``counterfactual_rooms`` > 0: in the envs whose instruction
+    names one target of the room (``TARGETED_ENVS``), also that many train rooms once per target
+    (``uvla eval --counterfactual``), a row with split ``counterfactual`` and its ``blind_bound``."""
     import torch
 
+    from unified_vla.envs.base import TARGETED_ENVS
     from unified_vla.envs.registration import suite_spec
+    from unified_vla.evaluation.counterfactual import counterfactual_evaluate
     from unified_vla.evaluation.runner import evaluate, save_results
     from unified_vla.policy import dataset_for_embodiment, load_policy
 
@@ -233,4 +237,10 @@ def evaluate_checkpoint(checkpoint: Path, env_ids, episodes: int, num_envs: int,
             save_results(summary, eval_file(checkpoint, env_id, split))
             rows.append({k: summary[k] for k in ("env", "split", "episodes", "successes", "success_rate", "ci95",
                                                  "execute_steps")})
+        if counterfactual_rooms and env_id in TARGETED_ENVS:
+            summary = counterfactual_evaluate(policy, env_id, counterfactual_rooms, dataset=dataset, split="train",
+                                              num_envs=num_envs)
+            save_results(summary, eval_file(checkpoint, env_id, "counterfactual"))
+            rows.append({**{k: summary[k] for k in ("env", "episodes", "successes", "success_rate", "ci95",
+                                                    "execute_steps", "blind_bound")}, "split": "counterfactual"})
     return rows

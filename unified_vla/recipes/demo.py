@@ -59,7 +59,8 @@ def run_recipe(budget: Budget, preset: str, out: Path, num_envs: int = 2) -> dic
         result = train_stage(plan.stage, preset, overrides, out / plan.stage, init)
         stages.append({"stage": plan.stage, "final_loss": result.final_loss, "steps": result.step,
                        "checkpoint": str(result.checkpoint)})
-    evaluations = evaluate_checkpoint(out / "sft", EVAL_ENVS, budget.eval_episodes, num_envs)
+    evaluations = evaluate_checkpoint(out / "sft", EVAL_ENVS, budget.eval_episodes, num_envs,
+                                      counterfactual_rooms=budget.counterfactual_rooms)
     summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_losses(out, out / "losses.png")

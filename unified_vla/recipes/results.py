@@ -58,7 +58,8 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
             checkpoint = list_checkpoints(job.run_dir)[-1]
             stages.append({"stage": job.label, "final_loss": final_loss(checkpoint), "steps": job.steps,
                            "checkpoint": str(checkpoint)})
-        evaluations += evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs)
+        evaluations += evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs,
+                                           counterfactual_rooms=budget.counterfactual_rooms)
     summary = {"budget": asdict(budget), "preset": preset, "stages": stages, "evaluations": evaluations,
                "demos": RESULTS_DEMOS}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
