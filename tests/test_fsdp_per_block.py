@@ -160,3 +160,186 @@ def test_pi0_sharded_per_layer_agrees_with_one_process(sharded_run):
     single = _train(model, model, batch, DistContext())
     for a, b in zip(sharded_run["pi0"], single, strict=True):
         assert a == pytest.approx(b, rel=LOSS_RTOL), (sharded_run["pi0"], single)
+
+
+# ---- checkpoints of an FSDP2 stage run: gathered to the files a one-process run writes, and resumed from them -------
+
+CKPT_STEPS, CKPT_EMA = 4, 0.9
+
+
+def _stage_config(root, per_rank: int, distributed: str):
+    """qwen-vla-tiny SFT on 3 MobileNav demos, 4 steps, a checkpoint every 2, with EMA (the full configs' fsdp2 runs
+    keep one)."""
+    from unified_vla.training.config import shipped_stage_config
+
+    return shipped_stage_config("sft", PRESET, {
+        "batch_size": per_rank, "warmup_steps": 1, "log_every": 1, "steps": CKPT_STEPS, "save_every": 2,
+        "keep_last": 3, "num_workers": 0, "ema_decay": CKPT_EMA, "distributed": distributed,
+        "mixture": str(root / "nav.yaml"), "branch": "teleop"})
+
+
+def _tied_toy():
+    """An embedding tied to its output head (the full presets tie theirs): saved once under its first name."""
+    torch.manual_seed(0)
+    toy = torch.nn.Sequential(torch.nn.Embedding(10, 4), torch.nn.Linear(4, 4), torch.nn.Linear(4, 10, bias=False))
+    toy[2].weight = toy[0].weight
+    return toy
+
+
+def _checkpoint_worker(rank: int, world_size: int, ports: list[int], root: str, queue) -> None:
+    """A tied toy's gathered save, then the 2-process FSDP2 stage run, then its resume from step 2 (a copy of the run
+    folder without step 4: what a run killed after step 2's checkpoint leaves)."""
+    import copy
+    import os
+    import shutil
+    import warnings
+    from pathlib import Path
+
+    warnings.filterwarnings("ignore")
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(ports[0]), RANK=str(rank),
+                      WORLD_SIZE=str(world_size), LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    from safetensors.torch import save_model
+    from torch.distributed.fsdp import fully_shard
+
+    from unified_vla.training.checkpoint import _save_full_model, gather_full_state, is_sharded
+    from unified_vla.training.distributed import init_distributed, shutdown
+    from unified_vla.training.stage_scripts import load_stage_module
+
+    root = Path(root)
+    ctx = init_distributed("gloo")
+    toy = _tied_toy()
+    if ctx.is_main:
+        save_model(copy.deepcopy(toy), str(root / "toy_plain.safetensors"))
+    fully_shard(toy)
+    optimizer = torch.optim.AdamW(toy.parameters(), lr=1e-3)
+    full = gather_full_state(toy, optimizer)
+    if ctx.is_main:
+        _save_full_model(full, root / "toy_sharded.safetensors")
+        queue.put({"toy_sharded": is_sharded(toy), "toy_tied": full.tied,
+                   "toy_moments": sorted(full.optimizer["state"])})
+    shutdown(ctx)
+
+    config = _stage_config(root, per_rank=2, distributed="fsdp2")
+    stage = load_stage_module("sft")
+    os.environ["MASTER_PORT"] = str(ports[1])
+    stage.main(config, root / "fsdp2")
+    if rank == 0:  # the other rank reads no checkpoint file: it waits for rank 0 in the process group's start
+        shutil.copytree(root / "fsdp2", root / "resumed")
+        shutil.rmtree(root / "resumed" / "checkpoints" / f"step_{CKPT_STEPS:08d}")
+    os.environ["MASTER_PORT"] = str(ports[2])
+    stage.main(config, root / "resumed", resume=True)
+
+
+@pytest.fixture(scope="module")
+def fsdp2_checkpoints(tmp_path_factory):
+    """The FSDP2 run (2 gloo processes at 2 samples each), its resume, and one process at 4 samples: the same draws."""
+    import torch.multiprocessing as mp
+
+    from unified_vla.data.collect import collect
+    from unified_vla.training.stage_scripts import load_stage_module
+
+    root = tmp_path_factory.mktemp("fsdp2-checkpoints")
+    collect("uvla/MobileNav-v0", 3, root / "data" / "nav")
+    (root / "nav.yaml").write_text("name: nav\ndescription: test\ndatasets:\n"
+                                   f"  - {{path: {root}/data/nav, weight: 1.0, loss: action, stages: [sft]}}\n")
+    queue = mp.get_context("spawn").SimpleQueue()
+    mp.start_processes(_checkpoint_worker, args=(2, [_free_port() for _ in range(3)], str(root), queue), nprocs=2,
+                       start_method="spawn", join=True)
+    load_stage_module("sft").main(_stage_config(root, per_rank=4, distributed="ddp"), root / "single")
+    return {"root": root, **queue.get()}
+
+
+def _step(root, run: str, step: int = CKPT_STEPS):
+    return root / run / "checkpoints" / f"step_{step:08d}"
+
+
+def _header(file) -> tuple[dict, dict]:
+    from safetensors import safe_open
+
+    with safe_open(str(file), framework="pt") as handle:
+        return ({key: (handle.get_slice(key).get_dtype(), handle.get_slice(key).get_shape()) for key in handle.keys()},
+                handle.metadata())
+
+
+def test_a_tied_model_gathers_to_the_bytes_save_model_writes(fsdp2_checkpoints):
+    root = fsdp2_checkpoints["root"]
+    assert fsdp2_checkpoints["toy_sharded"]
+    assert fsdp2_checkpoints["toy_tied"] == [["0.weight", "2.weight"]]
+    assert fsdp2_checkpoints["toy_moments"] == [0, 1, 2]  # numbered as optimizer.state_dict() numbers them
+    assert (root / "toy_sharded.safetensors").read_bytes() == (root / "toy_plain.safetensors").read_bytes()
+
+
+def test_an_fsdp2_run_writes_the_files_of_a_one_process_run(fsdp2_checkpoints):
+    from unified_vla.training.checkpoint import list_checkpoints, verify_files
+
+    root = fsdp2_checkpoints["root"]
+    assert [p.name for p in list_checkpoints(root / "fsdp2")] == ["step_00000002", "step_00000004"]
+    sharded, single = _step(root, "fsdp2"), _step(root, "single")
+    assert sorted(p.name for p in sharded.iterdir()) == sorted(p.name for p in single.iterdir())
+    verify_files(sharded, [p.name for p in sharded.iterdir() if p.name not in ("checksums.json", "lineage.json")])
+    for name in ("model.safetensors", "ema.safetensors"):
+        assert _header(sharded / name) == _header(single / name), name
+    ours = torch.load(sharded / "training_state.pt", weights_only=True)
+    theirs = torch.load(single / "training_state.pt", weights_only=True)
+    assert ours["scheduler"] == theirs["scheduler"] and ours["preset"] == theirs["preset"]
+    assert ours["optimizer"]["param_groups"] == theirs["optimizer"]["param_groups"]
+    assert list(ours["optimizer"]["state"]) == list(theirs["optimizer"]["state"])
+    for index, moments in theirs["optimizer"]["state"].items():
+        for key, value in moments.items():
+            assert type(ours["optimizer"]["state"][index][key]) is torch.Tensor
+            assert ours["optimizer"]["state"][index][key].shape == value.shape, (index, key)
+
+
+def test_fsdp2_checkpoint_weights_equal_one_process_training(fsdp2_checkpoints):
+    """Weights, EMA and the AdamW moments after 4 steps equal one process's on the whole batch, to FSDP2's summation
+    order; ``load_policy`` and ``--init`` load the FSDP2 checkpoint as any other."""
+    from safetensors.torch import load_file
+
+    from unified_vla.models.modeling import build_model
+    from unified_vla.policy import load_policy
+    from unified_vla.presets import get_preset
+    from unified_vla.training.run import init_from
+
+    root = fsdp2_checkpoints["root"]
+    sharded, single = _step(root, "fsdp2"), _step(root, "single")
+    for name in ("model.safetensors", "ema.safetensors"):
+        ours, theirs = load_file(str(sharded / name)), load_file(str(single / name))
+        assert ours.keys() == theirs.keys()
+        for key, value in theirs.items():
+            torch.testing.assert_close(ours[key], value, rtol=1e-5, atol=1e-6, msg=f"{name} {key}")
+    ours = torch.load(sharded / "training_state.pt", weights_only=True)["optimizer"]["state"]
+    theirs = torch.load(single / "training_state.pt", weights_only=True)["optimizer"]["state"]
+    for index, moments in theirs.items():
+        for key in ("exp_avg", "exp_avg_sq"):
+            torch.testing.assert_close(ours[index][key], moments[key], rtol=1e-4, atol=1e-7)
+        assert float(ours[index]["step"]) == float(moments["step"]) == CKPT_STEPS
+    policy, _, _ = load_policy(sharded)
+    averages = load_file(str(sharded / "ema.safetensors"))
+    params = dict(policy.model.named_parameters())
+    assert all(torch.equal(params[k], v) for k, v in averages.items())
+    model = build_model(get_preset(PRESET))
+    init_from(model, str(sharded), "rl", PRESET)
+    weights = load_file(str(sharded / "model.safetensors"))
+    assert all(torch.equal(t, weights[k]) for k, t in model.state_dict().items())
+
+
+def test_fsdp2_resume_from_step_2_gives_the_uninterrupted_run(fsdp2_checkpoints):
+    from safetensors.torch import load_file
+
+    from unified_vla.training.metrics import read_metrics
+
+    root = fsdp2_checkpoints["root"]
+    straight, resumed = _step(root, "fsdp2"), _step(root, "resumed")
+    for name in ("model.safetensors", "ema.safetensors"):
+        ours, theirs = load_file(str(resumed / name)), load_file(str(straight / name))
+        assert ours.keys() == theirs.keys()
+        assert all(torch.equal(ours[k], theirs[k]) for k in theirs), name
+    ours = torch.load(resumed / "training_state.pt", weights_only=True)
+    theirs = torch.load(straight / "training_state.pt", weights_only=True)
+    assert ours["scheduler"] == theirs["scheduler"]
+    for index, moments in theirs["optimizer"]["state"].items():
+        assert all(torch.equal(ours["optimizer"]["state"][index][k], v) for k, v in moments.items())
+    losses = {m["step"]: m["loss"] for m in read_metrics(root / "fsdp2")}
+    again = {m["step"]: m["loss"] for m in read_metrics(root / "resumed")}
+    assert [again[s] for s in range(1, CKPT_STEPS + 1)] == [losses[s] for s in range(1, CKPT_STEPS + 1)]

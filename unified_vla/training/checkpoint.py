@@ -27,6 +27,12 @@ its partial ``.tmp-*`` folder removed and the previous checkpoint untouched; any
 traceback, the partial folder removed all the same. ``training_state.pt`` records the preset it was trained as, and a
 resume refuses one of another preset, or whose optimiser groups or moments do not fit the model, before anything loads
 (``_check_training_state``). ``trainer_state.json``'s ``step`` must be the one its folder is named for.
+
+An FSDP2 run (``distributed: fsdp2``) holds every tensor sharded (DTensors): each save first gathers the model,
+optimiser and EMA whole onto rank 0's CPU, every rank taking part (``gather_full_state``), and rank 0 writes those
+tensors as the same files a one-process run writes (loadable by ``load_policy`` and ``--init``). Its resume
+(``load_sharded_checkpoint``) has rank 0 alone read and check the checkpoint, then broadcast the tensors, each rank
+keeping its shards.
 """
 
 from __future__ import annotations
@@ -69,6 +75,20 @@ NO_VERIFY = "pass --no-verify (Python: verify=False) to load it unchecked"
 
 
 @dataclass
+class FullState:
+    """An FSDP2 run's tensors gathered whole onto rank 0's CPU (``gather_full_state``), or read from a checkpoint for
+    it to broadcast (``load_sharded_checkpoint``): what the checkpoint files hold, in place of the sharded objects.
+    ``model``: the state dict, tied names each present; ``optimizer``: ``optimizer.state_dict()``'s form (parameters
+    numbered, not named); ``tied``: the model's groups of names sharing one tensor (safetensors stores each once).
+    Empty on the other ranks."""
+
+    model: dict[str, torch.Tensor] = field(default_factory=dict)
+    optimizer: dict[str, Any] = field(default_factory=dict)
+    ema: dict[str, torch.Tensor] | None = None
+    tied: list[list[str]] = field(default_factory=list)
+
+
+@dataclass
 class LoadedCheckpoint:
     path: Path
     step: int
@@ -96,10 +116,15 @@ class CheckpointManager:
         rng: dict[str, Any] | None = None,
         ema: Any | None = None,
         extra: dict[str, nn.Module] | None = None,
+        full: FullState | None = None,
     ) -> Path:
         """``extra``: further modules saved beside the model as ``NAME.safetensors`` (RL's value head),
-        so ``model.safetensors`` stays loadable on its own by ``load_policy``."""
-        _refuse_non_finite(step, {"model": model, **({"ema": ema} if ema is not None else {}), **(extra or {})},
+        so ``model.safetensors`` stays loadable on its own by ``load_policy``. ``full``: an FSDP2 run's tensors,
+        gathered (``gather_full_state``), written in place of ``model``'s, ``optimizer``'s and ``ema``'s own (which
+        hold shards)."""
+        weights = full.model if full is not None else model
+        averages = (full.ema if full is not None else ema) if ema is not None else None
+        _refuse_non_finite(step, {"model": weights, **({"ema": averages} if ema is not None else {}), **(extra or {})},
                            self.latest_finite)
         self.folder.mkdir(parents=True, exist_ok=True)
         for stale in self.folder.glob(".tmp-*"):
@@ -109,13 +134,13 @@ class CheckpointManager:
         from safetensors import SafetensorError
 
         try:
-            self._write(tmp, step, model, optimizer, scheduler, lineage, trainer_state, rng, ema, extra)
+            self._write(tmp, step, model, optimizer, scheduler, lineage, trainer_state, rng, ema, extra, full)
         except (OSError, RuntimeError, SafetensorError) as err:  # torch.save says RuntimeError, safetensors its own
-            full = disk_full_error(err, final, tmp, self.latest())
+            no_space = disk_full_error(err, final, tmp, self.latest())
             shutil.rmtree(tmp, ignore_errors=True)  # never a half checkpoint beside the good ones
-            if full is None:
+            if no_space is None:
                 raise
-            raise full from None
+            raise no_space from None
         if final.exists():  # re-saving the same step (e.g. after a resume): replace it whole
             shutil.rmtree(final)
         os.rename(tmp, final)
@@ -125,20 +150,24 @@ class CheckpointManager:
 
     @staticmethod
     def _write(tmp: Path, step: int, model, optimizer, scheduler, lineage: Lineage, trainer_state, rng, ema,
-               extra) -> None:
+               extra, full: FullState | None = None) -> None:
         """Every file of the checkpoint into ``tmp``; ``training_state.pt`` records the preset it was trained as, so
         a resume given another preset's (a copied-in file) says so instead of a ValueError from the optimiser."""
-        tmp.mkdir()
-        save_model(unwrap(model), str(tmp / "model.safetensors"))
-        if ema is not None:
-            from safetensors.torch import save_file
+        from safetensors.torch import save_file
 
-            save_file({k: v.contiguous() for k, v in ema.state_dict().items()}, str(tmp / "ema.safetensors"))
+        tmp.mkdir()
+        if full is None:
+            save_model(unwrap(model), str(tmp / "model.safetensors"))
+        else:
+            _save_full_model(full, tmp / "model.safetensors")
+        if ema is not None:
+            averages = full.ema if full is not None else ema.state_dict()
+            save_file({k: v.contiguous() for k, v in averages.items()}, str(tmp / "ema.safetensors"))
         for name, module in (extra or {}).items():
             save_model(unwrap(module), str(tmp / f"{name}.safetensors"))
         torch.save(
-            {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng or {},
-             "preset": lineage.preset},
+            {"optimizer": full.optimizer if full is not None else optimizer.state_dict(),
+             "scheduler": scheduler.state_dict(), "rng": rng or {}, "preset": lineage.preset},
             tmp / "training_state.pt",
         )
         lineage.step = step
@@ -223,7 +252,8 @@ def _refuse_non_finite(step: int, parts: dict[str, Any], last_finite: Callable[[
 
     bad: list[str] = []
     for part, module in parts.items():
-        tensors = unwrap(module).state_dict() if isinstance(module, nn.Module) else module.state_dict()
+        tensors = (module if isinstance(module, dict) else  # an FSDP2 run's gathered tensors
+                   unwrap(module).state_dict() if isinstance(module, nn.Module) else module.state_dict())
         bad += [f"{part}:{name}" for name in non_finite_tensors(tensors)]
     if bad:
         last = last_finite()
@@ -416,6 +446,7 @@ def load_checkpoint(
     extra: dict[str, nn.Module] | None = None,
     training_state: bool = True,
     verify: bool | None = None,
+    full: FullState | None = None,
 ) -> tuple[LoadedCheckpoint, dict[str, Any]]:
     """Load whatever parts are given; returns the metadata and the RNG state dict.
 
@@ -429,17 +460,20 @@ def load_checkpoint(
 
     A damaged file is a ``DamagedCheckpoint`` naming it. Resuming (an optimizer given and ``path`` a run
     folder) falls back to the newest intact checkpoint, saying so on stderr.
+
+    ``full`` (rank 0 of an FSDP2 resume, ``load_sharded_checkpoint``): every check runs against the given (sharded)
+    objects as usual, but the model's, optimiser's and EMA's tensors are put into ``full`` instead of into them.
     """
     path = Path(path)
     resuming = optimizer is not None and not all((path / f).exists() for f in _REQUIRED)
     if not resuming:
         return _load_one(resolve_checkpoint(path), model, optimizer, scheduler, ema, strict, extra, training_state,
-                         verify)
+                         verify, full)
     candidates = list(reversed(list_checkpoints(path))) or [resolve_checkpoint(path)]
     damaged: list[str] = []
     for folder in candidates:
         try:
-            loaded = _load_one(folder, model, optimizer, scheduler, ema, strict, extra, True, verify)
+            loaded = _load_one(folder, model, optimizer, scheduler, ema, strict, extra, True, verify, full)
         except DamagedCheckpoint as err:
             damaged.append(f"{folder.name} ({Path(str(err.value)).name} {err.allowed})")
             if folder == candidates[-1]:
@@ -452,7 +486,7 @@ def load_checkpoint(
 
 
 def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extra, training_state: bool,
-              verify: bool | None) -> tuple[LoadedCheckpoint, dict[str, Any]]:
+              verify: bool | None, full: FullState | None = None) -> tuple[LoadedCheckpoint, dict[str, Any]]:
     # Everything is read and checked before anything is loaded into the caller's objects. The small files are
     # parsed first (JSON, and torch.load with weights_only: no code runs): their own errors say more than a
     # digest would (NaN stats, an old model layout, a refused pickle); then the digests of every file this load
@@ -494,6 +528,13 @@ def _load_one(folder: Path, model, optimizer, scheduler, ema, strict: bool, extr
             _check_tensors(ema_file, unwrap(model), lineage, "parameters")
     for name, module in (extra or {}).items():
         _check_tensors(folder / f"{name}.safetensors", unwrap(module), lineage, "all")
+    if full is not None:  # an FSDP2 resume's rank 0: the tensors, checked, for every rank to take its shards of
+        _read_full_state(folder, full, model, ema, state.get("optimizer") if optimizer is not None else None)
+        if scheduler is not None:
+            scheduler.load_state_dict(state["scheduler"])
+        meta = LoadedCheckpoint(path=folder, step=int(trainer_state["step"]), trainer_state=trainer_state,
+                                lineage=lineage)
+        return meta, state.get("rng", {})
     if model is not None:
         missing, unexpected = _safetensors(load_model, unwrap(model), folder / "model.safetensors", strict=strict)
         if strict and (missing or unexpected):
@@ -579,6 +620,8 @@ def _uncovered(module: nn.Module, absent: set[str], present: set[str]) -> set[st
     """The names of ``absent`` that share no storage with a ``present`` one (safetensors saves tied weights once)."""
     storage: dict[int, set[str]] = {}
     for name, tensor in module.state_dict().items():
+        if _is_dtensor(tensor):  # an FSDP2 shard: tied names share its local tensor (a DTensor has no storage)
+            tensor = tensor.to_local()
         pointer = tensor.untyped_storage().data_ptr()
         if pointer:
             storage.setdefault(pointer, set()).add(name)
@@ -691,6 +734,189 @@ def _read_json(path: Path) -> Any:
         return json.loads(path.read_text())
     except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
         raise DamagedCheckpoint("checkpoint", str(path), f"is not readable JSON ({err})") from None
+
+
+# ---- FSDP2: a sharded run's checkpoints, in the same files ---------------------------------------------------------
+
+
+def _is_dtensor(tensor: Any) -> bool:
+    if not torch.distributed.is_available():
+        return False
+    from torch.distributed.tensor import DTensor
+
+    return isinstance(tensor, DTensor)
+
+
+def is_sharded(model: nn.Module) -> bool:
+    """Whether ``model`` holds DTensor shards (``fully_shard``: FSDP2), whose saves and resumes are collectives."""
+    return any(_is_dtensor(p) for p in model.parameters())
+
+
+def gather_full_state(model: nn.Module, optimizer: torch.optim.Optimizer, ema: Any | None = None) -> FullState:
+    """The model, optimiser and EMA of an FSDP2 run gathered whole onto rank 0's CPU, for ``CheckpointManager.save``
+    to write as a one-process run would (sharded DTensors have no storage safetensors could read: "Attempted to access
+    the data pointer on an invalid python storage"). A collective: every rank calls it, in step; the others get an
+    empty ``FullState``. One tensor is gathered at a time, so a GPU holds at most one whole tensor beside its shards."""
+    import torch.distributed as dist
+    from torch.distributed.checkpoint.state_dict import (
+        StateDictOptions,
+        get_model_state_dict,
+        get_optimizer_state_dict,
+    )
+
+    options = StateDictOptions(full_state_dict=True, cpu_offload=True)  # cpu_offload: rank 0 alone gets them
+    weights = get_model_state_dict(model, options=options)
+    moments = get_optimizer_state_dict(model, optimizer, options=options)
+    main = dist.get_rank() == 0
+    averages: dict[str, torch.Tensor] | None = None
+    if ema is not None:
+        averages = {}
+        for name, tensor in ema.state_dict().items():  # the same order on every rank: one all-gather per tensor
+            whole = tensor.full_tensor() if _is_dtensor(tensor) else tensor
+            if main:
+                averages[name] = whole.detach().cpu()
+    if not main:
+        return FullState()
+    return FullState(model=weights, optimizer=_numbered(moments), ema=averages, tied=_tied_groups(model))
+
+
+def _numbered(state: dict[str, Any]) -> dict[str, Any]:
+    """``get_optimizer_state_dict``'s state (parameters by name) in ``optimizer.state_dict()``'s form (numbered in
+    the order of the parameter groups), so ``training_state.pt`` is the one a one-process run writes."""
+    order = [name for group in state["param_groups"] for name in group["params"]]
+    number = {name: i for i, name in enumerate(order)}
+    return {"state": {number[name]: moments for name, moments in state["state"].items()},
+            "param_groups": [{**group, "params": [number[name] for name in group["params"]]}
+                             for group in state["param_groups"]]}
+
+
+def _named(model: nn.Module, optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> dict[str, Any]:
+    """A saved ``optimizer.state_dict()`` with its parameter numbers turned into the names
+    ``set_optimizer_state_dict`` matches shards by (the inverse of ``_numbered``)."""
+    names = {id(p): name for name, p in model.named_parameters()}
+    order = [names[id(p)] for group in optimizer.param_groups for p in group["params"]]
+    return {"state": {order[i]: moments for i, moments in state["state"].items()},
+            "param_groups": [{**group, "params": [order[i] for i in group["params"]]}
+                             for group in state["param_groups"]]}
+
+
+def _tied_groups(model: nn.Module) -> list[list[str]]:
+    """The model's state-dict names that share one tensor (tied embeddings and LM head: the same Parameter, sharded
+    or not), each group sorted."""
+    names: dict[int, list[str]] = {}
+    for name, tensor in model.state_dict(keep_vars=True).items():
+        names.setdefault(id(tensor), []).append(name)
+    return [sorted(group) for group in names.values() if len(group) > 1]
+
+
+def _save_full_model(full: FullState, file: Path) -> None:
+    """``full.model`` as safetensors' ``save_model`` writes the unsharded model: each tied group stored once, under
+    its first name, the others recorded in the metadata, so the two files are the same bytes for the same weights."""
+    from safetensors.torch import save_file
+
+    tensors = dict(full.model)
+    metadata: dict[str, str] | None = None
+    for group in full.tied:
+        present = [name for name in group if name in tensors]
+        for name in present[1:]:
+            metadata = {} if metadata is None else metadata
+            metadata.setdefault(name, present[0])
+            del tensors[name]
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(file), metadata=metadata)
+
+
+def _read_full_state(folder: Path, full: FullState, model: nn.Module | None, ema: Any | None,
+                     optimizer_state: dict[str, Any] | None) -> None:
+    """Rank 0's part of an FSDP2 resume: the checked files' tensors into ``full``, each tied name given its group's
+    tensor (the file stores it once), the EMA's names checked as ``EMA.load_state_dict`` does, so that nothing is
+    broadcast unless all of it loads."""
+    if model is not None:
+        full.tied = _tied_groups(unwrap(model))
+        full.model = _read_tensors(folder / "model.safetensors")
+        for group in full.tied:
+            present = next((name for name in group if name in full.model), None)
+            for name in group if present is not None else ():
+                full.model.setdefault(name, full.model[present])
+    ema_file = folder / "ema.safetensors"
+    if ema is not None and ema_file.exists():
+        full.ema = _read_tensors(ema_file)
+        missing = set(ema.state_dict()) - set(full.ema)
+        if missing:
+            raise ConfigError("ema", sorted(missing)[:3], "the checkpoint's EMA lacks these parameters")
+    if optimizer_state is not None:
+        full.optimizer = optimizer_state
+
+
+def load_sharded_checkpoint(path: str | Path, model: nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any,
+                            ema: Any | None = None, strict: bool = True,
+                            verify: bool | None = None) -> tuple[LoadedCheckpoint, dict[str, Any]]:
+    """``load_checkpoint`` for an FSDP2 run's resume, a collective: rank 0 alone reads and checks the checkpoint (the
+    digests, the fallback past damaged ones, the model's names and shapes), then broadcasts its tensors one at a time
+    (``set_model_state_dict`` / ``set_optimizer_state_dict`` with ``broadcast_from_rank0``), each rank keeping its
+    shards: one full copy on rank 0's CPU rather than one per rank. A checkpoint rank 0 refuses is refused on every
+    rank (rank 0 raises its own error, the others one line saying so), so no rank waits for a broadcast forever.
+    Returns what ``load_checkpoint`` returns, on every rank: the metadata and rank 0's RNG state."""
+    import torch.distributed as dist
+    from torch.distributed.checkpoint.state_dict import (
+        StateDictOptions,
+        set_model_state_dict,
+        set_optimizer_state_dict,
+    )
+
+    main = dist.get_rank() == 0
+    full = FullState()
+    outcome: dict[str, Any] = {}
+    if main:
+        try:
+            meta, rng = load_checkpoint(path, model, optimizer, scheduler, ema=ema, strict=strict, verify=verify,
+                                        full=full)
+        except Exception as err:
+            dist.broadcast_object_list([{"error": f"{type(err).__name__}: {err}"}], src=0)
+            raise
+        outcome = {"meta": meta, "rng": rng, "ema": full.ema is not None, "moments": sorted(full.optimizer.get("state", {})),
+                   "scheduler": scheduler.state_dict() if scheduler is not None else None}
+    box = [outcome]
+    dist.broadcast_object_list(box, src=0)
+    outcome = box[0]
+    if "error" in outcome:
+        raise ConfigError("checkpoint", str(path), f"rank 0 could not load it, so no rank resumes ({outcome['error']})")
+    options = StateDictOptions(full_state_dict=True, broadcast_from_rank0=True, strict=strict)
+    set_model_state_dict(model, full.model, options=options)
+    # not strict: a trainable parameter that never had a gradient (the LM head of an action-only SFT) has no moments,
+    # as in a one-process run; DSD first gives every parameter zero moments at step 1 (a step at lr 0), so those it
+    # gave the parameters the checkpoint has none for are dropped again: their first real step is then step 1
+    moments = StateDictOptions(full_state_dict=True, broadcast_from_rank0=True, strict=False)
+    set_optimizer_state_dict(model, optimizer, _named(model, optimizer, full.optimizer) if main else {},
+                             options=moments)
+    saved = set(outcome["moments"])
+    for index, param in enumerate(p for group in optimizer.param_groups for p in group["params"]):
+        if index not in saved:
+            optimizer.state.pop(param, None)
+    if outcome["ema"]:
+        ema.load_state_dict(_scatter(ema.state_dict(), full.ema if main else {}))
+    if not main and scheduler is not None:
+        scheduler.load_state_dict(outcome["scheduler"])
+    return outcome["meta"], outcome["rng"]
+
+
+def _scatter(mine: dict[str, torch.Tensor], whole: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Rank 0's whole tensors ``whole`` (empty elsewhere) as each rank's tensors shaped like ``mine``: a DTensor's
+    shards of it (``distribute_tensor`` sends rank 0's), a plain tensor all of it (broadcast). A collective, one
+    tensor at a time, in ``mine``'s order (the same on every rank)."""
+    import torch.distributed as dist
+    from torch.distributed.tensor import distribute_tensor
+
+    comm = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else torch.device("cpu")
+    out: dict[str, torch.Tensor] = {}
+    for name, tensor in mine.items():
+        source = whole[name].to(tensor.dtype) if name in whole else torch.empty(tensor.shape, dtype=tensor.dtype)
+        if _is_dtensor(tensor):
+            out[name] = distribute_tensor(source.to(tensor.device), tensor.device_mesh, tensor.placements)
+        else:
+            source = source.to(comm)
+            dist.broadcast(source, src=0)
+            out[name] = source.to(tensor.device)
+    return out
 
 
 def unwrap(model: nn.Module) -> nn.Module:

@@ -45,7 +45,7 @@ def init_distributed(backend: str | None = None) -> DistContext:
 def wrap_model(model: nn.Module, ctx: DistContext, strategy: str = "ddp", bf16: bool = False) -> nn.Module:
     """DDP or FSDP2 around ``model`` when running distributed; the model itself otherwise.
 
-    FSDP2 shards block by block (``shard_per_block``); ``bf16`` (the stage config's) makes each block gather its
+    FSDP2 shards block by block (``shard_per_block``) rank 0's weights; ``bf16`` (the stage config's) makes each block gather its
     parameters in bf16 and reduce gradients in fp32 (``MixedPrecisionPolicy``); without it every parameter is
     gathered in its own dtype (``params_dtype``) and gradients are reduced in fp32."""
     if not ctx.enabled:
@@ -55,6 +55,9 @@ def wrap_model(model: nn.Module, ctx: DistContext, strategy: str = "ddp", bf16: 
 
         return DistributedDataParallel(model, find_unused_parameters=False)
     if strategy == "fsdp2":
+        # each rank keeps its own part of the weights it holds, and the ranks were seeded apart (seed + rank): rank
+        # 0's weights first, as DDP starts from, or every tensor is a patchwork of the ranks' initialisations
+        broadcast_parameters(model, ctx)
         return shard_per_block(model, bf16=bf16)
     from unified_vla.errors import ConfigError
 

@@ -10,7 +10,10 @@ class EMA:
     """``shadow = decay * shadow + (1 - decay) * param`` after each optimiser step.
 
     Only trainable parameters are tracked (frozen ones equal the model's anyway); ``copy_to``
-    writes the averages into a model for evaluation or export.
+    writes the averages into a model for evaluation or export. Under FSDP2 each average is a DTensor
+    sharded as its parameter is (the copy is made after ``fully_shard``), so it costs each rank its
+    shard only; a checkpoint gathers them whole (``checkpoint.gather_full_state``) and a resume hands
+    ``load_state_dict`` shards again (``checkpoint.load_sharded_checkpoint``).
     """
 
     def __init__(self, model: nn.Module, decay: float = 0.999) -> None:

@@ -27,8 +27,11 @@ from unified_vla.errors import ConfigError, TrainingDiverged
 from unified_vla.folder_lock import close_in_forked_children, lock_holder
 from unified_vla.training.checkpoint import (
     CheckpointManager,
+    gather_full_state,
+    is_sharded,
     list_checkpoints,
     load_checkpoint,
+    load_sharded_checkpoint,
     parent_record,
     state_field,
     verify_lineage,
@@ -326,9 +329,13 @@ def train_supervised(
     scheduler = build_scheduler(optimizer, config.warmup_steps, config.steps, config.min_lr_ratio)
     ema = EMA(model, config.ema_decay) if config.ema_decay else None
     checkpoints = CheckpointManager(run_dir, keep_last=config.keep_last)
+    # FSDP2: the model, its optimiser moments and EMA are shards; a save gathers them and a resume scatters them, on
+    # every rank (collectives), in the files a one-process run writes
+    sharded = is_sharded(model)
     start, spent_before, loss_value = 0, 0.0, float("nan")  # spent_before: training seconds before this process
     if resume:
-        meta, rng = load_checkpoint(run_dir, model, optimizer, scheduler, ema=ema)
+        meta, rng = (load_sharded_checkpoint if sharded else load_checkpoint)(run_dir, model, optimizer, scheduler,
+                                                                               ema=ema)
         batches.load_state_dict(state_field(meta, "data", dict))
         set_rng_state(rng)
         start = meta.step
@@ -402,11 +409,12 @@ def train_supervised(
             rate = samples_total / max(time.perf_counter() - started, 1e-9)
             bar[0].update(bar[1], advance=1, loss=loss_value, lr=lr, rate=rate)
         if done % config.save_every == 0 or done == config.steps or stopped:
+            full = gather_full_state(model, optimizer, ema) if sharded else None  # every rank, or rank 0 waits
             if ctx.is_main:
                 state = {"data": batches.state_dict(), "loss": loss_value, TRAIN_SECONDS_KEY: spent,
                          **({TIME_LIMIT_KEY: True} if stopped else {})}
                 checkpoints.save(done, model, optimizer, scheduler, lineage, trainer_state=state,
-                                 rng=rng_state(), ema=ema)
+                                 rng=rng_state(), ema=ema, full=full)
             if done == kill_after:
                 os.kill(os.getpid(), signal.SIGKILL)
         if stopped:
