@@ -203,7 +203,7 @@ def _rl_command():
                                     "(with a larger --set iterations=N: extend it to N)."),
         sets: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set lr=1e-5 --set noise_level=0.3 (repeatable; fields in the config YAML)."),
         nproc: int = typer.Option(1, "--nproc", min=1, help="Processes (torchrun), each with --num-envs envs of its own; the PPO update is one process's on all their rollouts."),
-        device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto (cuda when there is a GPU for each process, else cpu); with --nproc each process takes cuda:LOCAL_RANK (nccl)."),
+        device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N or auto (cuda when there is a GPU for each process, else cpu); with --nproc each process takes cuda:LOCAL_RANK (nccl)."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Load --init / --resume checkpoints even if their files differ from the sha256 their save recorded, or they predate that record."),
     ) -> None:
         """RL: PPO on the flow policy in sim (VLM frozen; DiT actor + stop-gradient value head), from an SFT checkpoint."""
