@@ -48,31 +48,11 @@ def main() -> None:
     torch.manual_seed(0)
 
     import unified_vla.rl.rollout as rollout
-    from unified_vla.action_space import ChannelStats
-    from unified_vla.embodiment import load_embodiment
-    from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
-    from unified_vla.models.modeling import build_model
-    from unified_vla.policy import Policy
-    from unified_vla.presets import get_preset
     from unified_vla.rl.ppo import gae
     from unified_vla.rl.update import new_log_prob_and_value, ppo_update
-    from unified_vla.rl.value import ValueHead, build_rl_optimizer
 
-    model = build_model(get_preset(args.preset))
-    model.configure_stage(freeze_backbone=True, text_only=False)
-    with torch.no_grad():
-        for param in model.expert.parameters():
-            param.add_(0.02 * torch.randn_like(param))
-    spec = suite_spec(args.env)
-    body = load_embodiment(spec.embodiment)
-    # stats of uniform [-1, 1] actions: the bench times the loop, not what the actions mean
-    stats = ChannelStats.from_array(np.random.default_rng(0).uniform(-1, 1, (1000, body.num_action_channels)))
-    policy = Policy(model, action_stats={"bench": stats})
-    value_head = ValueHead(model.vlm.config.text_config.hidden_size)
-    optimizer = build_rl_optimizer([p for p in model.parameters() if p.requires_grad], value_head, 3e-5, 20.0)
-    steps = spec.execute_steps(policy.processor.chunk_steps(body))
-    num_steps = model.preset.flow.num_inference_steps
+    model, spec, body, policy, value_head, optimizer, steps, num_steps = _bench_policy(args)
 
     # the rollout, with the policy's share timed inside it
     policy_time, batches = [0.0], []
@@ -168,34 +148,15 @@ def _scaling_worker(rank: int, world_size: int, port: int, options: dict, folder
                       LOCAL_RANK=str(rank))
     args = SimpleNamespace(**options)
     torch.set_num_threads(args.threads)
-    from unified_vla.action_space import ChannelStats
-    from unified_vla.embodiment import load_embodiment
-    from unified_vla.envs.registration import suite_spec
     from unified_vla.envs.vector import make_vector_env
-    from unified_vla.models.modeling import build_model
-    from unified_vla.policy import Policy
-    from unified_vla.presets import get_preset
     from unified_vla.rl.ppo import gae
     from unified_vla.rl.rollout import collect_rollout
     from unified_vla.rl.update import ppo_update
-    from unified_vla.rl.value import ValueHead, build_rl_optimizer
     from unified_vla.training.distributed import all_reduce, init_distributed, shutdown
 
     ctx = init_distributed("gloo")
     torch.manual_seed(0)  # the same weights on every rank
-    model = build_model(get_preset(args.preset))
-    model.configure_stage(freeze_backbone=True, text_only=False)
-    with torch.no_grad():
-        for param in model.expert.parameters():
-            param.add_(0.02 * torch.randn_like(param))
-    spec = suite_spec(args.env)
-    body = load_embodiment(spec.embodiment)
-    stats = ChannelStats.from_array(np.random.default_rng(0).uniform(-1, 1, (1000, body.num_action_channels)))
-    policy = Policy(model, action_stats={"bench": stats})
-    value_head = ValueHead(model.vlm.config.text_config.hidden_size)
-    optimizer = build_rl_optimizer([p for p in model.parameters() if p.requires_grad], value_head, 3e-5, 20.0)
-    steps = spec.execute_steps(policy.processor.chunk_steps(body))
-    num_steps = model.preset.flow.num_inference_steps
+    model, spec, body, policy, value_head, optimizer, steps, num_steps = _bench_policy(args)
     config = SimpleNamespace(epochs=args.epochs, minibatch_size=args.minibatch, noise_level=0.5, normalize_advantages=True,
                              clip_eps=0.2, value_clip_eps=None, value_coef=0.5, grad_clip=1.0, target_kl=None)
     envs = make_vector_env(args.env, args.num_envs // world_size, mode="async" if spec.vector_mode == "async" else "sync",
@@ -233,6 +194,34 @@ def _scaling_worker(rank: int, world_size: int, port: int, options: dict, folder
             "samples_per_s": round(samples / iteration_s, 2), "rollout_samples_per_s": round(samples / rollout_s, 2),
             "update_samples_per_s": round(samples / update_s, 2)}))
     shutdown(ctx)
+
+
+def _bench_policy(args):
+    """The timed policy: the preset at random init with its expert nudged off the zero output (so sampled chunks
+    move), stats of uniform [-1, 1] actions (the bench times the loop, not what the actions mean), its value head
+    and optimiser; the same on every rank given the same torch seed."""
+    from unified_vla.action_space import ChannelStats
+    from unified_vla.embodiment import load_embodiment
+    from unified_vla.envs.registration import suite_spec
+    from unified_vla.models.modeling import build_model
+    from unified_vla.policy import Policy
+    from unified_vla.presets import get_preset
+    from unified_vla.rl.value import ValueHead, build_rl_optimizer
+
+    model = build_model(get_preset(args.preset))
+    model.configure_stage(freeze_backbone=True, text_only=False)
+    with torch.no_grad():
+        for param in model.expert.parameters():
+            param.add_(0.02 * torch.randn_like(param))
+    spec = suite_spec(args.env)
+    body = load_embodiment(spec.embodiment)
+    stats = ChannelStats.from_array(np.random.default_rng(0).uniform(-1, 1, (1000, body.num_action_channels)))
+    policy = Policy(model, action_stats={"bench": stats})
+    value_head = ValueHead(model.vlm.config.text_config.hidden_size)
+    optimizer = build_rl_optimizer([p for p in model.parameters() if p.requires_grad], value_head, 3e-5, 20.0)
+    steps = spec.execute_steps(policy.processor.chunk_steps(body))
+    num_steps = model.preset.flow.num_inference_steps
+    return model, spec, body, policy, value_head, optimizer, steps, num_steps
 
 
 def _time(fn, repeats: int = 5) -> float:
