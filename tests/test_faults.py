@@ -873,7 +873,7 @@ def test_collect_out_pointing_at_a_file_is_one_line(tmp_path):
 
 # ---- fuzz: every bad --set value or YAML edit is a one-line ConfigError, never a traceback or a hang ---------------
 
-from hypothesis import assume, example, given  # noqa: E402
+from hypothesis import example, given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 _SCALARS = st.one_of(
@@ -1079,11 +1079,6 @@ def test_fuzz_edited_info_json_fields_fail_only_as_config_errors(info_dataset, t
     info = json.loads(info_path.read_text())
     path = data.draw(st.sampled_from(sorted(_key_paths({**info, "features": info["features"]}, depth=3))),
                      label="field")
-    # Known, outside this change (data/dataset.py): a total_frames that passes check_info but disagrees with the data
-    # files is believed (np.arange(10**16): MemoryError; 1000 of 8: IndexError at the last frame; 3: 5 frames
-    # silently unused). Pinned by test_faults_round2.py's strict xfail; drop this assume once that is fixed.
-    assume(not (path == "total_frames" and not delete and isinstance(value, int) and not isinstance(value, bool)
-                and value >= info["total_episodes"] and value != info["total_frames"]))
     _edit_key_path(info, path, value, delete)
     info_path.write_text(json.dumps(info))
     mixture = root.parent / "m.yaml"

@@ -470,9 +470,6 @@ def test_an_rl_resume_logs_each_iteration_once(tiny_nav_sft, tmp_path):
 # ---- found by the config fuzz (tests/test_faults.py), outside this change ------------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="training/config.py / rl/config.py (not part of this change): `threads` has no "
-                   "upper bound, so --set threads=2147483648 validates, then torch.set_num_threads raises ValueError "
-                   "('Overflow when unpacking long') at the start of the run; remove this mark once it is bounded")
 @pytest.mark.parametrize("stage", ["t2a", "rl"])
 def test_a_thread_count_torch_cannot_take_is_refused_by_the_config(stage):
     from unified_vla.rl.config import shipped_rl_config
@@ -486,9 +483,6 @@ def test_a_thread_count_torch_cannot_take_is_refused_by_the_config(stage):
     assert err.value.field == "threads"
 
 
-@pytest.mark.xfail(strict=True, reason="data/dataset.py (not part of this change): meta/info.json's total_frames is not "
-                   "checked against the data files, and LeRobotSource takes np.arange(total_frames) as its rows; remove "
-                   "this mark (and the assume in tests/test_faults.py's info.json fuzz) once it is")
 @pytest.mark.parametrize("total_frames", [10**16, 1000, 3])  # MemoryError (416 PiB) / IndexError / 5 frames unused
 def test_a_total_frames_that_disagrees_with_the_data_is_refused_naming_it(workspace, tmp_path, total_frames):
     from unified_vla.data.loader import open_mixture

@@ -11,6 +11,7 @@ from pathlib import Path
 import typer
 
 from unified_vla.cli._common import console, user_errors
+from unified_vla.training.config import MAX_THREADS
 from unified_vla.cli.eval import results_table
 
 app = typer.Typer(help="Baselines to compare the recipe's policies against (sb3: PPO on privileged state; lerobot: LeRobot's ACT / Diffusion Policy; blind: the instruction-blind ceiling).",
@@ -29,7 +30,7 @@ def sb3_command(
     split: str = typer.Option("train", "--split", help="Evaluation split: train or heldout (training always uses train)."),
     curve_every: int | None = typer.Option(None, "--curve-every", help="Timesteps between learning-curve evaluations (default: a 20th of --timesteps)."),
     curve_episodes: int = typer.Option(20, "--curve-episodes", help="Episodes per learning-curve point (the first evaluation seeds, the same each time)."),
-    threads: int = typer.Option(1, "--threads", min=1, help="torch threads (1: the MLP gains nothing from more on a shared CPU)."),
+    threads: int = typer.Option(1, "--threads", min=1, max=MAX_THREADS, help="torch threads (1: the MLP gains nothing from more on a shared CPU)."),
     render_cameras: bool = typer.Option(False, "--render-cameras/--no-render-cameras", help="Render the env's cameras anyway (the state observation never reads them; off is ~4x faster)."),
     progress_reward: float = typer.Option(0.0, "--progress-reward", help="Add this x each step's decrease of the distance to the goal to the sparse success reward (uvla stage rl's progress_reward; 0: sparse only)."),
 ) -> None:
@@ -60,7 +61,7 @@ def lerobot_command(
     batch_size: int = typer.Option(8, "--batch-size", help="Training batch (8: lerobot-train's default)."),
     seed: int = typer.Option(0, "--seed", help="Training seed (torch, numpy, the data order)."),
     num_envs: int = typer.Option(1, "--num-envs", help="Parallel evaluation envs (subprocesses)."),
-    threads: int = typer.Option(1, "--threads", min=1, help="torch threads for training and evaluation."),
+    threads: int = typer.Option(1, "--threads", min=1, max=MAX_THREADS, help="torch threads for training and evaluation."),
     retrain: bool = typer.Option(False, "--retrain", help="Train again even if OUT holds a model trained with the same policy, dataset, budget, batch and seed."),
 ) -> None:
     """Train LeRobot's ACT or Diffusion Policy on a uvla dataset and evaluate it like uvla eval: the peer rows."""

@@ -18,6 +18,7 @@ import typer
 from rich.table import Table
 
 from unified_vla.cli._common import console, user_errors
+from unified_vla.training.config import MAX_THREADS
 from unified_vla.devices import resolve_device
 from unified_vla.errors import ConfigError
 
@@ -34,7 +35,7 @@ def eval_command(
     out: Path | None = typer.Option(None, "--out", help="Results JSON (default: CHECKPOINT/eval/<env>-<split>.json)."),
     rerun: Path | None = typer.Option(None, "--rerun", help="Record the first env's episodes to this .rrd file."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the first episode (default 1000000, disjoint from collection seeds)."),
-    threads: int = typer.Option(1, "--threads", min=1, help="torch threads for the policy (the envs run in their own processes)."),
+    threads: int = typer.Option(1, "--threads", min=1, max=MAX_THREADS, help="torch threads for the policy (the envs run in their own processes)."),
     device: str | None = typer.Option(None, "--device", help="Where the policy runs: cuda, cuda:N, cpu or auto (default: auto, cuda if available, else cpu; with --server the server's own --device)."),
     server: str | None = typer.Option(None, "--server", help="Evaluate through a running `uvla serve` of CHECKPOINT at this URL, e.g. ws://127.0.0.1:8000."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="The server's --api-key."),

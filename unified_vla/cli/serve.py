@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from unified_vla.cli._common import console, user_errors
+from unified_vla.training.config import MAX_THREADS
 from unified_vla.devices import resolve_device
 from unified_vla.errors import ConfigError
 
@@ -27,7 +28,7 @@ def serve_command(
     max_batch: int = typer.Option(16, "--max-batch", help="Requests per predict_batch call at most."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="UVLA_API_KEY", help="Require 'Authorization: Api-Key KEY' on connect (openpi-client's api_key=)."),
     device: str | None = typer.Option(None, "--device", help="cuda, cuda:N, cpu, mps or auto (default: auto, cuda if available, else cpu)."),
-    threads: int | None = typer.Option(None, "--threads", min=1, help="torch intra-op threads (default: torch's)."),
+    threads: int | None = typer.Option(None, "--threads", min=1, max=MAX_THREADS, help="torch intra-op threads (default: torch's)."),
     no_ema: bool = typer.Option(False, "--no-ema", help="Serve the raw weights, not the EMA ones."),
     no_verify: bool = typer.Option(False, "--no-verify", help="Load the checkpoint even if its files differ from the sha256 its save recorded, or it predates that record."),
 ) -> None:

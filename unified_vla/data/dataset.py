@@ -80,10 +80,8 @@ def check_info(info: object, info_path: Path, source: str | None = None, named_b
     fail deep inside (a traceback), read a v2.1 layout wrongly, or take ``total_episodes: 0`` as "not downloaded
     yet" and call the hub. Each error names the file and the field (``source`` / ``named_by``: the mixture file
     and entry that named the dataset, added to the message)."""
-    entry = f" (the dataset of {named_by}{' in ' + source if source else ''})" if named_by else ""
-
     def bad(name: str, value: object, allowed: str) -> ConfigError:
-        return ConfigError(name, value, allowed + entry, source=str(info_path))
+        return _info_error(name, value, allowed, info_path, source, named_by)
 
     if not isinstance(info, dict):
         raise bad("(top level)", type(info).__name__, "meta/info.json must hold a JSON object (LeRobot's info), "
@@ -116,6 +114,13 @@ def check_info(info: object, info_path: Path, source: str | None = None, named_b
     if counts["total_episodes"] == 0 or counts["total_frames"] < counts["total_episodes"]:
         raise bad("total_episodes", counts["total_episodes"], f"with total_frames {counts['total_frames']}: a dataset "
                   "holds at least one episode, each of at least one frame; write the dataset again")
+
+
+def _info_error(name: str, value: object, allowed: str, info_path: Path, source: str | None,
+                named_by: str | None) -> ConfigError:
+    """A ConfigError for field ``name`` of ``info_path``, naming the mixture entry that named the dataset, if any."""
+    entry = f" (the dataset of {named_by}{' in ' + source if source else ''})" if named_by else ""
+    return ConfigError(name, value, allowed + entry, source=str(info_path))
 
 
 # What LeRobot opens to read a local dataset; when one is missing it asks the Hugging Face Hub for the dataset.
@@ -187,11 +192,28 @@ def open_local_lerobot(path: str | os.PathLike, repo_id: str | None = None, *, c
     with unreadable_dataset_is_config_error(shown, source, field):
         try:
             with lerobot_never_downloads():
-                return cls(repo_id or f"uvla/{shown.name}", root=path, **kwargs)
+                dataset = cls(repo_id or f"uvla/{shown.name}", root=path, **kwargs)
         except _HubCall:
             raise ConfigError(field, str(shown), f"LeRobot finds this dataset incomplete ({_what_is_missing(path, info)}) "
                               "and would download it from the Hugging Face Hub, which uvla never does; write it again "
                               "(a `uvla collect` dataset: collect it again with --overwrite)", source=source) from None
+        if kwargs.get("episodes") is None:  # a subset of the episodes holds fewer rows than the whole dataset
+            dataset._ensure_hf_dataset_loaded()  # every parquet file of data/ opened now
+            check_frame_count(info, len(dataset.hf_dataset), shown / "meta" / "info.json", source,
+                              field.removesuffix(".path") if source else None)
+    return dataset
+
+
+def check_frame_count(info: dict, stored: int, info_path: Path, source: str | None = None,
+                      named_by: str | None = None) -> None:
+    """``total_frames`` of ``meta/info.json`` is the number of rows data/ holds: LeRobot believes the info (its
+    ``num_frames``, a dataset's length), so a larger count would be sampled past the last row (IndexError; 10**16:
+    np.arange asks for PiB) and a smaller one would leave the frames past it silently unused."""
+    recorded = info["total_frames"]
+    if recorded != stored:
+        raise _info_error("total_frames", recorded, f"must equal the {stored} frames its data files (data/*/*.parquet) "
+                          "hold; write the dataset again (a `uvla collect` dataset: "
+                          "collect it again with --overwrite)", info_path, source, named_by)
 
 
 def _what_is_missing(path: Path, info: dict) -> str:

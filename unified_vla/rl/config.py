@@ -13,7 +13,18 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from unified_vla.errors import ConfigError
-from unified_vla.training.config import apply_overrides, known_preset, load_config, shipped_config, validate_config
+from unified_vla.training.config import (
+    MAX_THREADS,
+    apply_overrides,
+    known_preset,
+    load_config,
+    shipped_config,
+    validate_config,
+)
+
+# Upper bounds, so a typo is refused here naming the field, not at the start of the run (see MAX_THREADS).
+MAX_ENVS = 1024  # an async vector env spawns one process per env (envs/vector.py): 1024 is far past any CPU count
+MAX_HIDDEN = 65536  # an MLP head's width; 2**40 would fail allocating its weights (torch's "can't allocate memory")
 
 
 class RLConfig(BaseModel):
@@ -24,7 +35,7 @@ class RLConfig(BaseModel):
     env: str = Field(strict=True)  # the suite env id to fine-tune on (--env overrides)
     split: Literal["train", "heldout"] = "train"  # instruction split of rollouts and evaluation
     dataset: str | None = None  # which of the parent's datasets' stats un-normalise (None: the env's embodiment)
-    num_envs: int = Field(default=8, ge=1, strict=True)
+    num_envs: int = Field(default=8, ge=1, le=MAX_ENVS, strict=True)
     iterations: int = Field(ge=1, strict=True)  # PPO iterations (rollout + update)
     # Chunks per env per iteration; None: one whole episode's worth (max_episode_steps / execute_steps,
     # rounded up), so every env's first episode ends inside the iteration, in success or at its time limit.
@@ -35,7 +46,7 @@ class RLConfig(BaseModel):
     # expert stays frozen too and a small MLP on the VLM's mean state draws each chunk's initial flow noise, PPO on
     # that Gaussian (DSRL; unified_vla/rl/noise_actor.py). noise_level / sde_kind / sde_steps apply to flow only.
     actor: Literal["flow", "noise"] = "flow"
-    noise_actor_hidden: int = Field(default=256, ge=1, strict=True)
+    noise_actor_hidden: int = Field(default=256, ge=1, le=MAX_HIDDEN, strict=True)
     noise_actor_init_std: float = Field(default=1.0, gt=0)  # 1: iteration 0 is the SFT policy's N(0, I)
     # > 0: each chunk's reward also gets progress_reward x (d - gamma d'), d the distance to the named goal before and
     # d' after (potential-based, so it telescopes under the discount), the sparse success reward kept
@@ -71,14 +82,14 @@ class RLConfig(BaseModel):
     # credits, not through the initial noise it never sees (which picks most of a chunk's mode).
     shared_noise: bool = Field(default=False, strict=True)
     value_warmup_iterations: int = Field(default=0, ge=0, strict=True)  # actor frozen while the critic fits
-    value_hidden: int = Field(default=256, ge=1, strict=True)
+    value_hidden: int = Field(default=256, ge=1, le=MAX_HIDDEN, strict=True)
     eval_every: int = Field(default=5, ge=1, strict=True)  # iterations between closed-loop evaluations
     eval_episodes: int = Field(default=50, ge=1, strict=True)
-    eval_num_envs: int = Field(default=2, ge=1, strict=True)
+    eval_num_envs: int = Field(default=2, ge=1, le=MAX_ENVS, strict=True)
     seed: int = Field(default=0, ge=0, lt=2**31, strict=True)  # every seed derived from it stays inside numpy / torch range
     save_every: int = Field(default=5, ge=1, strict=True)  # iterations
     keep_last: int = Field(default=2, ge=1, strict=True)
-    threads: int | None = Field(default=1, ge=1, strict=True)
+    threads: int | None = Field(default=1, ge=1, le=MAX_THREADS, strict=True)
 
     _known_preset = field_validator("preset")(known_preset)
 

@@ -30,6 +30,11 @@ STAGE_CONFIG_DIR = shipped_dir("stages") / "configs"
 
 Stage = Literal["t2a", "cpt", "sft", "rl"]
 
+# Upper bounds of the integer fields that become OS resources, so a typo (--set threads=2147483648) is refused here,
+# naming the field, instead of failing at the start of the run. Each is far above what any real machine uses.
+MAX_THREADS = 1024  # torch.set_num_threads takes a C int (2**31 raises "Overflow"); the largest servers have ~512 hw threads
+MAX_NUM_WORKERS = 256  # DataLoader worker processes, each holding the datasets open and 2 batches prefetched
+
 
 def known_preset(preset: str) -> str:
     """A stage config's ``preset``: one of the shipped presets or ablations (close names suggested)."""
@@ -99,10 +104,10 @@ class StageConfig(BaseModel):
     # The run stops (nothing saved) when a step's loss exceeds this many times the running median of the
     # recent losses (a non-finite loss or gradient norm always stops it); null: only non-finite values stop it.
     divergence_factor: float | None = Field(default=1e3, gt=1)
-    num_workers: int = Field(default=0, ge=0, strict=True)
+    num_workers: int = Field(default=0, ge=0, le=MAX_NUM_WORKERS, strict=True)
     # torch intra-op threads per process (None: torch's default). Tiny models on a shared 2-core
     # CPU ran up to 10x faster with 1 thread than with 2 (thread hand-off costs more than it saves).
-    threads: int | None = Field(default=None, ge=1, strict=True)
+    threads: int | None = Field(default=None, ge=1, le=MAX_THREADS, strict=True)
     distributed: Literal["ddp", "fsdp2"] = "ddp"
 
     _known_preset = field_validator("preset")(known_preset)
