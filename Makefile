@@ -68,8 +68,8 @@ demo-quick: setup  ## the same recipe on the CI budget (a few minutes)
 results: setup  ## the longer run behind the README's results table
 	$(BIN)/uvla demo --results --out runs/results
 
-results-rl: setup  ## the RL stage's learning result: early SFT -> RL (3 seeds) -> SB3 beside it
-	$(BIN)/uvla demo --results-rl --out runs/results-rl
+results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside more SFT for the same time and SB3
+	$(BIN)/uvla demo --results-rl --sft-from runs/results --out runs/results-rl
 
 # One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
 # ~2x on 2 cores. PYTEST_WORKERS=0 runs in this process (a debugger, -x, -s).

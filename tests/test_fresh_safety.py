@@ -41,7 +41,7 @@ def demo_work(monkeypatch):
     """Replace the demo's recipes with one that records what --out held when the work would start."""
     seen = []
 
-    def record(budget, preset, out, num_envs=2):
+    def record(budget, preset, out, num_envs=2, **options):
         seen.append(_listing(out))
         raise Reached()
 
@@ -232,7 +232,8 @@ def test_demo_fresh_accepts_the_results_budgets_layouts(tmp_path, demo_work):
     for rel in ("data/mobilenav/meta/info.json", "mobilenav_start.yaml", "tabletoppickplace.yaml",
                 "start-mobilenav/metrics.jsonl", "sft-tabletoppickplace.log", "start/metrics.jsonl", "sft.log",
                 "eval/sft.json", "rl-seed0/evaluations.json", "rl-seed2.log", "sb3-progress0.5/results.json",
-                "rl_curve.png", "summary.json"):
+                "rl_curve.png", "summary.json", "control/metrics.jsonl", "control.log", "eval/control.json",
+                "mobilenav/rl-seed0/config.yaml", "tabletoppickplace/control/config.yaml"):
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         (out / rel).write_text("written by uvla demo")
     assert isinstance(runner.invoke(app, ["demo", "--results-rl", "--fresh", "--out", str(out)]).exception, Reached)

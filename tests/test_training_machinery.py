@@ -182,6 +182,7 @@ def test_lineage_rules(tmp_path):
     check_init(_lineage("t2a"), "runs/t2a", "cpt", "qwen-vla-tiny")
     check_init(_lineage("cpt"), "runs/cpt", "sft", "qwen-vla-tiny")
     check_init(_lineage("sft"), "runs/sft", "rl", "qwen-vla-tiny")
+    check_init(_lineage("sft"), "runs/sft", "sft", "qwen-vla-tiny")  # more SFT (make results-rl's control)
     with pytest.raises(ConfigError) as err:
         check_init(_lineage("sft"), "runs/sft", "cpt", "qwen-vla-tiny")
     assert err.value.field == "--init" and "'sft' checkpoint" in str(err.value) and "t2a" in str(err.value)

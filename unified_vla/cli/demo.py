@@ -28,13 +28,21 @@ def demo(
     preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Model preset (uvla presets)."),
     quick: bool = typer.Option(False, "--quick", help="CI budget: a few minutes, proves every step runs."),
     results: bool = typer.Option(False, "--results", help="The longer run behind the README's results table."),
-    results_rl: bool = typer.Option(False, "--results-rl", help="The RL stage's learning result: early SFT -> RL x 3 seeds -> SB3 beside it."),
+    results_rl: bool = typer.Option(False, "--results-rl", help="The RL stage's learning result: SFT -> RL x 3 seeds, beside more SFT for the same time and SB3."),
+    sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (sft-mobilenav, sft-tabletoppickplace) on the sparse reward (default: an early SFT of its own)."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla demo wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
 ) -> None:
     """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
     if quick + results + results_rl > 1:
         raise ConfigError("--quick/--results/--results-rl", "several", "choose one budget")
+    if sft_from is not None and not results_rl:
+        raise ConfigError("--sft-from", str(sft_from), "only with --results-rl (the SFT checkpoints RL starts from)")
+    if sft_from is not None:  # before --fresh clears anything: a missing start or an overlap with --out is refused
+        from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
+        from unified_vla.recipes.results_rl import check_sft_from
+
+        check_sft_from(sft_from, out, RL_RESULTS_BUDGET.sft_from_envs, preset)
     layout = demo_layout()
     if fresh:  # only a folder this command wrote, with nothing else in it; else one line and nothing deleted
         clear_for_fresh(out, layout)
@@ -43,8 +51,9 @@ def demo(
         from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
         from unified_vla.recipes.results_rl import run_results_rl
 
-        summary = run_results_rl(RL_RESULTS_BUDGET, preset, out, num_envs)
-        console.print(rl_table(summary))
+        summary = run_results_rl(RL_RESULTS_BUDGET, preset, out, num_envs, sft_from=sft_from)
+        for env_summary in summary["envs"].values() if "envs" in summary else [summary]:
+            console.print(rl_table(env_summary))
         console.print(f"summary: {out / 'summary.json'}, curves: {out / 'rl_curve.png'}")
         return
     if results:
@@ -79,20 +88,34 @@ def summary_table(summary: dict) -> Table:
 
 
 def rl_table(summary: dict) -> Table:
-    table = Table(title=f"RL on {summary['env']} — {summary['preset']} (same {summary['sft']['episodes']} evaluation episodes)",
+    """One env's rows: the SFT start, the RL seeds and their mean, the equal-time SFT control RL must beat, SB3."""
+    table = Table(title=f"RL on {summary['env']} — {summary['preset']} (same {summary['sft']['episodes']} evaluation "
+                  "episodes; training time: RL's rollouts + updates, the control's steps, SB3's wall-clock)",
                   title_justify="left")
-    for column in ("policy", "success", "95% CI", "wall-clock"):
+    for column in ("policy", "success", "95% CI", "training time", "vs start", "vs more SFT"):
         table.add_column(column)
 
-    def row(name: str, result: dict, wall: str) -> None:
+    def row(name: str, result: dict, seconds: float | None = None) -> None:
         low, high = result["ci95"]
         table.add_row(name, f"{result['successes']}/{result['episodes']} ({result['success_rate']:.0%})",
-                      f"[{low:.0%}, {high:.0%}]", wall)
+                      f"[{low:.0%}, {high:.0%}]", "" if seconds is None else f"{seconds / 60:.1f} min", "", "")
 
-    row("SFT start", summary["sft"], "")
+    def mean(name: str, success: float, group: dict) -> None:
+        table.add_row(name, f"{success:.0%}", "", "", f"{group['gain_points']:+.0f} points",
+                      f"{group['gain_over_control_points']:+.0f} points")
+
+    row("SFT start", summary["sft"])
     for r in summary["rl"]:
-        row(f"RL seed {r['seed']}", r, f"{r['wall_s'] / 60:.1f} min")
-    table.add_row("RL mean", f"{summary['rl_mean_success']:.0%} ({summary['gain_points']:+.0f} points)", "", "")
+        row(f"RL seed {r['seed']}", r, r["train_s"])
+    mean("RL mean", summary["rl_mean_success"], summary)
+    progress = summary.get("rl_progress")
+    if progress:
+        for r in progress["rows"]:
+            row(f"RL + progress {progress['progress_reward']:g}, seed {r['seed']}", r, r["train_s"])
+        mean(f"RL + progress {progress['progress_reward']:g}, mean", progress["mean_success"], progress)
+    control = summary["control"]
+    row(f"more SFT, equal time ({control['steps']} steps, lr {control['lr']:g})", control, control["train_s"])
     sb3 = summary["sb3"]
-    row(f"SB3 PPO, privileged state, {sb3['timesteps']:,} steps", sb3, f"{sb3['wall_clock_s'] / 60:.1f} min")
+    if sb3 is not None:  # None: a budget without the SB3 baseline (sb3_timesteps 0)
+        row(f"SB3 PPO, privileged state, {sb3['timesteps']:,} steps", sb3, sb3["wall_clock_s"])
     return table

@@ -8,7 +8,7 @@ named recipes are built from these same numbers (``recipes.compare.recipe``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 STAGE_MIXTURES = {"t2a": "data_mixtures/t2a.yaml", "cpt": "data_mixtures/cpt.yaml", "sft": "data_mixtures/sft-multitask.yaml"}
 EVAL_ENVS = ("uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0")  # the families the results table reports
@@ -81,10 +81,20 @@ class RLResultsBudget:
     seeds: tuple[int, ...]  # RL seeds
     rl_overrides: dict  # --set pairs for uvla stage rl (over the preset's shipped rl.yaml)
     eval_episodes: int  # the final evaluation of the SFT start and of each RL run
-    sb3_timesteps: int
+    sb3_timesteps: int  # the SB3 baseline's training steps (0: no SB3 row)
     # the SFT's schedule floor (StageConfig.min_lr_ratio); 1.0: constant after warm-up, so the early-stopped
     # SFT is the same checkpoint as that step of a longer run at the same learning rate
     sft_min_lr_ratio: float = 0.1
+    # --sft-from RESULTS_OUT (RL from make results' SFT checkpoints): its envs, the headline rows on the sparse success
+    # reward (progress_reward 0 over rl_overrides), env_overrides (env id -> --set pairs over rl_overrides for that
+    # env), and progress_row_reward > 0: a row of RL runs (the same seeds) with that progress term, in the envs that
+    # report a goal distance (MobileNav; the tabletop reports none)
+    sft_from_envs: tuple[str, ...] = ("uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0")
+    env_overrides: dict = field(default_factory=dict)
+    progress_row_reward: float = 0.0
+    # the equal-wall-clock SFT control's learning rate (constant after its warm-up); None: the lr of the SFT it
+    # continues (the early SFT's constant 1e-3; make results' peak 1e-3, where its cosine had ended at 1e-4)
+    control_lr: float | None = None
 
 
 # The SFT stops after 25 steps of a constant 1e-3 (warm-up 20) on the start-frame stage: a policy that has begun to
@@ -97,9 +107,11 @@ class RLResultsBudget:
 # What passed the bar: GAE with the critic (group_size 1) on the sparse reward plus a distance-progress term
 # (progress_reward 0.5: each chunk also scores 0.5 x its decrease of the distance to the named landmark), +22.3 on
 # 3 seeds of 15 min each (docs/results.md, "RL: a progress term in the reward"); the same term with GRPO pairs
-# gained +13: the per-chunk credit of GAE is what the term feeds.
+# gained +13: the per-chunk credit of GAE is what the term feeds. With --sft-from (issue 33: RL from the recipe's
+# best SFT, MobileNav and the tabletop) the headline rows take the sparse reward alone, the progress term its own row.
 RL_RESULTS_BUDGET = RLResultsBudget(
     "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
     warmup_steps=20, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
+    progress_row_reward=0.5,
     rl_overrides={"num_envs": 32, "lr": 5e-5, "value_warmup_iterations": 2, "progress_reward": 0.5,
                   "iterations": 40, "eval_every": 10, "save_every": 10})

@@ -115,7 +115,7 @@ def train_chains(chains: dict[str, list[TrainJob]]) -> None:
                     if finished(done, job.steps):
                         say(f"{job.label}: complete in {job.run_dir}, kept")
                         continue
-                    log = job.run_dir.with_suffix(".log")
+                    log = job.run_dir.with_name(f"{job.run_dir.name}.log")  # not with_suffix: rl-progress0.5-seed0
                     say(f"{job.label}: {job.steps} steps in {job.run_dir}, log {log}")
                     with log.open("a") as stream:  # the child keeps its own copy of the descriptor
                         process = subprocess.Popen([*job.command, *(["--resume"] if done else [])], stdout=stream,

@@ -30,13 +30,19 @@ def stage_command() -> list[str]:
     return [sys.executable, "-m", "unified_vla.cli.main", "stage"]
 
 
+def env_run_name(env_id: str) -> str:
+    """``uvla/MobileNav-v0`` -> ``mobilenav``: the name of an env's data, mixtures and ``start-`` / ``sft-`` runs in
+    --out (``make results-rl --sft-from`` finds the SFT checkpoints by it)."""
+    return short_env_name(env_id).lower()
+
+
 def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2) -> dict:
     """Per evaluated env: collect its demos, a start-frame stage then SFT teleop on them (the envs side by side), evaluate."""
     from unified_vla.training.checkpoint import list_checkpoints
 
     chains: dict[str, list[TrainJob]] = {}
     for env_id, demos in RESULTS_DEMOS.items():
-        name = short_env_name(env_id).lower()
+        name = env_run_name(env_id)
         data = out / "data" / name
         collect_demos(env_id, data, budget.episodes, num_envs, noise=demos["noise"], seed=demos["seed"])
         start_mixture, mixture = results_mixtures(out, name, data)

@@ -1,8 +1,8 @@
 """Lineage: every checkpoint says which stage and preset made it and which checkpoint it grew from.
 
 The recipe is a chain T2A -> CPT -> SFT -> RL. A stage may only initialise from a checkpoint of
-the same preset made by an earlier stage (or resume its own); anything else is a user error,
-caught before a single step is wasted.
+the same preset made by an earlier stage (or resume its own), SFT also from an SFT (more SFT on its
+weights); anything else is a user error, caught before a single step is wasted.
 """
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ STAGE_ORDER = ("t2a", "cpt", "sft", "rl")
 ALLOWED_PARENTS: dict[str, tuple[str, ...]] = {
     stage: STAGE_ORDER[:i] for i, stage in enumerate(STAGE_ORDER)
 }
+# SFT may also start from an SFT checkpoint (a new run: its own schedule and optimiser on those weights): more SFT
+# is what make results-rl's equal-wall-clock control trains where RL would (recipes/results_rl.py), and a teleop SFT
+# after a multitask one is the same move. The lineage still records the parent, so the chain stays traceable.
+ALLOWED_PARENTS["sft"] = (*ALLOWED_PARENTS["sft"], "sft")
 
 
 def _current_layout() -> int:
