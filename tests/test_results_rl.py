@@ -15,6 +15,9 @@ from unified_vla.recipes import budgets, results_rl
 from unified_vla.recipes.budgets import RLResultsBudget
 from unified_vla.recipes.results import run_results
 from unified_vla.training.checkpoint import list_checkpoints, load_checkpoint
+# Imported here, before two tests below patch ``checkpoint.list_checkpoints``: a module first imported inside the
+# patch would bind the stub for the rest of the session (run.py imports it at module level).
+import unified_vla.training.run  # noqa: F401, E402
 
 # ~4 min of CPU for the early-SFT recipe (eight subprocess stages, SB3's minimum rollout of 2048 steps) and ~3 for
 # --sft-from (a make results at smoke size, then RL and the control on two envs): beside the fast suite
