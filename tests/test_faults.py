@@ -491,11 +491,11 @@ def test_a_lineage_edited_from_sft_to_cpt_is_refused_as_a_parent(tiny_run, works
     lineage_path = list_checkpoints(run)[-1] / "lineage.json"
     lineage = json.loads(lineage_path.read_text())
     assert lineage["stage"] == "t2a"
-    lineage["stage"] = "sft"  # pretend an SFT checkpoint ...
+    lineage["stage"] = "sft"  # pretend an SFT checkpoint (a parent SFT accepts: a continued SFT) ...
     lineage_path.write_text(json.dumps(lineage, indent=2))
     result = _stage("sft", tmp_path / "sft", workspace, "--branch", "multitask", "--init", str(run))
-    assert result.exit_code == 2 and "'sft' checkpoint" in _one_error_line(result)  # the stage rule still speaks first
-    lineage["stage"] = "cpt"  # ... edited to pass as a CPT one
+    assert result.exit_code == 2 and "was edited" in _one_error_line(result)  # the checksum catches it
+    lineage["stage"] = "cpt"  # ... or edited to pass as a CPT one
     lineage_path.write_text(json.dumps(lineage))
     result = _stage("sft", tmp_path / "sft", workspace, "--branch", "multitask", "--init", str(run))
     line = _one_error_line(result)
