@@ -47,7 +47,8 @@ def eval_command(
 
     torch.set_num_threads(threads)
     from unified_vla.envs.registration import suite_spec
-    from unified_vla.evaluation.counterfactual import COUNTERFACTUAL_ENVS, counterfactual_evaluate, target_scope
+    from unified_vla.envs.base import TARGETED_ENVS
+    from unified_vla.evaluation.counterfactual import counterfactual_evaluate, target_scope
     from unified_vla.evaluation.runner import EVAL_SEED_BASE, RerunRecorder, evaluate, save_results
     from unified_vla.policy import dataset_for_embodiment, load_policy
 
@@ -60,8 +61,8 @@ def eval_command(
     suite_spec(env)  # an unknown id, a bad split or an env without targets: refused before any weights load
     if counterfactual:
         target_scope(split)
-        if env not in COUNTERFACTUAL_ENVS:
-            raise ConfigError("--env", env, f"--counterfactual runs {', '.join(COUNTERFACTUAL_ENVS)} (their instruction "
+        if env not in TARGETED_ENVS:
+            raise ConfigError("--env", env, f"--counterfactual runs {', '.join(TARGETED_ENVS)} (their instruction "
                               "names one target among alternatives)")
     if server is None:
         with verification(not no_verify):

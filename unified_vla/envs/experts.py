@@ -127,6 +127,15 @@ def integrate_planar_pose(pose: np.ndarray, waypoint: np.ndarray) -> np.ndarray:
     return np.array([x + c * waypoint[0] - si * waypoint[1], y + si * waypoint[0] + c * waypoint[1], heading + waypoint[2]])
 
 
+def bearing_and_distance(s: dict[str, Any]) -> tuple[float, float]:
+    """The goal's bearing (rad, left positive) and distance (m) from a base's privileged ``pose`` and ``goal``."""
+    x, y, yaw = s["pose"]
+    gx, gy = s["goal"]
+    c, si = np.cos(yaw), np.sin(yaw)
+    rel = np.array([c * (gx - x) + si * (gy - y), -si * (gx - x) + c * (gy - y)])  # goal in robot frame
+    return float(np.arctan2(rel[1], rel[0])), float(np.linalg.norm(rel))
+
+
 class MobileNavExpert(Expert):
     """Turn toward the landmark, drive straight at it, stop inside the success radius."""
 
@@ -137,12 +146,7 @@ class MobileNavExpert(Expert):
         self.max_waypoint = MAX_WAYPOINT * 0.95
 
     def rule(self, s: dict[str, Any]) -> np.ndarray:
-        x, y, yaw = s["pose"]
-        gx, gy = s["goal"]
-        c, si = np.cos(yaw), np.sin(yaw)
-        rel = np.array([c * (gx - x) + si * (gy - y), -si * (gx - x) + c * (gy - y)])  # goal in robot frame
-        heading = float(np.arctan2(rel[1], rel[0]))
-        distance = float(np.linalg.norm(rel))
+        heading, distance = bearing_and_distance(s)
         remaining = max(distance - 0.7 * s["success_radius"], 0.0)
         forward = remaining * max(np.cos(heading), 0.0) if abs(heading) < 0.8 else 0.0
         action = np.array([forward, 0.0, heading])
@@ -453,12 +457,7 @@ class DiffDriveNavExpert(Expert):
         self.max_arc = MAX_ARC * 0.95
 
     def rule(self, s: dict[str, Any]) -> np.ndarray:
-        x, y, yaw = s["pose"]
-        gx, gy = s["goal"]
-        c, si = np.cos(yaw), np.sin(yaw)
-        rel = np.array([c * (gx - x) + si * (gy - y), -si * (gx - x) + c * (gy - y)])  # goal in robot frame
-        bearing = float(np.arctan2(rel[1], rel[0]))
-        distance = float(np.linalg.norm(rel))
+        bearing, distance = bearing_and_distance(s)
         max_forward, max_turn = self.max_arc
         if abs(bearing) > self.TURN_IN_PLACE:
             return np.array([0.0, float(np.clip(bearing, -max_turn, max_turn))])

@@ -36,10 +36,7 @@ from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE, EvalEnvs, Episode, save_results
 from unified_vla.evaluation.stats import summarize, wilson_interval
 
-__all__ = ["COUNTERFACTUAL_ENVS", "counterfactual_evaluate", "counterfactual_summary", "save_results", "target_scope"]
-
-# The suite envs whose instruction picks one object of the room, with the most targets a room holds
-COUNTERFACTUAL_ENVS = TARGETED_ENVS
+__all__ = ["counterfactual_evaluate", "counterfactual_summary", "save_results", "target_scope"]
 
 
 def target_scope(split: str) -> str:
@@ -62,16 +59,16 @@ def counterfactual_evaluate(policy, env_id: str, rooms: int, *, dataset: str, sp
         raise TypeError(f"counterfactual_evaluate() got unexpected options {unknown}; it takes {RUN_OPTIONS}")
     execute_steps, env_kwargs, recorder = (options.get(k) for k in RUN_OPTIONS[:3])
     progress = options.get("progress", True)
-    if env_id not in COUNTERFACTUAL_ENVS:
+    if env_id not in TARGETED_ENVS:
         raise ConfigError("--env", env_id, "its instruction names no target among alternatives; --counterfactual "
-                          f"runs {', '.join(COUNTERFACTUAL_ENVS)}")
+                          f"runs {', '.join(TARGETED_ENVS)}")
     if isinstance(rooms, bool) or not isinstance(rooms, int) or rooms < 1:
         raise ConfigError("--episodes", rooms, "the number of rooms: at least 1")
     if seed < 0:
         raise ConfigError("--seed", seed, "at least 0")
     scope = target_scope(split)
     seeds = [seed + room for room in range(rooms)]
-    with EvalEnvs(policy, env_id, min(num_envs, rooms * COUNTERFACTUAL_ENVS[env_id]), split=split,
+    with EvalEnvs(policy, env_id, min(num_envs, rooms * TARGETED_ENVS[env_id]), split=split,
                   execute_steps=execute_steps, env_kwargs=env_kwargs) as run:
         targets = [int(info["targets"]) for info in run.reset_infos(seeds, {"scope": scope})]
         episodes = [Episode(room_seed, {"target": k, "scope": scope}, {"room": room, "target": k})
