@@ -31,6 +31,7 @@ from unified_vla.baselines.lerobot_peers import (
 from unified_vla.cli.main import app
 from unified_vla.embodiment import load_embodiment
 from unified_vla.envs.registration import register_all
+from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE, evaluate
 
 NAV = "uvla/MobileNav-v0"
@@ -274,3 +275,22 @@ def test_cli_blind_prints_the_baseline_and_says_where_it_is_not_computed(tmp_pat
     assert f"{written['success_rate']:.1%}" in result.output and len(written["records"]) == 5
     result = runner.invoke(app, ["baseline", "blind", "--env", "uvla/TabletopPickPlace-v0"])
     assert result.exit_code == 0 and "not computed for uvla/TabletopPickPlace-v0" in result.output
+
+
+def test_peer_frames_open_the_dataset_with_the_checks_every_reader_gets(nav_data, tmp_path):
+    """PeerFrames goes through open_local_lerobot like the trainer's reader: a dataset whose meta/info.json claims more
+    frames than its data files hold is refused naming the field and the file, instead of LeRobot sampling past the
+    last row."""
+    import shutil
+
+    broken = tmp_path / "nav"
+    shutil.copytree(nav_data, broken)
+    info_path = broken / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["total_frames"] += 5
+    info_path.write_text(json.dumps(info))
+    layout = read_layout(nav_data)
+    assert len(PeerFrames(layout, history=False)) == json.loads((nav_data / "meta" / "info.json").read_text())["total_frames"]
+    with pytest.raises(ConfigError, match="total_frames") as raised:
+        PeerFrames(read_layout(broken), history=False)
+    assert raised.value.field == "total_frames" and str(info_path) in str(raised.value)

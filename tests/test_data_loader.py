@@ -178,3 +178,16 @@ def test_workers_give_the_same_batches_and_resume_continues_exactly(opened):
     resumed = MixtureLoader(opened, batch_size=4, num_workers=0, seed=0)
     resumed.load_state_dict(state)
     same_batches(batches(resumed, 3), reference[2:])
+
+
+@pytest.mark.parametrize("workers", [-1, 257, 10**9])
+def test_a_direct_caller_gets_the_stage_configs_bound_on_workers(opened, workers):
+    """The stage config refuses num_workers outside 0..256; a loader built by hand (a notebook, a bench) must too,
+    naming the field, before any worker process is forked."""
+    from unified_vla.data.loader import MAX_NUM_WORKERS, MixtureLoader
+    from unified_vla.training.config import StageConfig
+
+    with pytest.raises(ConfigError, match="num_workers"):
+        MixtureLoader(opened, batch_size=4, num_workers=workers)
+    assert StageConfig.model_fields["num_workers"].metadata[-1].le == MAX_NUM_WORKERS
+    assert MixtureLoader(opened, batch_size=4, num_workers=MAX_NUM_WORKERS).num_workers == MAX_NUM_WORKERS

@@ -243,10 +243,11 @@ class PeerFrames:
     """
 
     def __init__(self, layout: DatasetLayout, history: bool) -> None:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from unified_vla.data.dataset import open_local_lerobot
 
         self.layout, self.history = layout, history
-        self.lerobot = LeRobotDataset(f"uvla/{layout.root.name}", root=layout.root)  # no delta_timestamps
+        # the checks every reader of our datasets gets (info, files, frame count; never the hub); no delta_timestamps
+        self.lerobot = open_local_lerobot(layout.root, field="--dataset")
 
     def __len__(self) -> int:
         return len(self.lerobot)

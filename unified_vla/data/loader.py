@@ -22,6 +22,8 @@ import numpy as np
 from unified_vla.data.mixture import DatasetEntry, MixtureSampler, MixtureSpec, load_mixture
 from unified_vla.errors import ConfigError
 
+MAX_NUM_WORKERS = 256  # DataLoader worker processes, each holding the datasets open and 2 batches prefetched
+
 
 @dataclass
 class OpenedMixture:
@@ -190,8 +192,8 @@ class MixtureLoader:
     def __post_init__(self) -> None:
         if self.batch_size < 1:
             raise ConfigError("batch_size", self.batch_size, "must be >= 1")
-        if self.num_workers < 0:
-            raise ConfigError("num_workers", self.num_workers, "must be >= 0")
+        if not 0 <= self.num_workers <= MAX_NUM_WORKERS:  # a stage config checks the same; a direct caller too
+            raise ConfigError("num_workers", self.num_workers, f"must be in 0..{MAX_NUM_WORKERS}")
 
     def __iter__(self) -> Iterator[dict]:
         return self.stream()

@@ -22,6 +22,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from unified_vla.data.loader import MAX_NUM_WORKERS
 from unified_vla.errors import ConfigError, from_pydantic
 from unified_vla.presets import preset_names
 from unified_vla.resources import shipped_dir
@@ -33,7 +34,6 @@ Stage = Literal["t2a", "cpt", "sft", "rl"]
 # Upper bounds of the integer fields that become OS resources, so a typo (--set threads=2147483648) is refused here,
 # naming the field, instead of failing at the start of the run. Each is far above what any real machine uses.
 MAX_THREADS = 1024  # torch.set_num_threads takes a C int (2**31 raises "Overflow"); the largest servers have ~512 hw threads
-MAX_NUM_WORKERS = 256  # DataLoader worker processes, each holding the datasets open and 2 batches prefetched
 
 
 def known_preset(preset: str) -> str:
