@@ -32,10 +32,11 @@ SMOKE = RLResultsBudget(
 # early-SFT run above has its row; its minimum rollout on the tabletop is 8 of this test's 13 min on 2 busy cores)
 SMOKE_FROM = RLResultsBudget(**{**SMOKE.__dict__, "seeds": (0,), "progress_row_reward": 0.5, "sb3_timesteps": 0,
                                 "rl_overrides": {**SMOKE.rl_overrides, "iterations": 1}})
+# one training seed: --sft-from starts from seed 0's SFT (RESULTS_BUDGET.seeds[0]), the only one it reads
 RESULTS_SMOKE = budgets.ResultsBudget(
     "smoke", episodes=2, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
     steps={env: 2 for env in budgets.RESULTS_DEMOS}, batch_size=2, start_lr=2e-3, lr=1e-3, warmup_steps=1,
-    eval_episodes=1, save_every=2, counterfactual_rooms=0)
+    eval_episodes=1, save_every=2, counterfactual_rooms=0, seeds=(0,))
 NAV, TABLETOP = "uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"
 
 
@@ -146,7 +147,7 @@ def test_sft_from_starts_rl_and_the_control_from_the_make_results_sft_of_each_en
     assert list(summary["envs"]) == [NAV, TABLETOP] and summary["sft_from"] == str(results_out)
     for env, name in ((NAV, "mobilenav"), (TABLETOP, "tabletoppickplace")):
         env_summary, folder = summary["envs"][env], out / name
-        sft = list_checkpoints(results_out / f"sft-{name}")[-1]
+        sft = list_checkpoints(results_out / f"sft-{name}-seed0")[-1]
         assert env_summary["sft"]["checkpoint"] == str(sft)
         rl = json.loads((list_checkpoints(folder / "rl-seed0")[-1] / "lineage.json").read_text())
         assert rl["parent"]["path"] == str(sft.resolve()) and rl["config"]["env"] == env
@@ -178,10 +179,15 @@ def test_sft_from_a_missing_folder_or_env_is_refused_naming_the_option_and_the_p
         results_rl.run_results_rl(SMOKE, "qwen-vla-tiny", tmp_path / "out", num_envs=1, sft_from=missing)
     assert err.value.field == "--sft-from" and err.value.value == str(missing) and "make results" in str(err.value)
     partial = tmp_path / "partial"
-    (partial / "sft-mobilenav").mkdir(parents=True)
-    with pytest.raises(ConfigError) as err:
+    (partial / "sft-mobilenav").mkdir(parents=True)  # a one-seed make results' name: not read, named in the error
+    with pytest.raises(ConfigError, match="rename it and start-mobilenav to sft-mobilenav-seed0 and start-mobilenav-seed0") as err:
         results_rl.check_sft_from(partial, tmp_path / "out", [NAV], "qwen-vla-tiny")
-    assert err.value.field == "--sft-from" and err.value.value == str(partial / "sft-mobilenav")
+    assert err.value.field == "--sft-from" and err.value.value == str(partial / "sft-mobilenav-seed0")
+    assert "no such folder" in str(err.value)
+    (partial / "sft-mobilenav-seed0").mkdir()
+    with pytest.raises(ConfigError, match="no complete SFT checkpoint") as err:
+        results_rl.check_sft_from(partial, tmp_path / "out", [NAV], "qwen-vla-tiny")
+    assert err.value.field == "--sft-from" and err.value.value == str(partial / "sft-mobilenav-seed0")
     with pytest.raises(ConfigError, match="--out") as err:  # results-rl would write into (or --fresh clear) it
         results_rl.check_sft_from(partial, partial, [NAV], "qwen-vla-tiny")
     assert not (tmp_path / "out").exists()
@@ -198,13 +204,34 @@ def test_the_cli_refuses_sft_from_before_writing_anything(tmp_path):
 
 def test_sft_from_refuses_an_unfinished_sft(tmp_path, monkeypatch):
     """A make results interrupted mid-SFT leaves a checkpoint short of its steps: not the start it claims to be."""
-    run = tmp_path / "results" / "sft-mobilenav" / "checkpoints" / "step_00000500"
+    run = tmp_path / "results" / "sft-mobilenav-seed0" / "checkpoints" / "step_00000500"
     run.mkdir(parents=True)
     (run / "lineage.json").write_text(json.dumps({"stage": "sft", "preset": "qwen-vla-tiny", "config": {"steps": 3000}}))
     monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints", lambda path: [run] if "sft-" in str(path) else [])
     with pytest.raises(ConfigError, match="step 500 of 3000") as err:
         results_rl.check_sft_from(tmp_path / "results", tmp_path / "out", [NAV], "qwen-vla-tiny")
     assert err.value.field == "--sft-from"
+
+
+def test_sft_from_starts_from_the_first_seed_of_make_results(tmp_path, monkeypatch):
+    """make results leaves sft-<env>-seed0/1/2; results-rl starts from seed 0's, whatever the other seeds hold."""
+    results = tmp_path / "results"
+    for env in (NAV, TABLETOP):
+        name = results_rl.env_run_name(env)
+        (results / f"{name}.yaml").parent.mkdir(parents=True, exist_ok=True)
+        (results / f"{name}.yaml").write_text("name: x")
+        for seed in (0, 1, 2):
+            checkpoint = results / f"sft-{name}-seed{seed}" / "checkpoints" / "step_00000003"
+            checkpoint.mkdir(parents=True)
+            (checkpoint / "lineage.json").write_text(json.dumps({"stage": "sft", "preset": "qwen-vla-tiny",
+                                                                 "config": {"steps": 3}}))
+    monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints",
+                        lambda run: sorted((run / "checkpoints").glob("step_*")) if run.is_dir() else [])
+    found = results_rl.check_sft_from(results, tmp_path / "out", [NAV, TABLETOP], "qwen-vla-tiny")
+    assert budgets.RESULTS_BUDGET.seeds[0] == 0
+    assert {env: checkpoint.parent.parent.name for env, (checkpoint, _) in found.items()} == {
+        NAV: "sft-mobilenav-seed0", TABLETOP: "sft-tabletoppickplace-seed0"}
+    assert found[NAV][1] == results / "mobilenav.yaml"
 
 
 def test_a_control_trained_longer_than_the_rl_runs_is_refused_not_reused(tmp_path, monkeypatch):

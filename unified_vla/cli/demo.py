@@ -19,6 +19,7 @@ from unified_vla.errors import ConfigError
 from unified_vla.presets import DEFAULT_PRESET
 from unified_vla.recipes.chain import short_env_name
 from unified_vla.recipes.demo import demo_layout, run_recipe
+from unified_vla.recipes.results import PHASES
 from unified_vla.run_folder_marker import clear_for_fresh, write_marker
 
 
@@ -29,7 +30,7 @@ def demo(
     quick: bool = typer.Option(False, "--quick", help="CI budget: a few minutes, proves every step runs."),
     results: bool = typer.Option(False, "--results", help="The longer run behind the README's results table."),
     results_rl: bool = typer.Option(False, "--results-rl", help="The RL stage's learning result: SFT -> RL x 3 seeds, beside more SFT for the same time and SB3."),
-    sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (sft-mobilenav, sft-tabletoppickplace) on the sparse reward (default: an early SFT of its own)."),
+    sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (its first seed's: sft-mobilenav-seed0, sft-tabletoppickplace-seed0) on the sparse reward (default: an early SFT of its own)."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla demo wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
 ) -> None:
@@ -61,7 +62,7 @@ def demo(
         from unified_vla.recipes.results import run_results
 
         summary = run_results(RESULTS_BUDGET, preset, out, num_envs)
-        console.print(summary_table(summary))
+        console.print(results_table(summary))
         console.print(f"summary: {out / 'summary.json'}")
         return
     from unified_vla.recipes.budgets import BUDGETS
@@ -84,6 +85,34 @@ def summary_table(summary: dict) -> Table:
         split = row["split"] if "blind_bound" not in row else f"{row['split']} (blind <= {row['blind_bound']:.0%})"
         table.add_row("eval", "", "", short, split,
                       f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%})", f"[{low:.0%}, {high:.0%}]")
+    return table
+
+
+def results_table(summary: dict) -> Table:
+    """``make results``: per env and split the mean ± std of success over the training seeds, then each seed's
+    success with its 95% interval; per env each seed's final losses and its time (collection + both stages)."""
+    seeds = list(summary["budget"]["seeds"])
+    table = Table(title=f"make results — {summary['preset']}, {len(seeds)} training seeds (mean ± std over seeds; "
+                  f"std: {summary['std']})", title_justify="left")
+    for column in ("env", "split", "mean ± std", *(f"seed {seed}" for seed in seeds)):
+        table.add_column(column)
+    by_seed = {(row["env"], row["split"], row["seed"]): row for row in summary["evaluations"]}
+    for group in summary["across_seeds"]:
+        split = group["split"] if "blind_bound" not in group else f"{group['split']} (blind <= {group['blind_bound']:.0%})"
+        cells = []
+        for seed in seeds:
+            row = by_seed[(group["env"], group["split"], seed)]
+            low, high = row["ci95"]
+            cells.append(f"{row['successes']}/{row['episodes']} ({row['success_rate']:.0%}) [{low:.0%}, {high:.0%}]")
+        table.add_row(short_env_name(group["env"]), split, f"{group['mean']:.1%} ± {group['std']:.1%}", *cells)
+    stages = {(row["env"], row["seed"], row["phase"]): row for row in summary["stages"]}
+    for env_id in summary["collections"]:
+        for phase in PHASES:
+            table.add_row(short_env_name(env_id), f"{phase} loss at end", "",
+                          *(f"{stages[(env_id, seed, phase)]['final_loss']:.4f}" for seed in seeds))
+        seconds = {row["seed"]: row["seconds"] for row in summary["evaluations"] if row["env"] == env_id}
+        table.add_row(short_env_name(env_id), "time (collect + start + sft)", "",
+                      *("-" if seconds[seed] is None else f"{seconds[seed] / 60:.1f} min" for seed in seeds))
     return table
 
 

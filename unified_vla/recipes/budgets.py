@@ -51,6 +51,9 @@ class ResultsBudget:
     eval_episodes: int  # per split
     save_every: int
     counterfactual_rooms: int = 100  # train rooms run once per target (MobileNav, the tabletop)
+    # training seeds: one chain per (env, seed), ``--set seed=K`` on both its stages (the same demos for every seed);
+    # the project judges a learning claim on 3 seeds, mean ± std beside each seed's row
+    seeds: tuple[int, ...] = (0, 1, 2)
 
 
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
@@ -58,11 +61,13 @@ RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
                  "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
 # Start-frame steps: where each env's first decision had been learnt when measured (README, Results). SFT steps:
 # the tabletop's 3000-step schedule beat its 2000-step one at every checkpoint measured (71% at its step 2000 vs
-# 60%); the tabletop chain (4500 steps, ~2 h 40 min at one thread) is the longer of the two side by side.
+# 60%); a tabletop chain (4500 steps) took ~2 h 40 min at one thread, a MobileNav one (3800) less. Six chains
+# (2 envs x 3 seeds), at most one per core (``recipes.chain.train_chains``).
 RESULTS_BUDGET = ResultsBudget("results", episodes=1000,
                                start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 800},
                                steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 3000},
-                               batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500)
+                               batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500,
+                               seeds=(0, 1, 2))
 
 
 RL_ENV = "uvla/MobileNav-v0"  # the env of make results-rl

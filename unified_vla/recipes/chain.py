@@ -10,6 +10,7 @@ re-running a recipe continues where it stopped.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import time
 from collections.abc import Mapping
@@ -89,6 +90,18 @@ def final_loss(checkpoint: Path) -> float:
     return float(meta.trainer_state.get("loss", float("nan")))
 
 
+def train_seconds(checkpoint: Path) -> float | None:
+    """The wall-clock seconds of a run's training loop up to ``checkpoint``, summed over its resumes (the trainer
+    records them in every checkpoint, so a kept run still reports its time; process start-up is not counted).
+    None: a checkpoint from before they were recorded."""
+    from unified_vla.training.checkpoint import load_checkpoint
+    from unified_vla.training.run import TRAIN_SECONDS_KEY
+
+    meta, _ = load_checkpoint(checkpoint)
+    seconds = meta.trainer_state.get(TRAIN_SECONDS_KEY)
+    return None if seconds is None else float(seconds)
+
+
 # ---------------------------------------------------------------- stages as their own processes
 @dataclass(frozen=True)
 class TrainJob:
@@ -100,15 +113,29 @@ class TrainJob:
     command: list[str]  # without --resume
 
 
-def train_chains(chains: dict[str, list[TrainJob]]) -> None:
-    """Run each chain's jobs in order, the chains side by side; a complete run is kept, an interrupted one resumes."""
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS reports one, else ``os.cpu_count()``)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def train_chains(chains: dict[str, list[TrainJob]], jobs: int | None = None) -> None:
+    """Run each chain's jobs in order, at most ``jobs`` chains at a time (default: one per core, ``available_cores``:
+    more training processes than cores only slow each other down), started in the mapping's order. A complete run
+    is kept without taking a slot, an interrupted one resumes; a failed run stops the others and raises."""
     from unified_vla.training.checkpoint import list_checkpoints
 
-    queues = {key: list(jobs) for key, jobs in chains.items()}
+    jobs = available_cores() if jobs is None else jobs
+    if jobs < 1:
+        raise ConfigError("--jobs", jobs, "at least 1 training process at a time")
+    queues = {key: list(chain) for key, chain in chains.items()}
     running: dict[str, tuple[TrainJob, Path, subprocess.Popen]] = {}
     try:
         while queues or running:
             for key in [k for k in queues if k not in running]:
+                if len(running) >= jobs:
+                    break
                 while queues[key]:
                     job = queues[key].pop(0)
                     done = list_checkpoints(job.run_dir)
@@ -154,16 +181,18 @@ def collected(root: Path, episodes: int) -> bool:
     return found is not None
 
 
-def collect_demos(env_id: str, root: Path, episodes: int, num_envs: int, **options) -> None:
-    """``episodes`` expert demonstrations of ``env_id`` in ``root``, unless a complete collection is there."""
+def collect_demos(env_id: str, root: Path, episodes: int, num_envs: int, **options) -> bool:
+    """``episodes`` expert demonstrations of ``env_id`` in ``root``, unless a complete collection is there.
+    Returns whether it collected (False: the complete collection was kept)."""
     from unified_vla.data.collect import collect
 
     if collected(root, episodes):
-        return
+        return False
     say(f"collecting {episodes} expert episodes of {env_id}" + (f" (noise {options['noise']})" if options.get("noise") else ""))
     root.parent.mkdir(parents=True, exist_ok=True)
     collect(env_id, episodes=episodes, out=root, num_envs=num_envs, overwrite=root.exists(), show_progress=True,
             **options)
+    return True
 
 
 def prepare_data(budget, data_root: Path, num_envs: int, mixtures=None, eval_envs=EVAL_ENVS) -> None:

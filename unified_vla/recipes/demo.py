@@ -33,7 +33,8 @@ def demo_layout() -> Layout:
 
     The staged recipe (default and --quick): the datasets under ``runs/data`` (the mixtures' relative paths), a run
     folder per stage, summary.json, losses.png. --results: ``data/<env>``, its two mixtures, the start-frame and SFT
-    runs per evaluated env and their logs. --results-rl (``results_rl``): ``data/mobilenav``, its mixtures, start/
+    runs per evaluated env and seed (``start-<env>-seed<K>``; without ``-seed<K>``: a one-seed make results' runs)
+    and their logs. --results-rl (``results_rl``): ``data/mobilenav``, its mixtures, start/
     and sft/ and their logs, eval/, the RL seeds' runs and logs, the SFT control's run and log, the SB3 baseline's
     folder, rl_curve.png; with --sft-from, one folder per env (``mobilenav/``, ``tabletoppickplace/``) holding that
     env's runs. A new top-level output must be added here, or ``--fresh`` refuses the folders holding it (it never
@@ -42,10 +43,10 @@ def demo_layout() -> Layout:
     names = "|".join(sorted({short_env_name(env_id).lower() for env_id in RESULTS_DEMOS} | {"mobilenav"}))
     return Layout("demo", "uvla demo",
                   files=(r"summary\.json", r"losses\.png",  # the staged recipe
-                         rf"({names})(_start)?\.yaml", rf"(start|sft)-({names})\.log",  # --results
+                         rf"({names})(_start)?\.yaml", rf"(start|sft)-({names})(-seed\d+)?\.log",  # --results
                          r"(start|sft|control)\.log", r"rl-seed\d+\.log", r"rl_curve\.png"),  # --results-rl
                   folders=("runs", "t2a", "cpt", "sft",  # the staged recipe
-                           "data", f"(start|sft)-({names})",  # --results
+                           "data", rf"(start|sft)-({names})(-seed\d+)?",  # --results
                            "start", "eval", r"rl-seed\d+", r"sb3(-progress[0-9.e+-]+)?", "control",  # --results-rl
                            f"({names})"))  # --results-rl --sft-from
 

@@ -2,8 +2,9 @@
 
 Two starts:
 
-- ``--sft-from RESULTS_OUT`` (``make results-rl``): the SFT checkpoints ``make results`` left in RESULTS_OUT
-  (``sft-mobilenav``, ``sft-tabletoppickplace``: ``recipes.results.env_run_name``), the policies users bring to RL.
+- ``--sft-from RESULTS_OUT`` (``make results-rl``): the SFT checkpoints ``make results`` left in RESULTS_OUT, those
+  of the first training seed of ``RESULTS_BUDGET.seeds`` (``sft-mobilenav-seed0``, ``sft-tabletoppickplace-seed0``:
+  ``recipes.results.run_dirs``), the policies users bring to RL.
   The headline rows train on the **sparse success reward**; the progress term (``progress_row_reward``) gets a
   row of its own, in the envs that report a goal distance (MobileNav; the tabletop reports none). Each env's runs
   go in ``OUT/<env name>/``; nothing is written in RESULTS_OUT.
@@ -15,11 +16,12 @@ Then, per env:
 
 1. the SFT start on ``eval_episodes`` episodes (seeds ``EVAL_SEED_BASE + i``, each episode's flow noise seeded by
    its own seed: every row below is scored on the very same episodes);
-2. ``uvla stage rl --init SFT`` for each of ``seeds``, the seeds side by side, each evaluated at its end;
+2. ``uvla stage rl --init SFT`` for each of ``seeds``, the seeds side by side (one per core), each evaluated at its end;
 3. the equal-wall-clock control: the same SFT checkpoint trained further with SFT (its mixture, batch and lr,
    constant after a warm-up) for as many training seconds as the mean RL run spent (``max_seconds``; RL's
    rollouts + updates, neither side's evaluations counted). RL's row counts only as far as it beats this one. The
-   RL seeds share the cores while the controls run one per core, so if anything the control gets more compute;
+   RL seeds and the controls alike run at most one per core (``train_chains``, one thread each), so each second
+   of either is one core's;
 4. stable-baselines3 PPO on privileged state on the same env, reward and episodes (``uvla baseline sb3``);
 5. ``summary.json``, a table per env, and ``rl_curve.png``: per env success vs RL iteration and vs training time
    (two panels), the RL seeds, the SFT start, the control (its start and end) and SB3 (its final point) together.
@@ -36,9 +38,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from unified_vla.errors import ConfigError
-from unified_vla.recipes.budgets import RESULTS_DEMOS, RL_ENV, RLResultsBudget
+from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS, RL_ENV, RLResultsBudget
 from unified_vla.recipes.chain import TrainJob, collect_demos, results_mixtures, short_env_name, train_chains
-from unified_vla.recipes.results import env_run_name, stage_command
+from unified_vla.recipes.results import env_run_name, run_dirs, stage_command
 
 ENV = RL_ENV  # the env of the early-SFT start
 CONTROL_MAX_STEPS = 1_000_000  # the control's step bound: its max_seconds ends it long before
@@ -109,7 +111,8 @@ def _early_sft(budget: RLResultsBudget, preset: str, out: Path, num_envs: int) -
 def check_sft_from(sft_from: Path, out: Path, envs, preset: str) -> dict[str, tuple[Path, Path]]:
     """Each env's finished SFT checkpoint and its mixture in a ``make results`` --out folder, checked before anything
     runs: a missing or unfinished SFT would otherwise surface minutes in as a failed RL run, and writing into that
-    folder (or --fresh clearing it) would damage the results it holds."""
+    folder (or --fresh clearing it) would damage the results it holds. The SFT is that of the first training seed of
+    ``RESULTS_BUDGET.seeds`` (``sft-<env name>-seed0``): one start per env, the seed every make results trains first."""
     from unified_vla.training.checkpoint import checkpoint_step, list_checkpoints
 
     sft_from, out = Path(sft_from), Path(out)
@@ -120,10 +123,16 @@ def check_sft_from(sft_from: Path, out: Path, envs, preset: str) -> dict[str, tu
     if source == target or target in source.parents:
         raise ConfigError("--sft-from", str(sft_from), f"is --out ({out}) or inside it: results-rl writes its own "
                           "summary there and --fresh would clear it; pass another --out")
-    found = {}
+    found, seed = {}, RESULTS_BUDGET.seeds[0]
     for env in envs:
         name = env_run_name(env)
-        run, mixture = sft_from / f"sft-{name}", sft_from / f"{name}.yaml"
+        run, mixture = run_dirs(sft_from, env, seed)[1], sft_from / f"{name}.yaml"
+        if not run.is_dir():
+            older = sft_from / f"sft-{name}"  # the one-seed make results named its runs so (its seed: 0)
+            was = (f" ({older} is a one-seed make results' seed 0: rename it and start-{name} to {run.name} and "
+                   f"start-{name}-seed0)") if older.is_dir() and seed == 0 else ""
+            raise ConfigError("--sft-from", str(run), f"no such folder: make results writes the SFT of {env}, seed "
+                              f"{seed} there{was}; {hint}")
         checkpoints = list_checkpoints(run)
         if not checkpoints:
             raise ConfigError("--sft-from", str(run), f"holds no complete SFT checkpoint of {env}; {hint}")
@@ -138,7 +147,7 @@ def check_sft_from(sft_from: Path, out: Path, envs, preset: str) -> dict[str, tu
             raise ConfigError("--sft-from", str(run), f"its SFT stopped at step {step} of {steps}: re-run "
                               "`make results` to finish it (it resumes)")
         if not mixture.is_file():
-            raise ConfigError("--sft-from", str(mixture), f"no such file: the mixture sft-{name} trained on, which "
+            raise ConfigError("--sft-from", str(mixture), f"no such file: the mixture {run.name} trained on, which "
                               f"the SFT control trains on further; {hint}")
         found[env] = (checkpoints[-1], mixture)
     return found
@@ -149,8 +158,9 @@ def rl_from_starts(budget: RLResultsBudget, preset: str, starts: list[RLStart], 
     """Per start: its evaluation, RL x seeds on ``headline[env]`` (then on ``progress[env]`` where given), the
     equal-wall-clock SFT control and SB3; each env's summary, keyed by env id.
 
-    One env's RL seeds run side by side, the envs one after another (so one env's seeds share the cores only with
-    each other, as the RL rows' seconds assume); the envs' controls then run side by side, one core each."""
+    One env's RL seeds run side by side (at most one per core: ``train_chains``), the envs one after another (so
+    one env's seeds share the machine only with each other, as the RL rows' seconds assume); the envs' controls
+    then run side by side, one core each."""
     summaries: dict[str, dict] = {}
     for start in starts:  # 1. the starts, on the evaluation episodes
         scored = _evaluate(start.checkpoint, start.env, budget.eval_episodes, num_envs, start.folder / "eval" / "sft.json")
