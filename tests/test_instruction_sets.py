@@ -95,3 +95,27 @@ def test_generated_train_episodes_never_name_a_heldout_pair_or_wording(env_class
     finally:
         env.close()
     assert len(seen) >= 100
+
+
+def test_a_heldout_nav_pair_never_stands_in_a_train_room():
+    """Held out of the images too, as CLEVR-CoGenT holds its combinations out: were a held-out landmark a train room's
+    distractor, never its target, the image alone would teach the policy to avoid it, and held-out pairs would
+    measure that aversion rather than composition. Every colour and every kind still appears in train rooms, and
+    the held-out split's target is always a held-out pair."""
+    train, heldout = MobileNavEnv(), MobileNavEnv(split="heldout")
+    colours, kinds = set(), set()
+    try:
+        for seed in range(200):
+            train.reset(seed=seed)
+            pairs = [(landmark["colour"], landmark["kind"]) for landmark in train.landmarks]
+            assert not set(pairs) & NAV.heldout_pairs, (seed, pairs)
+            assert len(train.targets) == len(pairs)  # every landmark of a train room may be named
+            colours |= {c for c, _ in pairs}
+            kinds |= {k for _, k in pairs}
+            heldout.reset(seed=seed)
+            goal = heldout.landmarks[heldout.target]
+            assert (goal["colour"], goal["kind"]) in NAV.heldout_pairs
+    finally:
+        train.close()
+        heldout.close()
+    assert colours == set(COLOURS) and kinds == set(KINDS)

@@ -96,6 +96,14 @@ class MobileNavEnv(RendersCameras, TaskEnv):
         rng = self.np_random
         colours = [str(c) for c in rng.permutation(list(COLOURS))[:NUM_LANDMARKS]]
         kinds = [str(KINDS[int(k)]) for k in rng.integers(len(KINDS), size=NUM_LANDMARKS)]
+        # A held-out pair never stands in a train room, not even as a distractor (as CLEVR-CoGenT keeps its held-out
+        # combinations out of every training image). Were it there and never the target, the image alone would teach
+        # "never drive to the blue pillar", and a held-out pair would be scored against that learnt aversion rather
+        # than on composition (docs/results.md: 41% on held-out pairs beside 76% on train pairs, same wordings).
+        if self.split == "train":
+            for i in range(NUM_LANDMARKS):
+                while (colours[i], kinds[i]) in INSTRUCTIONS.heldout_pairs:
+                    kinds[i] = str(KINDS[int(rng.integers(len(KINDS)))])
         allowed = [i for i in range(NUM_LANDMARKS) if INSTRUCTIONS.allows(self.split, (colours[i], kinds[i]))]
         while not allowed:  # resample the target's kind until the split admits the pair
             kinds[0] = str(KINDS[int(rng.integers(len(KINDS)))])
