@@ -152,6 +152,10 @@ class LossConfig(_Frozen):
     # "mean": openpi's plain mean over all H x K cells, padding included -- the expert is fed and
     # supervised on every cell (the processor's action_mask is all ones), as pi0 is trained.
     reduction: Literal["masked", "mean"] = "masked"
+    # > 0 (ours, an ablation): + lambda_readout x the squared error of a linear head on the spatial readout predicting
+    # the chunk's mean normalised action (its active channels). The readout and the VLM under it then get a gradient
+    # that passes through neither the flow noise nor the DiT, toward features that say where the named target is.
+    lambda_readout: float = Field(default=0.0, ge=0)
 
 
 class ChainConfig(_Frozen):
@@ -371,6 +375,11 @@ ABLATIONS: dict[str, dict[str, Any]] = {
         "parent": "qwen-vla-tiny",
         "description": "the spatial readout conditioned on the instruction (each visual token FiLM-ed by the pooled text)",
         "overrides": {"expert.readout_conditioning": "instruction"},
+    },
+    "qwen-vla-tiny-readout-aux": {
+        "parent": "qwen-vla-tiny",
+        "description": "plus a linear head on the spatial readout regressing the chunk's mean action (loss.lambda_readout 1.0)",
+        "overrides": {"loss.lambda_readout": 1.0},
     },
     "qwen-vla-tiny-1draw": {
         "parent": "qwen-vla-tiny",

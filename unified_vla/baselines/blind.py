@@ -9,7 +9,8 @@ targets, so from the image alone it can rule out the landmarks whose pair is nev
 target; committing uniformly to one of the remaining ones is then the best it can do, because
 given the room the target is uniform among them. Its expected success on episode ``i`` is
 ``[target allowed] / |allowed landmarks|``; averaged over the evaluation seeds (``1000000 + i``)
-this is ~55% on the train split, not 33%.
+this was ~55% on the train split while held-out pairs stood in train rooms as distractors; since they never do
+(``envs.mobile_nav``), every landmark of a train room may be the target and the ceiling is chance, 33.3%.
 
 The numbers come from the env's own generator: each evaluation episode is reset with its seed
 and the landmarks present and the drawn target are read back, so they follow any change to the

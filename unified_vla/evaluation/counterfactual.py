@@ -1,8 +1,8 @@
 """Counterfactual evaluation (``uvla eval --counterfactual``): every room once per target it may name.
 
 Why: an ordinary evaluation draws one target per room, so a policy that ignores the instruction and
-always goes to, say, the nearest landmark still scores what chance and the room generator give it (~55%
-on MobileNav's train split, ``unified_vla.baselines.blind``), and its success cannot be told from
+always goes to, say, the nearest landmark still scores what chance and the room generator give it (33% on
+MobileNav's train split, ~55% when held-out pairs stood in its rooms: ``unified_vla.baselines.blind``), and its success cannot be told from
 grounding. Here room ``i`` (the layout of episode seed ``seed + i``) is run once per admissible target,
 through the env's ``reset(options={"target": k, "scope": ...})`` (the same room, start and template
 draw; only what the instruction names changes), and the report gives:

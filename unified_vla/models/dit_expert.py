@@ -193,6 +193,8 @@ class DiTActionExpert(nn.Module):
             self.readout_gate = nn.Parameter(torch.empty(self.readout_views * cells, context_width))  # [V * N, d_vlm]
             self.readout_proj = nn.Linear(context_width, e.width)
         self.readout_conditioning = e.readout_conditioning
+        if self.readout_views and preset.loss.lambda_readout > 0:  # the readout's own regression head (LossConfig)
+            self.readout_head = nn.Linear(e.width, a.action_dim)
         if self.readout_views and self.readout_conditioning == "instruction":
             self.instruction_query = nn.Parameter(torch.zeros(context_width))  # text attention pool; 0: a plain mean
             self.instruction_norm = nn.LayerNorm(context_width)

@@ -235,7 +235,23 @@ class FlowVLA(nn.Module):
         l_act = masked_flow_matching_loss(pred, target, mask)
         l_vl = self.vl_loss(context, batch) if with_vl else None
         loss = total_loss(l_act, l_vl, self.preset.loss.lambda_act, self.preset.loss.lambda_vl)
+        if self.preset.loss.lambda_readout > 0:
+            loss = loss + self.preset.loss.lambda_readout * self.readout_regression_loss(context, batch)
         return loss, l_act, l_vl
+
+    def readout_regression_loss(self, context: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Squared error of the readout head's guess of each sample's mean normalised action over its supervised
+        steps ``[B, K]``, averaged over the active channels of the samples that have images (0 without any)."""
+        observation = getattr(context, "observation", None)  # [B, d]; None: no spatial readout
+        head = getattr(getattr(self, "expert", None), "readout_head", None)
+        if observation is None or head is None:
+            return batch["actions"].new_zeros(())
+        mask = batch["action_mask"].float()  # [B, H, K]
+        target = (batch["actions"].float() * mask).sum(1) / mask.sum(1).clamp(min=1)  # [B, K]
+        has_image = (observation != 0).any(-1, keepdim=True)  # [B, 1]: the readout is exactly 0 without images
+        active = (mask.sum(1) > 0) & has_image  # [B, K]
+        error = (head(observation).float() - target).square() * active
+        return error.sum() / active.sum().clamp(min=1)
 
     # ---- torch.compile (opt-in: StageConfig.compile) ----------------------------------------------
     @property

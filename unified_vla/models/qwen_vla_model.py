@@ -99,7 +99,8 @@ class QwenVLAModel(FlowVLA):
         if self.expert.readout_conditioning == "instruction":
             film = [self.expert.instruction_query, *self.expert.instruction_norm.parameters(),
                     *self.expert.readout_film.parameters(), *self.expert.readout_mix.parameters()]
-        return [self.expert.readout_gate, *self.expert.readout_proj.parameters(), *film]
+        head = list(self.expert.readout_head.parameters()) if hasattr(self.expert, "readout_head") else []
+        return [self.expert.readout_gate, *self.expert.readout_proj.parameters(), *film, *head]
 
     def context_states(self, context: DiTContext) -> tuple[torch.Tensor, torch.Tensor]:
         return context.backbone_hidden, context.mask
