@@ -170,7 +170,12 @@ def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, 
     from unified_vla.policy import load_policy
     from unified_vla.training.checkpoint import load_checkpoint
 
-    result = load_stage_module("rl").main(_rl_config(), tmp_path / "rl", init=str(sft_run), progress=False)
+    # the progress term, so the 3-chunk rollouts carry a reward whatever the rooms: on the sparse reward alone no
+    # episode ends within them, every advantage is 0 and the expert rightly does not move
+    def rewarded(**changes):
+        return _rl_config(**{"progress_reward": 0.5, **changes})
+
+    result = load_stage_module("rl").main(rewarded(), tmp_path / "rl", init=str(sft_run), progress=False)
     checkpoint = list_checkpoints(tmp_path / "rl")[-1]
     meta, _ = load_checkpoint(checkpoint)
     assert meta.lineage.stage == "rl" and meta.lineage.parent["stage"] == "sft" and meta.step == 3
@@ -188,11 +193,11 @@ def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, 
     policy, _, _ = load_policy(tmp_path / "rl")  # uvla eval loads it like any stage's checkpoint
     assert policy.model.preset.name == "qwen-vla-tiny"
     with pytest.raises(ConfigError, match="already holds a run"):
-        load_stage_module("rl").main(_rl_config(), tmp_path / "rl", init=str(sft_run), progress=False)
+        load_stage_module("rl").main(rewarded(), tmp_path / "rl", init=str(sft_run), progress=False)
     # --resume with more iterations extends a run into the one that had asked for them (constant lr) ...
     rl = load_stage_module("rl").main
-    rl(_rl_config(iterations=2), tmp_path / "short", init=str(sft_run), progress=False)
-    extended = rl(_rl_config(), tmp_path / "short", init=str(sft_run), resume=True, progress=False)
+    rl(rewarded(iterations=2), tmp_path / "short", init=str(sft_run), progress=False)
+    extended = rl(rewarded(), tmp_path / "short", init=str(sft_run), resume=True, progress=False)
     longer = load_file(str(list_checkpoints(tmp_path / "short")[-1] / "model.safetensors"))
     assert list_checkpoints(tmp_path / "short")[-1].name == checkpoint.name
     assert all(torch.equal(longer[k], child[k]) for k in child)
@@ -200,7 +205,7 @@ def test_rl_stage_trains_the_expert_only_records_lineage_and_evaluates(sft_run, 
     # ... and refuses to shorten one, naming the field, its saved config untouched
     saved_config = (tmp_path / "short" / "config.yaml").read_text()
     with pytest.raises(ConfigError) as err:
-        rl(_rl_config(iterations=2), tmp_path / "short", init=str(sft_run), resume=True, progress=False)
+        rl(rewarded(iterations=2), tmp_path / "short", init=str(sft_run), resume=True, progress=False)
     assert (err.value.field, err.value.value) == ("iterations", 2) and "already done 3" in str(err.value)
     assert (tmp_path / "short" / "config.yaml").read_text() == saved_config
 
