@@ -88,3 +88,11 @@ def test_padding_never_enters_the_error_and_the_gradient_reaches_the_readout(pai
     aux.zero_grad()
     aux.readout_regression_loss(aux.prepare_context(batch), batch).backward()
     assert aux.expert.readout_gate.grad.abs().sum() > 0 and aux.expert.readout_head.weight.grad.abs().sum() > 0
+
+
+def test_a_preset_without_a_spatial_readout_refuses_the_regression_naming_the_field():
+    from unified_vla.errors import ConfigError
+
+    for name, overrides in (("qwen-vla-tiny", {"expert.spatial_readout_views": 0}), ("pi0-tiny", {})):
+        with pytest.raises(ConfigError, match="lambda_readout"):
+            get_preset(name, {**overrides, "loss.lambda_readout": 1.0})

@@ -228,6 +228,9 @@ class Preset(_Frozen):
         if self.expert.readout_conditioning != "none" and not self.expert.spatial_readout_views:
             raise ConfigError("expert.readout_conditioning", self.expert.readout_conditioning,
                               "conditions the spatial readout: set expert.spatial_readout_views > 0 (or conditioning none)")
+        if self.loss.lambda_readout > 0 and not self.expert.spatial_readout_views:
+            raise ConfigError("loss.lambda_readout", self.loss.lambda_readout,
+                              "regresses from the spatial readout: set expert.spatial_readout_views > 0 (or 0)")
         if self.size != "full" and self.backbone.pretrained_path is not None:
             raise ConfigError("backbone.pretrained_path", self.backbone.pretrained_path, "only full sizes load pretrained weights")
         return self

@@ -241,11 +241,9 @@ class FlowVLA(nn.Module):
 
     def readout_regression_loss(self, context: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Squared error of the readout head's guess of each sample's mean normalised action over its supervised
-        steps ``[B, K]``, averaged over the active channels of the samples that have images (0 without any)."""
-        observation = getattr(context, "observation", None)  # [B, d]; None: no spatial readout
-        head = getattr(getattr(self, "expert", None), "readout_head", None)
-        if observation is None or head is None:
-            return batch["actions"].new_zeros(())
+        steps ``[B, K]``, averaged over the active channels of the samples that have images (0 without any). Only
+        with ``loss.lambda_readout`` > 0, which the preset allows only beside a spatial readout (a DiT expert's)."""
+        observation, head = context.observation, self.expert.readout_head  # [B, d]; its Linear(d, K)
         mask = batch["action_mask"].float()  # [B, H, K]
         target = (batch["actions"].float() * mask).sum(1) / mask.sum(1).clamp(min=1)  # [B, K]
         has_image = (observation != 0).any(-1, keepdim=True)  # [B, 1]: the readout is exactly 0 without images

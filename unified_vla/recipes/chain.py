@@ -11,6 +11,7 @@ re-running a recipe continues where it stopped.
 from __future__ import annotations
 
 import os
+import statistics
 import subprocess
 import time
 from collections.abc import Mapping
@@ -88,6 +89,12 @@ def final_loss(checkpoint: Path) -> float:
 
     meta, _ = load_checkpoint(checkpoint)
     return float(meta.trainer_state.get("loss", float("nan")))
+
+
+def mean_and_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof=1) of per-seed values, the std 0.0 for one seed: how every recipe
+    (make results, uvla compare, uvla transfer) reports a number over its training seeds."""
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
 
 
 def train_seconds(checkpoint: Path) -> float | None:

@@ -12,7 +12,6 @@ the seeds, not on one run.
 from __future__ import annotations
 
 import json
-import statistics
 import sys
 import time
 from dataclasses import asdict
@@ -24,13 +23,14 @@ from unified_vla.recipes.chain import (
     collect_demos,
     evaluate_checkpoint,
     final_loss,
+    mean_and_std,
     results_mixtures,
     short_env_name,
     train_chains,
     train_seconds,
 )
 
-# How summary.json's "std" is computed: the sample standard deviation over seeds (statistics.stdev, ddof=1), 0.0 with
+# How summary.json's "std" is computed (``recipes.chain.mean_and_std``): the sample standard deviation over seeds (ddof=1), 0.0 with
 # one seed, as ``uvla compare`` and ``uvla transfer`` report theirs.
 STD_OVER_SEEDS = "sample (ddof=1); 0.0 with one seed"
 PHASES = ("start", "sft")  # a chain's two runs, in order: the start-frame stage, then SFT teleop from it
@@ -104,8 +104,9 @@ def across_seeds(rows: list[dict]) -> list[dict]:
     summary = []
     for (env_id, split), group in groups.items():
         rates = [row["success_rate"] for row in group]
+        mean, std = mean_and_std(rates)
         summary.append({"env": env_id, "split": split, "seeds": [row["seed"] for row in group], "success_rates": rates,
-                        "mean": statistics.fmean(rates), "std": statistics.stdev(rates) if len(rates) > 1 else 0.0,
+                        "mean": mean, "std": std,
                         **({"blind_bound": group[0]["blind_bound"]} if "blind_bound" in group[0] else {})})
     return summary
 

@@ -41,6 +41,7 @@ from unified_vla.recipes.chain import (
     collect_demos,
     eval_file,
     evaluate_checkpoint,
+    mean_and_std,
     schedule_overrides,
     short_env_name,
     stage_chain,
@@ -385,8 +386,8 @@ def build_results(budget: TransferBudget, env_id: str, preset, pretraining: list
                 rates = [e["splits"][split]["success_rate"] for e in rows]
                 k = sum(e["splits"][split]["successes"] for e in rows)
                 total = sum(e["splits"][split]["episodes"] for e in rows)
-                entry["success"][split] = {"mean": statistics.fmean(rates),
-                                           "std": statistics.stdev(rates) if len(rates) > 1 else 0.0,
+                mean, std = mean_and_std(rates)
+                entry["success"][split] = {"mean": mean, "std": std,
                                            "seed_rates": rates, "successes": k, "episodes": total,
                                            "pooled_rate": k / total, "ci95": list(wilson_interval(k, total))}
             curve.append(entry)

@@ -23,7 +23,7 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-from unified_vla.recipes.chain import STAGES, short_env_name, stage_chain
+from unified_vla.recipes.chain import STAGES, mean_and_std, short_env_name, stage_chain
 from unified_vla.recipes.compare.common import SPLITS, write_json
 from unified_vla.recipes.compare.recipe import Recipe
 
@@ -117,8 +117,8 @@ def build_results(specs, recipe: Recipe, seeds: list[int], runs: list[dict], eva
 
 
 def _mean_std(values: list[float]) -> dict:
-    return {"mean": statistics.fmean(values), "std": statistics.stdev(values) if len(values) > 1 else 0.0,
-            "values": values}
+    mean, std = mean_and_std(values)
+    return {"mean": mean, "std": std, "values": values}
 
 
 def _table_row(spec, runs: list[dict], evaluations: list[dict], measured: dict, recipe: Recipe) -> dict:
