@@ -119,3 +119,26 @@ def test_a_heldout_nav_pair_never_stands_in_a_train_room():
         train.close()
         heldout.close()
     assert colours == set(COLOURS) and kinds == set(KINDS)
+
+
+def test_a_heldout_tabletop_pair_never_stands_in_a_train_room():
+    """The tabletop's counterpart: no (cube, square) combination of a train room is a held-out pair, even one
+    the instruction does not name, so all four combinations of a train room may be named, every colour still
+    appears, and the held-out split's named pair is always a held-out one."""
+    train, heldout = TabletopPickPlaceEnv(resolution=64), TabletopPickPlaceEnv(resolution=64, split="heldout")
+    cubes, pads = set(), set()
+    try:
+        for seed in range(200):
+            train.reset(seed=seed)
+            colours = train.colours
+            combinations = {(colours[c], colours[p]) for c in ("cube_a", "cube_b") for p in ("pad_a", "pad_b")}
+            assert not combinations & TABLETOP.heldout_pairs, (seed, colours)
+            assert len(train.targets) == 4
+            cubes |= {colours["cube_a"], colours["cube_b"]}
+            pads |= {colours["pad_a"], colours["pad_b"]}
+            heldout.reset(seed=seed)
+            assert (heldout.colours[heldout.target_cube], heldout.colours[heldout.target_pad]) in TABLETOP.heldout_pairs
+    finally:
+        train.close()
+        heldout.close()
+    assert cubes == set(CUBE_COLOURS) and pads == set(PAD_COLOURS)

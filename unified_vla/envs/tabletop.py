@@ -138,8 +138,14 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
         target, scope = target_options(options)
         rng = self.np_random
         pair = self._sample_colour_pair()
-        other_cube = str(rng.choice([c for c in CUBE_COLOURS if c != pair[0]]))
-        other_pad = str(rng.choice([p for p in PAD_COLOURS if p != pair[1]]))
+        # A held-out pair never stands in a train room, not even as a (cube, square) combination nobody names (as
+        # CLEVR-CoGenT keeps its held-out combinations out of every training image): were the red cube and the
+        # orange square there and never asked together, the image alone would teach "never put red on orange",
+        # and a held-out pair would be scored against that learnt aversion rather than on composition.
+        fits = (lambda c, p: not INSTRUCTIONS.allows("heldout", (c, p))) if self.split == "train" else (lambda c, p: True)
+        other_cube = str(rng.choice([c for c in CUBE_COLOURS if c != pair[0] and fits(c, pair[1])]))
+        other_pad = str(rng.choice([p for p in PAD_COLOURS
+                                    if p != pair[1] and fits(pair[0], p) and fits(other_cube, p)]))
         self.colours = {"cube_a": pair[0], "cube_b": other_cube, "pad_a": pair[1], "pad_b": other_pad}
         # The target only changes the names the instruction uses: every draw below happens as in a plain reset,
         # so the template, the layout and the start are the room's whatever is named.
