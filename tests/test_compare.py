@@ -261,6 +261,7 @@ def test_the_results_recipe_is_uvla_demo_results_for_one_env():
                                              "sft": RESULTS_BUDGET.steps[env_id]}
         assert (recipe.demo_noise, recipe.demo_seed) == (RESULTS_DEMOS[env_id]["noise"], RESULTS_DEMOS[env_id]["seed"])
         assert recipe.lr == {"cpt": RESULTS_BUDGET.start_lr, "sft": RESULTS_BUDGET.lr}
+        assert recipe.min_lr_ratio == {"cpt": RESULTS_BUDGET.start_min_lr_ratio}
         assert stage_chain(get_preset("qwen-vla-tiny"), recipe.steps) == stage_chain(get_preset("pi0-tiny"), recipe.steps)  # no T2A
     with pytest.raises(ConfigError, match="one of"):
         load_recipe("results", envs=["uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"])
@@ -285,7 +286,7 @@ def test_a_start_frame_recipe_trains_the_same_chain_for_both_families(tmp_path):
     path = tmp_path / "start.yaml"
     path.write_text("name: start\ndata: start-frame\nenvs: [uvla/MobileNav-v0]\nepisodes: 2\ndemo_noise: 0.3\n"
                     "demo_seed: 100000\nsteps: {t2a: 0, cpt: 2, sft: 2}\nbatch_size: 2\neval_episodes: 1\n"
-                    "save_every: 2\nlr: {cpt: 0.002, sft: 0.001}\nwarmup_steps: 1\nlatency_repeats: 1\n")
+                    "save_every: 2\nlr: {cpt: 0.002, sft: 0.001}\nmin_lr_ratio: {cpt: 1.0}\nwarmup_steps: 1\nlatency_repeats: 1\n")
     out = tmp_path / "out"
     results = run_comparison(PRESETS, load_recipe(str(path)), 1, out, num_envs=1)
     assert [[(s["stage"], s["steps"], s["init"]) for s in r["stages"]] for r in results["runs"]] == [
@@ -296,6 +297,7 @@ def test_a_start_frame_recipe_trains_the_same_chain_for_both_families(tmp_path):
         cpt = json.loads((list_checkpoints(out / f"runs/{preset}/seed0/cpt")[-1] / "lineage.json").read_text())
         sft = json.loads((list_checkpoints(out / f"runs/{preset}/seed0/sft")[-1] / "lineage.json").read_text())
         assert cpt["parent"] is None and cpt["config"]["lr"] == 0.002 and cpt["config"]["mixture"].endswith("mobilenav_start.yaml")
+        assert cpt["config"]["min_lr_ratio"] == 1.0  # the recipe's floor
         assert sft["config"]["branch"] == "teleop" and sft["config"]["lr"] == 0.001
 
 

@@ -20,7 +20,8 @@ from unified_vla.training.checkpoint import list_checkpoints
 # below), seed 1 rather than the default 0 so that the lineage shows --set seed reached both runs.
 SMOKE = budgets.ResultsBudget("smoke", episodes=2, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
                                steps={env: 3 for env in budgets.RESULTS_DEMOS}, batch_size=2, start_lr=2e-3, lr=1e-3,
-                               warmup_steps=1, eval_episodes=1, save_every=1, counterfactual_rooms=1, seeds=(1,))
+                               warmup_steps=1, eval_episodes=1, save_every=1, counterfactual_rooms=1, seeds=(1,),
+                               start_min_lr_ratio=1.0)
 THREE_SEEDS = budgets.ResultsBudget(**{**SMOKE.__dict__, "seeds": (0, 1, 2)})
 NAV, TABLETOP = "uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"
 
@@ -59,6 +60,7 @@ def test_each_env_gets_its_own_demos_start_stage_sft_and_evaluation(results_run)
         assert start.name == f"step_{SMOKE.start_steps[env_id]:08d}"
         start_lineage = json.loads((start / "lineage.json").read_text())
         assert start_lineage["stage"] == "cpt" and start_lineage["config"]["lr"] == SMOKE.start_lr
+        assert start_lineage["config"]["min_lr_ratio"] == SMOKE.start_min_lr_ratio
         assert start_lineage["config"]["seed"] == 1 and (out / f"start-{name}-seed1.log").is_file()
         sft = list_checkpoints(out / f"sft-{name}-seed1")[-1]
         assert sft.name == f"step_{SMOKE.steps[env_id]:08d}"

@@ -54,6 +54,9 @@ class ResultsBudget:
     # training seeds: one chain per (env, seed), ``--set seed=K`` on both its stages (the same demos for every seed);
     # the project judges a learning claim on 3 seeds, mean ± std beside each seed's row
     seeds: tuple[int, ...] = (0, 1, 2)
+    # the start-frame stage's schedule floor (StageConfig.min_lr_ratio): the first decision is learnt only while the
+    # learning rate stays high (docs/results.md, "Grounding: the start-frame stage at a high learning rate")
+    start_min_lr_ratio: float = 0.1
 
 
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).

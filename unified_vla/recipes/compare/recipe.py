@@ -15,7 +15,7 @@ each preset's seconds split over its chain in the same step proportions, the ste
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -58,6 +58,8 @@ class Recipe(BaseModel):
     demo_noise: float = Field(default=0.0, ge=0)
     demo_seed: int | None = Field(default=None, ge=0, strict=True)
     lr: dict[Literal["t2a", "cpt", "sft"], float] = Field(default_factory=dict)  # per stage; default: each preset's config
+    # per stage: the schedule's floor as a fraction of lr (StageConfig.min_lr_ratio); default: each preset's config
+    min_lr_ratio: dict[Literal["t2a", "cpt", "sft"], Annotated[float, Field(ge=0, le=1)]] = Field(default_factory=dict)
     warmup_steps: int | None = Field(default=None, ge=0, strict=True)  # None: min(20, steps // 4) per stage
 
     @model_validator(mode="after")
@@ -140,7 +142,8 @@ def _results_recipe(envs: list[str] | None = None) -> Recipe:
                   steps=Steps(t2a=0, cpt=budget.start_steps[env_id], sft=budget.steps[env_id]),
                   batch_size=budget.batch_size, eval_episodes=budget.eval_episodes, save_every=budget.save_every,
                   demo_noise=RESULTS_DEMOS[env_id]["noise"], demo_seed=RESULTS_DEMOS[env_id]["seed"],
-                  lr={"cpt": budget.start_lr, "sft": budget.lr}, warmup_steps=budget.warmup_steps)
+                  lr={"cpt": budget.start_lr, "sft": budget.lr}, min_lr_ratio={"cpt": budget.start_min_lr_ratio},
+                  warmup_steps=budget.warmup_steps)
 
 
 def _quick_recipe() -> Recipe:

@@ -197,6 +197,8 @@ def train_preset_seed(preset, seed: int, recipe: Recipe, mixtures: dict[str, str
                      "warmup_steps": warmup, "log_every": max(1, min(10, plan.steps // 5)), "seed": seed}
         if plan.stage in recipe.lr:
             overrides["lr"] = recipe.lr[plan.stage]
+        if plan.stage in recipe.min_lr_ratio:
+            overrides["min_lr_ratio"] = recipe.min_lr_ratio[plan.stage]
         if plan.seconds is not None:
             overrides["max_seconds"] = plan.seconds
         if plan.stage == "sft" and recipe.data == "start-frame":
