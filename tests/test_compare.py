@@ -261,7 +261,8 @@ def test_the_results_recipe_is_uvla_demo_results_for_one_env():
                                              "sft": RESULTS_BUDGET.steps[env_id]}
         assert (recipe.demo_noise, recipe.demo_seed) == (RESULTS_DEMOS[env_id]["noise"], RESULTS_DEMOS[env_id]["seed"])
         assert recipe.lr == {"cpt": RESULTS_BUDGET.start_lr, "sft": RESULTS_BUDGET.lr}
-        assert recipe.min_lr_ratio == {"cpt": RESULTS_BUDGET.start_min_lr_ratio}
+        floor = RESULTS_BUDGET.start_min_lr_ratio
+        assert recipe.min_lr_ratio == ({"cpt": floor[env_id]} if env_id in floor else {})
         assert stage_chain(get_preset("qwen-vla-tiny"), recipe.steps) == stage_chain(get_preset("pi0-tiny"), recipe.steps)  # no T2A
     with pytest.raises(ConfigError, match="one of"):
         load_recipe("results", envs=["uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"])

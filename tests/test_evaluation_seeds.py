@@ -30,7 +30,7 @@ def shipped_collections() -> dict[str, range]:
     for budget in BUDGETS.values():  # the demo collects from seed 0 (uvla collect's and uvla data's default)
         out[f"demo {budget.name}"] = attempted(0, max(budget.eval_env_episodes, budget.other_episodes))
     for env_id, demos in RESULTS_DEMOS.items():
-        out[f"results {env_id}"] = attempted(demos["seed"], max(RESULTS_BUDGET.episodes, RL_RESULTS_BUDGET.episodes))
+        out[f"results {env_id}"] = attempted(demos["seed"], max(RESULTS_BUDGET.episodes[env_id], RL_RESULTS_BUDGET.episodes))
     return out
 
 

@@ -18,10 +18,10 @@ from unified_vla.training.checkpoint import list_checkpoints
 
 # One training seed (the training is this file's cost; three seeds are planned and summarised without training
 # below), seed 1 rather than the default 0 so that the lineage shows --set seed reached both runs.
-SMOKE = budgets.ResultsBudget("smoke", episodes=2, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
+SMOKE = budgets.ResultsBudget("smoke", episodes={env: 2 for env in budgets.RESULTS_DEMOS}, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
                                steps={env: 3 for env in budgets.RESULTS_DEMOS}, batch_size=2, start_lr=2e-3, lr=1e-3,
                                warmup_steps=1, eval_episodes=1, save_every=1, counterfactual_rooms=1, seeds=(1,),
-                               start_min_lr_ratio=1.0)
+                               start_min_lr_ratio={"uvla/MobileNav-v0": 1.0})
 THREE_SEEDS = budgets.ResultsBudget(**{**SMOKE.__dict__, "seeds": (0, 1, 2)})
 NAV, TABLETOP = "uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"
 
@@ -50,7 +50,7 @@ def test_each_env_gets_its_own_demos_start_stage_sft_and_evaluation(results_run)
         name = env_id.removeprefix("uvla/").removesuffix("-v0").lower()
         info = json.loads((out / "data" / name / "meta" / "info.json").read_text())
         assert info["uvla_env"] == env_id and info["uvla_expert_noise"] == demos["noise"]
-        assert info["uvla_episode_seeds"][0] == demos["seed"] and info["total_episodes"] == SMOKE.episodes
+        assert info["uvla_episode_seeds"][0] == demos["seed"] and info["total_episodes"] == SMOKE.episodes[env_id]
         data = str((out / "data" / name).resolve())
         start_spec, _ = load_mixture(out / f"{name}_start.yaml")  # validated like a shipped mixture
         assert [(s.path, s.episode_frames, s.stages) for s in start_spec.datasets] == [(data, (0, 1), ("cpt",))]
@@ -60,7 +60,7 @@ def test_each_env_gets_its_own_demos_start_stage_sft_and_evaluation(results_run)
         assert start.name == f"step_{SMOKE.start_steps[env_id]:08d}"
         start_lineage = json.loads((start / "lineage.json").read_text())
         assert start_lineage["stage"] == "cpt" and start_lineage["config"]["lr"] == SMOKE.start_lr
-        assert start_lineage["config"]["min_lr_ratio"] == SMOKE.start_min_lr_ratio
+        assert start_lineage["config"]["min_lr_ratio"] == SMOKE.start_min_lr_ratio.get(env_id, 0.1)  # else the config's
         assert start_lineage["config"]["seed"] == 1 and (out / f"start-{name}-seed1.log").is_file()
         sft = list_checkpoints(out / f"sft-{name}-seed1")[-1]
         assert sft.name == f"step_{SMOKE.steps[env_id]:08d}"

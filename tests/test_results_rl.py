@@ -34,7 +34,7 @@ SMOKE_FROM = RLResultsBudget(**{**SMOKE.__dict__, "seeds": (0,), "progress_row_r
                                 "rl_overrides": {**SMOKE.rl_overrides, "iterations": 1}})
 # one training seed: --sft-from starts from seed 0's SFT (RESULTS_BUDGET.seeds[0]), the only one it reads
 RESULTS_SMOKE = budgets.ResultsBudget(
-    "smoke", episodes=2, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
+    "smoke", episodes={env: 2 for env in budgets.RESULTS_DEMOS}, start_steps={env: 2 for env in budgets.RESULTS_DEMOS},
     steps={env: 2 for env in budgets.RESULTS_DEMOS}, batch_size=2, start_lr=2e-3, lr=1e-3, warmup_steps=1,
     eval_episodes=1, save_every=2, counterfactual_rooms=0, seeds=(0,))
 NAV, TABLETOP = "uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"

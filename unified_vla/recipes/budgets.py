@@ -41,7 +41,7 @@ BUDGETS = {
 @dataclass(frozen=True)
 class ResultsBudget:
     name: str
-    episodes: int  # demonstrations per evaluated env
+    episodes: dict  # env id -> its demonstrations (rooms: one episode each)
     start_steps: dict  # env id -> steps of its start-frame stage
     steps: dict  # env id -> steps of its SFT on whole episodes
     batch_size: int
@@ -54,9 +54,9 @@ class ResultsBudget:
     # training seeds: one chain per (env, seed), ``--set seed=K`` on both its stages (the same demos for every seed);
     # the project judges a learning claim on 3 seeds, mean ± std beside each seed's row
     seeds: tuple[int, ...] = (0, 1, 2)
-    # the start-frame stage's schedule floor (StageConfig.min_lr_ratio): the first decision is learnt only while the
-    # learning rate stays high (docs/results.md, "Grounding: the start-frame stage at a high learning rate")
-    start_min_lr_ratio: float = 0.1
+    # env id -> its start-frame stage's schedule floor (StageConfig.min_lr_ratio; an env not named keeps its stage
+    # config's): the first decision is learnt only while the learning rate stays high (docs/results.md, 2026-12-24)
+    start_min_lr_ratio: dict = field(default_factory=dict)
 
 
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
@@ -64,13 +64,16 @@ RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
                  "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
 # Start-frame steps: where each env's first decision had been learnt when measured (README, Results). SFT steps:
 # the tabletop's 3000-step schedule beat its 2000-step one at every checkpoint measured (71% at its step 2000 vs
-# 60%); a tabletop chain (4500 steps) took ~2 h 40 min at one thread, a MobileNav one (3800) less. Six chains
-# (2 envs x 3 seeds), at most one per core (``recipes.chain.train_chains``).
-RESULTS_BUDGET = ResultsBudget("results", episodes=1000,
-                               start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 800},
-                               steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 3000},
-                               batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=100, save_every=500,
-                               seeds=(0, 1, 2))
+# 60%); a tabletop chain (4500 steps) took ~2 h 40 min at one thread. MobileNav (2026-12-24, docs/results.md): the
+# start-frame stage read the instruction only while its lr stayed high (a constant 3e-3) and on many rooms (3000
+# rooms: within-room turn correlation 0.52 at step 800 where 1000 rooms gave 0.11, same seed), so its demos are 3000
+# rooms, its start stage 1600 steps at a constant lr, and a short SFT (1000) follows. Six chains (2 envs x 3
+# seeds), at most one per core (``recipes.chain.train_chains``); 200 + 200 evaluation episodes per seed.
+RESULTS_BUDGET = ResultsBudget("results", episodes={"uvla/TabletopPickPlace-v0": 1000, "uvla/MobileNav-v0": 3000},
+                               start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 1600},
+                               steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 1000},
+                               batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=200, save_every=500,
+                               seeds=(0, 1, 2), start_min_lr_ratio={"uvla/MobileNav-v0": 1.0})
 
 
 RL_ENV = "uvla/MobileNav-v0"  # the env of make results-rl

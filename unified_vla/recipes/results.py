@@ -4,7 +4,7 @@ The tiny model cannot learn the evaluated tasks through the staged recipe on a C
 trains on that env's DART-noised demos in two runs — a start-frame stage (``uvla stage cpt`` on each episode's first
 frame only, where the instruction picks the target) then SFT teleop on whole episodes from it — once per training
 seed of the budget (``--set seed=K`` on both runs; the same demos for every seed). The (env, seed) chains run at
-most one per core (``recipes.chain.train_chains``); then each seed's final SFT checkpoint is evaluated on 100 + 100
+most one per core (``recipes.chain.train_chains``); then each seed's final SFT checkpoint is evaluated on 200 + 200
 episodes, and the summary holds every seed's row beside the mean ± std over seeds: a learning claim here rests on
 the seeds, not on one run.
 """
@@ -72,11 +72,13 @@ def results_chains(budget: ResultsBudget, preset: str, out: Path,
             shared = ["--preset", preset, "--set", f"batch_size={budget.batch_size}",
                       "--set", f"warmup_steps={budget.warmup_steps}", "--set", f"save_every={budget.save_every}",
                       "--set", f"seed={seed}"]
+            start_floor = (["--set", f"min_lr_ratio={budget.start_min_lr_ratio[env_id]}"]
+                           if env_id in budget.start_min_lr_ratio else [])
             chains[(env_id, seed)] = [
                 TrainJob(f"start {key}", start_dir, budget.start_steps[env_id],
                          [*stage_command(), "cpt", "--mixture", str(start_mixture), "--out", str(start_dir), *shared,
                           "--set", f"steps={budget.start_steps[env_id]}", "--set", f"lr={budget.start_lr}",
-                          "--set", f"min_lr_ratio={budget.start_min_lr_ratio}"]),
+                          *start_floor]),
                 TrainJob(f"sft {key}", sft_dir, budget.steps[env_id],
                          [*stage_command(), "sft", "--branch", "teleop", "--mixture", str(mixture), "--init",
                           str(start_dir), "--out", str(sft_dir), *shared, "--set", f"steps={budget.steps[env_id]}",
@@ -125,8 +127,8 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
     for env_id in RESULTS_DEMOS:  # once per env, before the chains: every seed trains on the same demos
         name = env_run_name(env_id)
         data = out / "data" / name
-        collections[env_id] = {"episodes": budget.episodes,
-                               "seconds": collect_env_demos(env_id, data, budget.episodes, num_envs)}
+        collections[env_id] = {"episodes": budget.episodes[env_id],
+                               "seconds": collect_env_demos(env_id, data, budget.episodes[env_id], num_envs)}
         mixtures[env_id] = results_mixtures(out, name, data)
     chains = results_chains(budget, preset, out, mixtures)
     train_chains({chain_key(env_id, seed): chain for (env_id, seed), chain in chains.items()}, jobs=jobs)

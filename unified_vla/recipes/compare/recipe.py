@@ -130,7 +130,7 @@ def _demo_recipe() -> Recipe:
 
 def _results_recipe(envs: list[str] | None = None) -> Recipe:
     """``uvla demo --results``' recipe for one env (default navigation): its demos, noise and seed, steps, learning
-    rates, batch and 100 + 100 evaluation episodes (unified_vla.recipes.budgets RESULTS_BUDGET / RESULTS_DEMOS)."""
+    rates, batch and 200 + 200 evaluation episodes (unified_vla.recipes.budgets RESULTS_BUDGET / RESULTS_DEMOS)."""
     from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS
 
     envs = list(envs or ["uvla/MobileNav-v0"])
@@ -138,11 +138,11 @@ def _results_recipe(envs: list[str] | None = None) -> Recipe:
         raise ConfigError("--envs", " ".join(envs), f"the results recipe runs one of {', '.join(RESULTS_DEMOS)} "
                           "per comparison")
     env_id, budget = envs[0], RESULTS_BUDGET
-    return Recipe(name="results", data="start-frame", envs=envs, episodes=budget.episodes,
+    return Recipe(name="results", data="start-frame", envs=envs, episodes=budget.episodes[env_id],
                   steps=Steps(t2a=0, cpt=budget.start_steps[env_id], sft=budget.steps[env_id]),
                   batch_size=budget.batch_size, eval_episodes=budget.eval_episodes, save_every=budget.save_every,
                   demo_noise=RESULTS_DEMOS[env_id]["noise"], demo_seed=RESULTS_DEMOS[env_id]["seed"],
-                  lr={"cpt": budget.start_lr, "sft": budget.lr}, min_lr_ratio={"cpt": budget.start_min_lr_ratio},
+                  lr={"cpt": budget.start_lr, "sft": budget.lr}, min_lr_ratio={"cpt": budget.start_min_lr_ratio[env_id]} if env_id in budget.start_min_lr_ratio else {},
                   warmup_steps=budget.warmup_steps)
 
 
