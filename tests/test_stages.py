@@ -205,6 +205,31 @@ def test_ddp_two_processes_match_one_process(workspace, tmp_path):
     assert all(abs(a - b) <= 1e-5 for a, b in zip(one, two)), (one, two)
 
 
+def test_ddp_cpt_on_action_data_alone_matches_one_process(workspace, tmp_path):
+    """CPT trains the whole model, so a batch with no VL sample leaves the language head without a gradient: DDP
+    must allow it (it stopped at step 2 before: "Expected to have finished reduction in the prior iteration"), and two
+    processes at batch 2 give one process's losses at batch 4, as for T2A."""
+    mixture = tmp_path / "actions.yaml"
+    mixture.write_text("name: actions\ndescription: action data alone\ndatasets:\n"
+                       f"  - {{path: {workspace}/data/nav, weight: 1.0, loss: action, stages: [cpt]}}\n")
+    sets = {**QUICK, "steps": 3}
+    single = subprocess.run(
+        [sys.executable, str(STAGES_DIR / "cpt.py"), "--out", str(tmp_path / "one"), "--mixture", str(mixture),
+         *[f"--set={k}={v}" for k, v in sets.items()]], cwd=workspace, capture_output=True, text=True, timeout=600)
+    assert single.returncode == 0, single.stderr[-2000:]
+    double = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+         str(STAGES_DIR / "cpt.py"), "--out", str(tmp_path / "two"), "--mixture", str(mixture),
+         *[f"--set={k}={v}" for k, v in {**sets, "batch_size": 2}.items()]],
+        cwd=workspace, capture_output=True, text=True, timeout=600,
+    )
+    assert double.returncode == 0, double.stderr[-3000:]
+    one = [m["loss"] for m in read_metrics(tmp_path / "one")]
+    two = [m["loss"] for m in read_metrics(tmp_path / "two")]
+    assert len(one) == len(two) == 3
+    assert all(abs(a - b) <= 1e-5 for a, b in zip(one, two)), (one, two)
+
+
 def test_eval_reports_success_with_an_interval(workspace, tmp_path):
     load_stage_module("t2a").main(_config("t2a", workspace, steps=1), tmp_path / "t2a")
     out = tmp_path / "eval.json"

@@ -53,7 +53,11 @@ def wrap_model(model: nn.Module, ctx: DistContext, strategy: str = "ddp", bf16: 
     if strategy == "ddp":
         from torch.nn.parallel import DistributedDataParallel
 
-        return DistributedDataParallel(model, find_unused_parameters=False)
+        # Which parameters a step uses depends on its batch: a batch (or a whole mixture) without VL samples leaves the
+        # language head without a gradient, and DDP with find_unused_parameters=False then stops at the next step
+        # ("Expected to have finished reduction in the prior iteration"): measured on `uvla stage cpt --nproc 2` over
+        # start frames alone. Finding them costs one graph walk per step, small beside these models' steps.
+        return DistributedDataParallel(model, find_unused_parameters=True)
     if strategy == "fsdp2":
         # each rank keeps its own part of the weights it holds, and the ranks were seeded apart (seed + rank): rank
         # 0's weights first, as DDP starts from, or every tensor is a patchwork of the ranks' initialisations
