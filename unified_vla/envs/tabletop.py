@@ -142,7 +142,8 @@ class TabletopPickPlaceEnv(RendersCameras, TaskEnv):
         # CLEVR-CoGenT keeps its held-out combinations out of every training image): were the red cube and the
         # orange square there and never asked together, the image alone would teach "never put red on orange",
         # and a held-out pair would be scored against that learnt aversion rather than on composition.
-        fits = (lambda c, p: not INSTRUCTIONS.allows("heldout", (c, p))) if self.split == "train" else (lambda c, p: True)
+        def fits(cube: str, pad: str) -> bool:
+            return self.split != "train" or (cube, pad) not in INSTRUCTIONS.heldout_pairs
         other_cube = str(rng.choice([c for c in CUBE_COLOURS if c != pair[0] and fits(c, pair[1])]))
         other_pad = str(rng.choice([p for p in PAD_COLOURS
                                     if p != pair[1] and fits(pair[0], p) and fits(other_cube, p)]))

@@ -58,6 +58,10 @@ class ResultsBudget:
     # config's): the first decision is learnt only while the learning rate stays high (docs/results.md, 2026-12-24)
     start_min_lr_ratio: dict = field(default_factory=dict)
 
+    def start_floor(self, env_id: str) -> dict:
+        """The start-frame stage's ``min_lr_ratio`` override for ``env_id`` ({} where its config's floor stays)."""
+        return {"min_lr_ratio": self.start_min_lr_ratio[env_id]} if env_id in self.start_min_lr_ratio else {}
+
 
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
 RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},

@@ -72,8 +72,8 @@ def results_chains(budget: ResultsBudget, preset: str, out: Path,
             shared = ["--preset", preset, "--set", f"batch_size={budget.batch_size}",
                       "--set", f"warmup_steps={budget.warmup_steps}", "--set", f"save_every={budget.save_every}",
                       "--set", f"seed={seed}"]
-            start_floor = (["--set", f"min_lr_ratio={budget.start_min_lr_ratio[env_id]}"]
-                           if env_id in budget.start_min_lr_ratio else [])
+            start_floor = [arg for key, value in budget.start_floor(env_id).items()
+                           for arg in ("--set", f"{key}={value}")]
             chains[(env_id, seed)] = [
                 TrainJob(f"start {key}", start_dir, budget.start_steps[env_id],
                          [*stage_command(), "cpt", "--mixture", str(start_mixture), "--out", str(start_dir), *shared,

@@ -142,7 +142,8 @@ def _results_recipe(envs: list[str] | None = None) -> Recipe:
                   steps=Steps(t2a=0, cpt=budget.start_steps[env_id], sft=budget.steps[env_id]),
                   batch_size=budget.batch_size, eval_episodes=budget.eval_episodes, save_every=budget.save_every,
                   demo_noise=RESULTS_DEMOS[env_id]["noise"], demo_seed=RESULTS_DEMOS[env_id]["seed"],
-                  lr={"cpt": budget.start_lr, "sft": budget.lr}, min_lr_ratio={"cpt": budget.start_min_lr_ratio[env_id]} if env_id in budget.start_min_lr_ratio else {},
+                  lr={"cpt": budget.start_lr, "sft": budget.lr},
+                  min_lr_ratio={"cpt": floor for floor in budget.start_floor(env_id).values()},
                   warmup_steps=budget.warmup_steps)
 
 
