@@ -65,8 +65,12 @@ demo: setup  ## the whole tiny recipe: collect -> T2A -> CPT -> SFT -> eval (~10
 demo-quick: setup  ## the same recipe on the CI budget (a few minutes)
 	$(BIN)/uvla demo --quick --fresh --out runs/demo-quick
 
-results: setup  ## the longer run behind the README's results table
-	$(BIN)/uvla demo --results --out runs/results
+# make results: each training run on RESULTS_NPROC data-parallel processes (the chains then run one after another
+# on 2 cores); RESULTS_ENVS="uvla/MobileNav-v0" trains that env alone (default: both evaluated envs).
+RESULTS_NPROC ?= 2
+RESULTS_ENVS ?=
+results: setup  ## the longer run behind the README's results table (MobileNav ~25 min a seed on 2 cores)
+	$(BIN)/uvla demo --results --nproc $(RESULTS_NPROC) $(foreach env,$(RESULTS_ENVS),--env $(env)) --out runs/results
 
 results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside more SFT for the same time and SB3
 	$(BIN)/uvla demo --results-rl --sft-from runs/results --out runs/results-rl

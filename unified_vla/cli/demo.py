@@ -33,12 +33,16 @@ def demo(
     sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (its first seed's: sft-mobilenav-seed0, sft-tabletoppickplace-seed0) on the sparse reward (default: an early SFT of its own)."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla demo wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
+    envs: list[str] = typer.Option([], "--env", help="With --results: train and evaluate only this env (repeatable; default: uvla/TabletopPickPlace-v0 and uvla/MobileNav-v0)."),
+    nproc: int = typer.Option(1, "--nproc", help="With --results: data-parallel processes per training run (uvla stage --nproc, the batch split over them); the chains then run one per NPROC cores."),
 ) -> None:
     """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
     if quick + results + results_rl > 1:
         raise ConfigError("--quick/--results/--results-rl", "several", "choose one budget")
     if sft_from is not None and not results_rl:
         raise ConfigError("--sft-from", str(sft_from), "only with --results-rl (the SFT checkpoints RL starts from)")
+    if (envs or nproc != 1) and not results:
+        raise ConfigError("--env/--nproc", " ".join(envs) or str(nproc), "only with --results (make results' chains)")
     if sft_from is not None:  # before --fresh clears anything: a missing start or an overlap with --out is refused
         from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
         from unified_vla.recipes.results_rl import check_sft_from
@@ -61,7 +65,7 @@ def demo(
         from unified_vla.recipes.budgets import RESULTS_BUDGET
         from unified_vla.recipes.results import run_results
 
-        summary = run_results(RESULTS_BUDGET, preset, out, num_envs)
+        summary = run_results(RESULTS_BUDGET, preset, out, num_envs, envs=envs, nproc=nproc)
         console.print(results_table(summary))
         console.print(f"summary: {out / 'summary.json'}")
         return
@@ -111,8 +115,13 @@ def results_table(summary: dict) -> Table:
             table.add_row(short_env_name(env_id), f"{phase} loss at end", "",
                           *(f"{stages[(env_id, seed, phase)]['final_loss']:.4f}" for seed in seeds))
         seconds = {row["seed"]: row["seconds"] for row in summary["evaluations"] if row["env"] == env_id}
-        table.add_row(short_env_name(env_id), "time (collect + start + sft)", "",
+        table.add_row(short_env_name(env_id), f"time (collect + start + sft, {summary.get('nproc', 1)} proc)", "",
                       *("-" if seconds[seed] is None else f"{seconds[seed] / 60:.1f} min" for seed in seeds))
+        evaluating = {row["seed"]: row.get("eval_seconds") for row in summary["evaluations"] if row["env"] == env_id}
+        table.add_row(short_env_name(env_id), "time (evaluation)", "",
+                      *("-" if evaluating[seed] is None else f"{evaluating[seed] / 60:.1f} min" for seed in seeds))
+    if summary.get("wall_seconds") is not None:
+        table.add_row("all", "wall-clock of this command", f"{summary['wall_seconds'] / 60:.1f} min")
     return table
 
 

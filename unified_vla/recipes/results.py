@@ -17,9 +17,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from unified_vla.errors import ConfigError
 from unified_vla.recipes.budgets import RESULTS_DEMOS, ResultsBudget
 from unified_vla.recipes.chain import (
     TrainJob,
+    available_cores,
     collect_demos,
     evaluate_checkpoint,
     final_loss,
@@ -59,17 +61,29 @@ def chain_key(env_id: str, seed: int) -> str:
     return f"{short_env_name(env_id)} seed {seed}"
 
 
-def results_chains(budget: ResultsBudget, preset: str, out: Path,
-                   mixtures: dict[str, tuple[Path, Path]]) -> dict[tuple[str, int], list[TrainJob]]:
+def per_process_batch(budget: ResultsBudget, nproc: int) -> int:
+    """The ``batch_size`` each of ``nproc`` data-parallel processes takes so that their global batch is the
+    budget's: the same optimisation whatever the number of processes, only faster."""
+    if nproc < 1 or budget.batch_size % nproc:
+        raise ConfigError("--nproc", nproc, f"the results budget's batch of {budget.batch_size} must split evenly "
+                          "over the processes (1, 2, 4, ...)")
+    return budget.batch_size // nproc
+
+
+def results_chains(budget: ResultsBudget, preset: str, out: Path, mixtures: dict[str, tuple[Path, Path]],
+                   nproc: int = 1) -> dict[tuple[str, int], list[TrainJob]]:
     """(env, seed) -> its start-frame stage then SFT teleop, seed-major (every env's seed 0 first: an interrupted
     run has whole seeds), both runs on the seed's ``--set seed=K``. ``mixtures``: env id -> its start-frame and
-    whole-episode mixtures (``recipes.chain.results_mixtures``)."""
+    whole-episode mixtures (``recipes.chain.results_mixtures``). ``nproc`` > 1: each run is ``uvla stage --nproc``
+    with the budget's batch split over the processes (``per_process_batch``)."""
+    batch = per_process_batch(budget, nproc)
+    processes = ["--nproc", str(nproc)] if nproc > 1 else []
     chains = {}
     for seed in budget.seeds:
         for env_id, (start_mixture, mixture) in mixtures.items():
             key = chain_key(env_id, seed)
             start_dir, sft_dir = run_dirs(out, env_id, seed)
-            shared = ["--preset", preset, "--set", f"batch_size={budget.batch_size}",
+            shared = [*processes, "--preset", preset, "--set", f"batch_size={batch}",
                       "--set", f"warmup_steps={budget.warmup_steps}", "--set", f"save_every={budget.save_every}",
                       "--set", f"seed={seed}"]
             start_floor = [arg for key, value in budget.start_floor(env_id).items()
@@ -114,23 +128,41 @@ def across_seeds(rows: list[dict]) -> list[dict]:
     return summary
 
 
-def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2, jobs: int | None = None) -> dict:
-    """Per evaluated env: collect its demos; per (env, seed) a start-frame stage then SFT teleop on them (at most
-    ``jobs`` chains at a time, default one per core); evaluate every seed's final SFT checkpoint.
+def results_envs(envs) -> tuple[str, ...]:
+    """The evaluated envs a results run trains (``--env``, repeatable; none: every env of ``RESULTS_DEMOS``), in
+    that mapping's order."""
+    if not envs:
+        return tuple(RESULTS_DEMOS)
+    for env_id in envs:
+        if env_id not in RESULTS_DEMOS:
+            raise ConfigError("--env", env_id, f"make results trains {', '.join(RESULTS_DEMOS)}")
+    return tuple(env_id for env_id in RESULTS_DEMOS if env_id in envs)
 
-    Each evaluation row carries its ``seed``, ``checkpoint`` and ``seconds``: the chain's time, its env's collection
+
+def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2, jobs: int | None = None,
+                envs=None, nproc: int = 1) -> dict:
+    """Per evaluated env (``envs``, default all): collect its demos; per (env, seed) a start-frame stage then SFT
+    teleop on them, each run on ``nproc`` data-parallel processes (at most ``jobs`` chains at a time, default one
+    per ``nproc`` cores); evaluate every seed's final SFT checkpoint.
+
+    Each evaluation row carries its ``seed``, ``checkpoint``, ``seconds`` — the chain's time, its env's collection
     (shared by the seeds) plus both runs' training loops (``recipes.chain.train_seconds``; None where a kept part
-    recorded none). ``across_seeds``: per (env, split) the mean and std of success over the seeds."""
+    recorded none) — and ``eval_seconds``, that seed's evaluation in the env. ``across_seeds``: per (env, split)
+    the mean and std of success over the seeds; ``wall_seconds``: this call from start to summary."""
     from unified_vla.training.checkpoint import list_checkpoints
 
+    started = time.perf_counter()
+    envs = results_envs(envs)
+    per_process_batch(budget, nproc)  # refused before anything is collected
+    jobs = max(1, available_cores() // nproc) if jobs is None else jobs
     collections, mixtures = {}, {}
-    for env_id in RESULTS_DEMOS:  # once per env, before the chains: every seed trains on the same demos
+    for env_id in envs:  # once per env, before the chains: every seed trains on the same demos
         name = env_run_name(env_id)
         data = out / "data" / name
         collections[env_id] = {"episodes": budget.episodes[env_id],
                                "seconds": collect_env_demos(env_id, data, budget.episodes[env_id], num_envs)}
         mixtures[env_id] = results_mixtures(out, name, data)
-    chains = results_chains(budget, preset, out, mixtures)
+    chains = results_chains(budget, preset, out, mixtures, nproc=nproc)
     train_chains({chain_key(env_id, seed): chain for (env_id, seed), chain in chains.items()}, jobs=jobs)
     stages, evaluations = [], []
     for (env_id, seed), chain in chains.items():
@@ -141,11 +173,14 @@ def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2
             stages.append({"stage": job.label, "phase": phase, "env": env_id, "seed": seed, "steps": job.steps,
                            "final_loss": final_loss(checkpoint), "seconds": seconds[-1], "checkpoint": str(checkpoint)})
         total = None if None in seconds else sum(seconds)
-        evaluations += [{"seed": seed, **row, "checkpoint": str(checkpoint), "seconds": total}
-                        for row in evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs,
-                                                       counterfactual_rooms=budget.counterfactual_rooms)]
-    summary = {"budget": asdict(budget), "preset": preset, "demos": RESULTS_DEMOS, "collections": collections,
-               "stages": stages, "evaluations": evaluations, "across_seeds": across_seeds(evaluations),
-               "std": STD_OVER_SEEDS}
+        evaluating = time.perf_counter()
+        rows = evaluate_checkpoint(checkpoint, [env_id], budget.eval_episodes, num_envs,
+                                   counterfactual_rooms=budget.counterfactual_rooms)
+        evaluations += [{"seed": seed, **row, "checkpoint": str(checkpoint), "seconds": total,
+                         "eval_seconds": time.perf_counter() - evaluating} for row in rows]
+    summary = {"budget": asdict(budget), "preset": preset, "nproc": nproc, "demos": RESULTS_DEMOS,
+               "collections": collections, "stages": stages, "evaluations": evaluations,
+               "across_seeds": across_seeds(evaluations), "std": STD_OVER_SEEDS,
+               "wall_seconds": time.perf_counter() - started}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
