@@ -156,6 +156,13 @@ SUCCESSES = {(NAV, "train"): [7, 9, 9], (NAV, "heldout"): [1, 2, 2], (TABLETOP, 
 @pytest.fixture
 def three_seeds(monkeypatch, tmp_path):
     """run_results at three seeds with collection, training and evaluation replaced: what it planned and wrote."""
+    summary, planned = _stubbed_results(monkeypatch, tmp_path, jobs=2)
+    return tmp_path, summary, planned
+
+
+def _stubbed_results(monkeypatch, tmp_path, **options):
+    """``run_results(THREE_SEEDS, ..., **options)`` with collection, training and evaluation replaced by stand-ins:
+    its summary and what it handed ``train_chains`` (the chains and ``jobs``)."""
     from unified_vla.evaluation.stats import wilson_interval
 
     planned = {}
@@ -177,8 +184,46 @@ def three_seeds(monkeypatch, tmp_path):
     monkeypatch.setattr(results, "final_loss", lambda checkpoint: 0.5)
     monkeypatch.setattr(results, "train_seconds", lambda checkpoint: stage_seconds[checkpoint.parent.parent.name.split("-")[0]])
     monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints", lambda run: [run / "checkpoints" / "step_3"])
-    summary = results.run_results(THREE_SEEDS, "qwen-vla-tiny", tmp_path, num_envs=1, jobs=2)
-    return tmp_path, summary, planned
+    summary = results.run_results(THREE_SEEDS, "qwen-vla-tiny", tmp_path, num_envs=1, **options)
+    return summary, planned
+
+
+def test_nproc_splits_the_batch_over_the_processes_of_each_run(tmp_path):
+    mixtures = {NAV: (tmp_path / "nav_start.yaml", tmp_path / "nav.yaml")}
+    budget = budgets.ResultsBudget(**{**THREE_SEEDS.__dict__, "batch_size": 32})
+    one, two = (results.results_chains(budget, "qwen-vla-tiny", tmp_path, mixtures, nproc=n) for n in (1, 2))
+    for jobs_one, jobs_two in zip(one.values(), two.values(), strict=True):
+        for single, parallel in zip(jobs_one, jobs_two, strict=True):
+            assert "--nproc" not in single.command
+            assert parallel.command[parallel.command.index("--nproc") + 1] == "2"
+            batches = [[v for f, v in zip(job.command, job.command[1:]) if f == "--set" and v.startswith("batch_size=")]
+                       for job in (single, parallel)]
+            assert batches == [["batch_size=32"], ["batch_size=16"]]  # the same global batch
+            drop = {"--nproc", "2", "batch_size=32", "batch_size=16"}  # everything else is the same command
+            assert [a for a in single.command if a not in drop] == [a for a in parallel.command if a not in drop]
+    with pytest.raises(ConfigError) as err:
+        results.results_chains(budget, "qwen-vla-tiny", tmp_path, mixtures, nproc=3)
+    assert err.value.field == "--nproc" and "32" in str(err.value)
+
+
+def test_one_env_on_two_processes_runs_its_chains_one_at_a_time_on_two_cores(monkeypatch, tmp_path):
+    monkeypatch.setattr(results, "available_cores", lambda: 2)
+    summary, planned = _stubbed_results(monkeypatch, tmp_path, envs=[NAV], nproc=2)
+    assert planned["jobs"] == 1 and list(planned["chains"]) == [f"MobileNav seed {seed}" for seed in (0, 1, 2)]
+    assert all("--nproc" in job.command for jobs in planned["chains"].values() for job in jobs)
+    assert {row["env"] for row in summary["evaluations"]} == {NAV} and list(summary["collections"]) == [NAV]
+    assert summary["nproc"] == 2 and summary["wall_seconds"] >= 0
+    assert all(row["eval_seconds"] >= 0 for row in summary["evaluations"])
+
+
+def test_an_env_results_does_not_train_is_refused_before_anything_runs(monkeypatch, tmp_path):
+    with pytest.raises(ConfigError) as err:
+        _stubbed_results(monkeypatch, tmp_path, envs=["uvla/MobileNav-v9"])
+    assert err.value.field == "--env" and "uvla/MobileNav-v9" in str(err.value)
+    with pytest.raises(ConfigError) as err:  # THREE_SEEDS' batch of 2 does not split over 4 processes
+        _stubbed_results(monkeypatch, tmp_path, nproc=4)
+    assert err.value.field == "--nproc"
+    assert not (tmp_path / "summary.json").exists()
 
 
 def test_the_summary_holds_every_seeds_row_and_the_mean_and_sample_std_over_seeds(three_seeds):
@@ -326,3 +371,17 @@ def test_train_chains_refuses_fewer_than_one_job(tmp_path, fake_processes):
     with pytest.raises(ConfigError) as err:
         chain.train_chains(_fake_chains(tmp_path, 1), jobs=0)
     assert err.value.field == "--jobs" and not fake_processes.started
+
+
+def test_the_cli_takes_env_and_nproc_only_with_results(tmp_path):
+    from typer.testing import CliRunner
+
+    from unified_vla.cli.main import app
+
+    out = tmp_path / "out"
+    for extra in (["--env", NAV], ["--nproc", "2"]):
+        result = CliRunner().invoke(app, ["demo", "--quick", *extra, "--out", str(out)])
+        assert result.exit_code == 2 and "only with --results" in result.output, extra
+    result = CliRunner().invoke(app, ["demo", "--results", "--env", "uvla/Nowhere-v0", "--out", str(out)])
+    assert result.exit_code == 2 and "uvla/Nowhere-v0" in result.output and NAV in result.output
+    assert not out.exists()  # refused before the folder is marked

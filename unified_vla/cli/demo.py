@@ -43,6 +43,12 @@ def demo(
         raise ConfigError("--sft-from", str(sft_from), "only with --results-rl (the SFT checkpoints RL starts from)")
     if (envs or nproc != 1) and not results:
         raise ConfigError("--env/--nproc", " ".join(envs) or str(nproc), "only with --results (make results' chains)")
+    if results:  # an env or process count make results cannot run is refused before --fresh clears anything
+        from unified_vla.recipes.budgets import RESULTS_BUDGET
+        from unified_vla.recipes.results import per_process_batch, results_envs
+
+        results_envs(envs)
+        per_process_batch(RESULTS_BUDGET, nproc)
     if sft_from is not None:  # before --fresh clears anything: a missing start or an overlap with --out is refused
         from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
         from unified_vla.recipes.results_rl import check_sft_from

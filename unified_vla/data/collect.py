@@ -317,11 +317,16 @@ def _pid_alive(pid: int) -> bool:
 def _collect_into(root, dataset, env_id, episodes, seed, noise, split, height, width, num_envs, keep_failures,
                   rerun, repo_id, show_progress, features, previous_seeds, body, paired=False,
                   previous_targets=()) -> CollectSummary:
+    import datasets
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from unified_vla.data.writer import ACTION_KEY, EMBODIMENT_INFO_KEY, STATE_KEY, update_info
     from unified_vla.envs.vector import make_vector_env, reset_envs
+
+    # LeRobot's save_episode runs a `datasets` map per episode, each with its own progress bar: 3000 episodes
+    # wrote 6000 bar lines into make results' log around the one bar of this collection
+    datasets.disable_progress_bars()
 
     if dataset is None:
         dataset = LeRobotDataset.create(
