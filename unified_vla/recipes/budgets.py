@@ -73,7 +73,7 @@ RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
 # rooms: within-room turn correlation 0.52 at step 800 where 1000 rooms gave 0.11, same seed); when it begins to
 # depends on the seed (seeds 1 and 2 by step 1200-1600, seed 0 between 1600 and 2000), so its demos are 3000 rooms,
 # its start stage 2000 steps at a constant lr, and a short SFT (1000) follows. Six chains (2 envs x 3 seeds), at
-# most one per core (``recipes.chain.train_chains``); 200 + 200 evaluation episodes per seed.
+# most one per ``nproc`` cores (``recipes.chain.train_chains``; make results: each on both); 200 + 200 eval episodes.
 RESULTS_BUDGET = ResultsBudget("results", episodes={"uvla/TabletopPickPlace-v0": 1000, "uvla/MobileNav-v0": 3000},
                                start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 2000},
                                steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 1000},

@@ -4,7 +4,9 @@ The tiny model cannot learn the evaluated tasks through the staged recipe on a C
 trains on that env's DART-noised demos in two runs — a start-frame stage (``uvla stage cpt`` on each episode's first
 frame only, where the instruction picks the target) then SFT teleop on whole episodes from it — once per training
 seed of the budget (``--set seed=K`` on both runs; the same demos for every seed). The (env, seed) chains run at
-most one per core (``recipes.chain.train_chains``); then each seed's final SFT checkpoint is evaluated on 200 + 200
+most one per ``nproc`` cores (``recipes.chain.train_chains``): ``make results`` trains each run on both cores
+(``--nproc 2``, the batch split over them), one chain after another, so each seed's time is that of one chain on
+the machine; then each seed's final SFT checkpoint is evaluated on 200 + 200
 episodes, and the summary holds every seed's row beside the mean ± std over seeds: a learning claim here rests on
 the seeds, not on one run.
 """
