@@ -342,3 +342,18 @@ def test_ema_in_the_loop_follows_its_formula_and_is_what_eval_loads(workspace, t
         assert torch.equal(params[name].detach(), ema[name].to(params[name].dtype)), name
     plain, _, _ = load_policy(tmp_path / "ema", use_ema=False)
     assert all(torch.equal(dict(plain.model.named_parameters())[n].detach(), w2[n]) for n in trainable)
+
+
+def test_nproc_refuses_a_mixture_that_does_not_validate_before_torchrun_starts(tmp_path, monkeypatch):
+    """A mixture whose name is not its file's stem (seen: ``name: tt_start`` in start.yaml) was reported once per
+    process, under torchrun's ChildFailedError traceback; now in one line before any process starts."""
+    from unified_vla.cli import stage as stage_cli
+
+    launched = []
+    monkeypatch.setattr(stage_cli, "_launch_torchrun", lambda *args: launched.append(args))
+    mixture = tmp_path / "start.yaml"
+    mixture.write_text("name: tt_start\ndescription: d\ndatasets:\n  - {path: data, weight: 1.0, loss: action, stages: [cpt]}\n")
+    result = runner.invoke(app, ["stage", "cpt", "--nproc", "2", "--mixture", str(mixture), "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2 and not launched
+    assert "'name'" in result.stderr and "tt_start" in result.stderr and result.stderr.count("error:") == 1
+    assert not (tmp_path / "run").exists()

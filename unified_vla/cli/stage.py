@@ -70,6 +70,11 @@ def _stage_command(stage: str):
         resolve_device(device)  # refused in one line before the config, the data or the model is read
         resolved = resolve_config(stage, preset, config, mixture, branch, sets)
         if nproc > 1 and "WORLD_SIZE" not in os.environ:
+            from unified_vla.data.mixture import load_mixture
+
+            # a mixture that does not validate is refused here in one line, not once per process under
+            # torchrun's own traceback
+            load_mixture(resolved.mixture)
             _launch_torchrun(stage, nproc, {"out": out, "preset": preset, "config": config, "mixture": mixture,
                                             "init": init, "resume": resume, "branch": branch, "set": sets,
                                             "no-verify": no_verify, "device": device})
