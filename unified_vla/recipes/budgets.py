@@ -66,19 +66,23 @@ class ResultsBudget:
 # Each evaluated env's demonstrations: DART noise and the first episode seed (those of the README rows).
 RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
                  "uvla/MobileNav-v0": {"noise": 0.3, "seed": 100_000}}
-# Start-frame steps: where each env's first decision had been learnt when measured (README, Results). SFT steps:
-# the tabletop's 3000-step schedule beat its 2000-step one at every checkpoint measured (71% at its step 2000 vs
+# Start-frame steps: where each env's first decision had been learnt when measured (README, Results). SFT steps, on
+# the old rooms (2026-12-16): the tabletop's 3000-step schedule beat its 2000-step one (71% at its step 2000 vs
 # 60%); a tabletop chain (4500 steps) took ~2 h 40 min at one thread. MobileNav (2026-12-24, docs/results.md): the
 # start-frame stage read the instruction only while its lr stayed high (a constant 3e-3) and on many rooms (3000
 # rooms: within-room turn correlation 0.52 at step 800 where 1000 rooms gave 0.11, same seed); when it begins to
 # depends on the seed (seeds 1 and 2 by step 1200-1600, seed 0 between 1600 and 2000), so its demos are 3000 rooms,
 # its start stage 2000 steps at a constant lr, and a short SFT (1000) follows. Six chains (2 envs x 3 seeds), at
 # most one per ``nproc`` cores (``recipes.chain.train_chains``; make results: each on both); 200 + 200 eval episodes.
-RESULTS_BUDGET = ResultsBudget("results", episodes={"uvla/TabletopPickPlace-v0": 1000, "uvla/MobileNav-v0": 3000},
+# The tabletop (2026-12-25, seed 0 run piece by piece): the same two levers, 2000 rooms and a start stage at a
+# constant lr, then SFT 2000 scored 90% train / 61% held-out / 91% counterfactual (blind 25%) where 1000 rooms, a
+# decaying start lr and SFT 3000 had scored 39% / 2% on its last re-run.
+RESULTS_BUDGET = ResultsBudget("results", episodes={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 3000},
                                start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 2000},
-                               steps={"uvla/TabletopPickPlace-v0": 3000, "uvla/MobileNav-v0": 1000},
+                               steps={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 1000},
                                batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=200, save_every=500,
-                               seeds=(0, 1, 2), start_min_lr_ratio={"uvla/MobileNav-v0": 1.0})
+                               seeds=(0, 1, 2), start_min_lr_ratio={"uvla/MobileNav-v0": 1.0,
+                                                                      "uvla/TabletopPickPlace-v0": 1.0})
 
 
 RL_ENV = "uvla/MobileNav-v0"  # the env of make results-rl
