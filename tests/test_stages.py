@@ -192,10 +192,15 @@ def test_resume_after_sigkill_is_bit_identical(workspace, tmp_path):
 def test_ddp_two_processes_match_one_process(workspace, tmp_path):
     single = _script("t2a", tmp_path / "one", workspace, "--set=steps=3", "--set=batch_size=4")
     assert single.returncode == 0, single.stderr[-2000:]
+    _two_processes_match(workspace, tmp_path, "t2a", workspace / "mix.yaml", {**QUICK, "steps": 3, "batch_size": 2})
+
+
+def _two_processes_match(workspace, tmp_path, stage, mixture, sets) -> None:
+    """Run ``stage`` on 2 processes (torchrun) into tmp_path/two and check its 3 losses equal tmp_path/one's."""
     double = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-         str(STAGES_DIR / "t2a.py"), "--out", str(tmp_path / "two"), "--mixture", str(workspace / "mix.yaml"),
-         *[f"--set={k}={v}" for k, v in {**QUICK, "steps": 3, "batch_size": 2}.items()]],
+         str(STAGES_DIR / f"{stage}.py"), "--out", str(tmp_path / "two"), "--mixture", str(mixture),
+         *[f"--set={k}={v}" for k, v in sets.items()]],
         cwd=workspace, capture_output=True, text=True, timeout=600,
     )
     assert double.returncode == 0, double.stderr[-3000:]
@@ -217,17 +222,7 @@ def test_ddp_cpt_on_action_data_alone_matches_one_process(workspace, tmp_path):
         [sys.executable, str(STAGES_DIR / "cpt.py"), "--out", str(tmp_path / "one"), "--mixture", str(mixture),
          *[f"--set={k}={v}" for k, v in sets.items()]], cwd=workspace, capture_output=True, text=True, timeout=600)
     assert single.returncode == 0, single.stderr[-2000:]
-    double = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-         str(STAGES_DIR / "cpt.py"), "--out", str(tmp_path / "two"), "--mixture", str(mixture),
-         *[f"--set={k}={v}" for k, v in {**sets, "batch_size": 2}.items()]],
-        cwd=workspace, capture_output=True, text=True, timeout=600,
-    )
-    assert double.returncode == 0, double.stderr[-3000:]
-    one = [m["loss"] for m in read_metrics(tmp_path / "one")]
-    two = [m["loss"] for m in read_metrics(tmp_path / "two")]
-    assert len(one) == len(two) == 3
-    assert all(abs(a - b) <= 1e-5 for a, b in zip(one, two)), (one, two)
+    _two_processes_match(workspace, tmp_path, "cpt", mixture, {**sets, "batch_size": 2})
 
 
 def test_eval_reports_success_with_an_interval(workspace, tmp_path):
