@@ -76,10 +76,12 @@ RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
 # most one per ``nproc`` cores (``recipes.chain.train_chains``; make results: each on both); 200 + 200 eval episodes.
 # The tabletop (2026-12-25, seed 0 run piece by piece): the same two levers, 2000 rooms and a start stage at a
 # constant lr, then SFT 2000 scored 90% train / 61% held-out / 91% counterfactual (blind 25%) where 1000 rooms, a
-# decaying start lr and SFT 3000 had scored 39% / 2% on its last re-run.
+# decaying start lr and SFT 3000 had scored 39% / 2% on its last re-run. MobileNav's SFT is 500 steps (was 1000):
+# the 1000-step runs' step-500 checkpoints had scored as their step 1000 (train 200/200/199, held-out 174/113/196 of
+# 200; 2026-12-25), and 500 fewer steps bring a seed's chain under 30 min on 2 cores.
 RESULTS_BUDGET = ResultsBudget("results", episodes={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 3000},
                                start_steps={"uvla/TabletopPickPlace-v0": 1500, "uvla/MobileNav-v0": 2000},
-                               steps={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 1000},
+                               steps={"uvla/TabletopPickPlace-v0": 2000, "uvla/MobileNav-v0": 500},
                                batch_size=32, start_lr=3e-3, lr=1e-3, warmup_steps=50, eval_episodes=200, save_every=500,
                                seeds=(0, 1, 2), start_min_lr_ratio={"uvla/MobileNav-v0": 1.0,
                                                                       "uvla/TabletopPickPlace-v0": 1.0})
