@@ -73,7 +73,7 @@ results: setup  ## the longer run behind the README's results table (MobileNav ~
 	$(BIN)/uvla demo --results --nproc $(RESULTS_NPROC) $(foreach env,$(RESULTS_ENVS),--env $(env)) --out runs/results
 
 results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside more SFT for the same time and SB3
-	$(BIN)/uvla demo --results-rl --sft-from runs/results --out runs/results-rl
+	$(BIN)/uvla demo --results-rl --sft-from runs/results $(foreach env,$(RESULTS_ENVS),--env $(env)) --out runs/results-rl
 
 # One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
 # ~2x on 2 cores. PYTEST_WORKERS=0 runs in this process (a debugger, -x, -s).

@@ -374,6 +374,7 @@ def test_train_chains_refuses_fewer_than_one_job(tmp_path, fake_processes):
 
 
 def test_the_cli_takes_env_and_nproc_only_with_results(tmp_path):
+    """--nproc only with --results; --env with --results or --results-rl --sft-from (tests/test_results_rl.py)."""
     from typer.testing import CliRunner
 
     from unified_vla.cli.main import app

@@ -245,3 +245,35 @@ def test_a_control_trained_longer_than_the_rl_runs_is_refused_not_reused(tmp_pat
         results_rl._control_job(SMOKE, "qwen-vla-tiny", start, 60.0)
     assert err.value.field == "--out" and err.value.value == str(run)
 
+
+
+def test_env_picks_the_sft_from_envs_rl_trains_and_an_env_without_a_start_is_refused(tmp_path, monkeypatch):
+    """``make results-rl RESULTS_ENVS=uvla/TabletopPickPlace-v0``: RL from that env's make results SFT alone; an env
+    make results trains no SFT for, or --env without --sft-from (the early-SFT start is MobileNav's), is refused by
+    name before anything is written."""
+    assert results_rl.rl_envs(SMOKE) == (NAV, TABLETOP) == SMOKE.sft_from_envs
+    assert results_rl.rl_envs(SMOKE, [TABLETOP]) == (TABLETOP,)
+    assert results_rl.rl_envs(SMOKE, [TABLETOP, NAV]) == (NAV, TABLETOP)  # the budget's order
+    with pytest.raises(ConfigError) as err:
+        results_rl.rl_envs(SMOKE, ["uvla/Highway-v0"])
+    assert err.value.field == "--env" and err.value.value == "uvla/Highway-v0" and TABLETOP in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        results_rl.run_results_rl(SMOKE, "qwen-vla-tiny", tmp_path / "out", num_envs=1, envs=[TABLETOP])
+    assert err.value.field == "--env" and "--sft-from" in str(err.value)
+    # the CLI: only the named env's SFT is looked for (MobileNav's is absent here and not asked for)
+    results = tmp_path / "results"
+    name = results_rl.env_run_name(TABLETOP)
+    checkpoint = results / f"sft-{name}-seed0" / "checkpoints" / "step_00000003"
+    checkpoint.mkdir(parents=True)
+    (checkpoint / "lineage.json").write_text(json.dumps({"stage": "sft", "preset": "qwen-vla-tiny",
+                                                         "config": {"steps": 3}}))
+    (results / f"{name}.yaml").write_text("name: x")
+    monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints",
+                        lambda run: sorted((run / "checkpoints").glob("step_*")) if run.is_dir() else [])
+    assert list(results_rl.check_sft_from(results, tmp_path / "out", results_rl.rl_envs(SMOKE, [TABLETOP]),
+                                          "qwen-vla-tiny")) == [TABLETOP]
+    out = tmp_path / "out"
+    for extra in (["--env", "uvla/Highway-v0", "--sft-from", str(results)], ["--env", TABLETOP]):
+        result = CliRunner().invoke(app, ["demo", "--results-rl", *extra, "--out", str(out)])
+        assert result.exit_code == 2 and "--env" in result.output, (extra, result.output)
+    assert not out.exists()

@@ -33,7 +33,7 @@ def demo(
     sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (its first seed's: sft-mobilenav-seed0, sft-tabletoppickplace-seed0) on the sparse reward (default: an early SFT of its own)."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla demo wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
-    envs: list[str] = typer.Option([], "--env", help="With --results: train and evaluate only this env (repeatable; default: uvla/TabletopPickPlace-v0 and uvla/MobileNav-v0)."),
+    envs: list[str] = typer.Option([], "--env", help="With --results, or --results-rl --sft-from: train and evaluate only this env (repeatable; default: uvla/TabletopPickPlace-v0 and uvla/MobileNav-v0)."),
     nproc: int = typer.Option(1, "--nproc", help="With --results: data-parallel processes per training run (uvla stage --nproc, the batch split over them); the chains then run one per NPROC cores."),
 ) -> None:
     """Run the whole tiny recipe: collect demos -> T2A -> CPT -> SFT -> eval, then print one table."""
@@ -41,8 +41,11 @@ def demo(
         raise ConfigError("--quick/--results/--results-rl", "several", "choose one budget")
     if sft_from is not None and not results_rl:
         raise ConfigError("--sft-from", str(sft_from), "only with --results-rl (the SFT checkpoints RL starts from)")
-    if (envs or nproc != 1) and not results:
-        raise ConfigError("--env/--nproc", " ".join(envs) or str(nproc), "only with --results (make results' chains)")
+    if nproc != 1 and not results:
+        raise ConfigError("--nproc", nproc, "only with --results (make results' chains)")
+    if envs and not (results or sft_from is not None):
+        raise ConfigError("--env", " ".join(envs), "only with --results or --results-rl --sft-from (the early-SFT "
+                          "start of --results-rl is MobileNav's)")
     if results:  # an env or process count make results cannot run is refused before --fresh clears anything
         from unified_vla.recipes.budgets import RESULTS_BUDGET
         from unified_vla.recipes.results import per_process_batch, results_envs
@@ -51,9 +54,9 @@ def demo(
         per_process_batch(RESULTS_BUDGET, nproc)
     if sft_from is not None:  # before --fresh clears anything: a missing start or an overlap with --out is refused
         from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
-        from unified_vla.recipes.results_rl import check_sft_from
+        from unified_vla.recipes.results_rl import check_sft_from, rl_envs
 
-        check_sft_from(sft_from, out, RL_RESULTS_BUDGET.sft_from_envs, preset)
+        check_sft_from(sft_from, out, rl_envs(RL_RESULTS_BUDGET, envs), preset)
     layout = demo_layout()
     if fresh:  # only a folder this command wrote, with nothing else in it; else one line and nothing deleted
         clear_for_fresh(out, layout)
@@ -62,7 +65,7 @@ def demo(
         from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
         from unified_vla.recipes.results_rl import run_results_rl
 
-        summary = run_results_rl(RL_RESULTS_BUDGET, preset, out, num_envs, sft_from=sft_from)
+        summary = run_results_rl(RL_RESULTS_BUDGET, preset, out, num_envs, sft_from=sft_from, envs=envs)
         for env_summary in summary["envs"].values() if "envs" in summary else [summary]:
             console.print(rl_table(env_summary))
         console.print(f"summary: {out / 'summary.json'}, curves: {out / 'rl_curve.png'}")

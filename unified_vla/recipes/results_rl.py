@@ -59,19 +59,33 @@ class RLStart:
     folder: Path
 
 
+def rl_envs(budget: RLResultsBudget, envs=None) -> tuple[str, ...]:
+    """The envs an RL run from ``--sft-from`` trains (``--env``, repeatable; none: every one of the budget's
+    ``sft_from_envs``), in that order; an env it has no start for is refused by name."""
+    if not envs:
+        return tuple(budget.sft_from_envs)
+    for env_id in envs:
+        if env_id not in budget.sft_from_envs:
+            raise ConfigError("--env", env_id, f"make results-rl --sft-from trains {', '.join(budget.sft_from_envs)}")
+    return tuple(env_id for env_id in budget.sft_from_envs if env_id in envs)
+
+
 def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: int = 2,
-                   sft_from: Path | None = None) -> dict:
+                   sft_from: Path | None = None, envs=None) -> dict:
     """The recipe (module docstring); ``sft_from``: a ``make results`` --out folder whose SFT checkpoints RL starts
-    from (None: its own early SFT on MobileNav, the summary's keys at its top level as before)."""
+    from (None: its own early SFT on MobileNav, the summary's keys at its top level as before); ``envs``: with
+    ``sft_from``, the envs to train (``rl_envs``; default all of ``budget.sft_from_envs``)."""
     from unified_vla.envs.registration import suite_spec
 
     out = Path(out)
+    if envs and sft_from is None:
+        raise ConfigError("--env", " ".join(envs), "only with --sft-from (the early-SFT start is MobileNav's)")
     if sft_from is None:
         start = _early_sft(budget, preset, out, num_envs)
         envs = rl_from_starts(budget, preset, [start], {ENV: dict(budget.rl_overrides)}, {}, num_envs)
         summary = {"budget": asdict(budget), "preset": preset, **envs[ENV]}
     else:
-        found = check_sft_from(Path(sft_from), out, budget.sft_from_envs, preset)
+        found = check_sft_from(Path(sft_from), out, rl_envs(budget, envs), preset)
         starts = [RLStart(env, checkpoint, mixture, out / env_run_name(env)) for env, (checkpoint, mixture) in found.items()]
         headline = {s.env: {**budget.rl_overrides, **budget.env_overrides.get(s.env, {}), "progress_reward": 0.0}
                     for s in starts}  # the sparse success reward alone
