@@ -155,7 +155,10 @@ def test_sft_from_starts_rl_and_the_control_from_the_make_results_sft_of_each_en
         control = json.loads((list_checkpoints(folder / "control")[-1] / "lineage.json").read_text())
         assert control["parent"]["path"] == str(sft.resolve())
         assert control["config"]["mixture"] == str(results_out / f"{name}.yaml")
-        assert control["config"]["lr"] == RESULTS_SMOKE.lr
+        sft_config = json.loads((sft / "lineage.json").read_text())["config"]
+        assert sft_config["min_lr_ratio"] < 1.0  # make results' SFT: a cosine to its floor
+        # more SFT at the lr its SFT ended at, not a restart at the peak
+        assert control["config"]["lr"] == pytest.approx(RESULTS_SMOKE.lr * sft_config["min_lr_ratio"])
         seeds = [_seeds(folder / "eval" / f"{n}.json") for n in ("sft", "rl-seed0", "control")]
         assert seeds[0] == seeds[1] == seeds[2] == [1_000_000, 1_000_001]
         assert "gain_over_control_points" in env_summary and env_summary["sb3"] is None

@@ -114,8 +114,8 @@ class RLResultsBudget:
     sft_from_envs: tuple[str, ...] = ("uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0")
     env_overrides: dict = field(default_factory=dict)
     progress_row_reward: float = 0.0
-    # the equal-wall-clock SFT control's learning rate (constant after its warm-up); None: the lr of the SFT it
-    # continues (the early SFT's constant 1e-3; make results' peak 1e-3, where its cosine had ended at 1e-4)
+    # the equal-wall-clock SFT control's learning rate (constant after its warm-up); None: the lr the SFT it
+    # continues ended at (the early SFT's constant 1e-3; make results' cosine from 1e-3 ended at 1e-4)
     control_lr: float | None = None
 
 
@@ -133,7 +133,7 @@ class RLResultsBudget:
 # best SFT, MobileNav and the tabletop) the headline rows take the sparse reward alone, the progress term its own row.
 RL_RESULTS_BUDGET = RLResultsBudget(
     "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
-    warmup_steps=20, seeds=(0, 1, 2), eval_episodes=100, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
+    warmup_steps=20, seeds=(0, 1, 2), eval_episodes=200, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
     progress_row_reward=0.5,
     rl_overrides={"num_envs": 32, "lr": 5e-5, "value_warmup_iterations": 2, "progress_reward": 0.5,
                   "iterations": 40, "eval_every": 10, "save_every": 10})

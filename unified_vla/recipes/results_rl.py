@@ -265,7 +265,12 @@ def _control_job(budget: RLResultsBudget, preset: str, start: RLStart, seconds: 
 
 
 def _control_lr(budget: RLResultsBudget, sft: dict) -> float:
-    return budget.control_lr if budget.control_lr is not None else sft["lr"]
+    """The control's constant lr: the budget's, else the lr its SFT ended at (its cosine's floor, ``lr x
+    min_lr_ratio``: make results' 1e-3 SFT ended at 1e-4; the early SFT, constant, at its 1e-3) — more SFT as a
+    user would continue it, not a restart at the peak that first undoes part of what the cosine settled."""
+    if budget.control_lr is not None:
+        return budget.control_lr
+    return sft["lr"] * sft.get("min_lr_ratio", 1.0)
 
 
 def _control_row(budget: RLResultsBudget, start: RLStart, seconds: float, sft_row: dict, num_envs: int) -> dict:
