@@ -72,7 +72,7 @@ RESULTS_DEMOS = {"uvla/TabletopPickPlace-v0": {"noise": 0.1, "seed": 0},
 # start-frame stage read the instruction only while its lr stayed high (a constant 3e-3) and on many rooms (3000
 # rooms: within-room turn correlation 0.52 at step 800 where 1000 rooms gave 0.11, same seed); when it begins to
 # depends on the seed (seeds 1 and 2 by step 1200-1600, seed 0 between 1600 and 2000), so its demos are 3000 rooms,
-# its start stage 2000 steps at a constant lr, and a short SFT (1000) follows. Six chains (2 envs x 3 seeds), at
+# its start stage 2000 steps at a constant lr, and a short SFT (500) follows. Six chains (2 envs x 3 seeds), at
 # most one per ``nproc`` cores (``recipes.chain.train_chains``; make results: each on both); 200 + 200 eval episodes.
 # The tabletop (2026-12-25, seed 0 run piece by piece): the same two levers, 2000 rooms and a start stage at a
 # constant lr, then SFT 2000 scored 90% train / 61% held-out / 91% counterfactual (blind 25%) where 1000 rooms, a
