@@ -131,6 +131,8 @@ class RLResultsBudget:
 # 3 seeds of 15 min each (docs/results.md, "RL: a progress term in the reward"); the same term with GRPO pairs
 # gained +13: the per-chunk credit of GAE is what the term feeds. With --sft-from (issue 33: RL from the recipe's
 # best SFT, MobileNav and the tabletop) the headline rows take the sparse reward alone, the progress term its own row.
+# From the tabletop's 90% make results SFT these settings lowered success (67.5 / 76.5%, 2 seeds, 2026-12-25), and
+# sde_steps one or lr 1e-5 held it (86.5 / 88.5%, one seed each): not changed here until 3 seeds say which.
 RL_RESULTS_BUDGET = RLResultsBudget(
     "results-rl", episodes=1000, start_steps=800, sft_steps=25, batch_size=32, start_lr=3e-3, sft_lr=1e-3,
     warmup_steps=20, seeds=(0, 1, 2), eval_episodes=200, sb3_timesteps=200_000, sft_min_lr_ratio=1.0,
