@@ -66,7 +66,8 @@ demo-quick: setup  ## the same recipe on the CI budget (a few minutes)
 	$(BIN)/uvla demo --quick --fresh --out runs/demo-quick
 
 # make results: each training run on RESULTS_NPROC data-parallel processes (the chains then run one after another
-# on 2 cores); RESULTS_ENVS="uvla/MobileNav-v0" trains that env alone (default: both evaluated envs).
+# on 2 cores); RESULTS_ENVS="uvla/MobileNav-v0" trains that env alone (default: both evaluated envs), in make
+# results-rl too (RL from that env's SFT only).
 RESULTS_NPROC ?= 2
 RESULTS_ENVS ?=
 results: setup  ## the longer run behind the README's results table (MobileNav ~25 min a seed on 2 cores)
