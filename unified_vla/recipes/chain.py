@@ -31,6 +31,17 @@ def short_env_name(env_id: str) -> str:
     return env_id.removeprefix("uvla/").removesuffix("-v0")
 
 
+def chosen_envs(envs, offered, command: str) -> tuple[str, ...]:
+    """The envs a recipe runs (``--env``, repeatable; none: every env it ``offered``), in ``offered``'s order; an env
+    it does not offer is refused by name (``command``: how the refusal names the recipe)."""
+    if not envs:
+        return tuple(offered)
+    for env_id in envs:
+        if env_id not in offered:
+            raise ConfigError("--env", env_id, f"{command} trains {', '.join(offered)}")
+    return tuple(env_id for env_id in offered if env_id in envs)
+
+
 # ---------------------------------------------------------------- the chain of stages
 @dataclass(frozen=True)
 class StagePlan:

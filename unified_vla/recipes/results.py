@@ -24,6 +24,7 @@ from unified_vla.recipes.budgets import RESULTS_DEMOS, ResultsBudget
 from unified_vla.recipes.chain import (
     TrainJob,
     available_cores,
+    chosen_envs,
     collect_demos,
     evaluate_checkpoint,
     final_loss,
@@ -133,12 +134,7 @@ def across_seeds(rows: list[dict]) -> list[dict]:
 def results_envs(envs) -> tuple[str, ...]:
     """The evaluated envs a results run trains (``--env``, repeatable; none: every env of ``RESULTS_DEMOS``), in
     that mapping's order."""
-    if not envs:
-        return tuple(RESULTS_DEMOS)
-    for env_id in envs:
-        if env_id not in RESULTS_DEMOS:
-            raise ConfigError("--env", env_id, f"make results trains {', '.join(RESULTS_DEMOS)}")
-    return tuple(env_id for env_id in RESULTS_DEMOS if env_id in envs)
+    return chosen_envs(envs, tuple(RESULTS_DEMOS), "make results")
 
 
 def run_results(budget: ResultsBudget, preset: str, out: Path, num_envs: int = 2, jobs: int | None = None,

@@ -39,7 +39,14 @@ from pathlib import Path
 
 from unified_vla.errors import ConfigError
 from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS, RL_ENV, RLResultsBudget
-from unified_vla.recipes.chain import TrainJob, collect_demos, results_mixtures, short_env_name, train_chains
+from unified_vla.recipes.chain import (
+    TrainJob,
+    chosen_envs,
+    collect_demos,
+    results_mixtures,
+    short_env_name,
+    train_chains,
+)
 from unified_vla.recipes.results import env_run_name, run_dirs, stage_command
 
 ENV = RL_ENV  # the env of the early-SFT start
@@ -62,12 +69,7 @@ class RLStart:
 def rl_envs(budget: RLResultsBudget, envs=None) -> tuple[str, ...]:
     """The envs an RL run from ``--sft-from`` trains (``--env``, repeatable; none: every one of the budget's
     ``sft_from_envs``), in that order; an env it has no start for is refused by name."""
-    if not envs:
-        return tuple(budget.sft_from_envs)
-    for env_id in envs:
-        if env_id not in budget.sft_from_envs:
-            raise ConfigError("--env", env_id, f"make results-rl --sft-from trains {', '.join(budget.sft_from_envs)}")
-    return tuple(env_id for env_id in budget.sft_from_envs if env_id in envs)
+    return chosen_envs(envs, budget.sft_from_envs, "make results-rl --sft-from")
 
 
 def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: int = 2,
