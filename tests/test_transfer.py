@@ -9,6 +9,7 @@ the same evaluation episodes, and a re-run keeps every cell.
 from __future__ import annotations
 
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -158,8 +159,13 @@ def test_quick_transfer_writes_its_json_report_and_plot(quick):
     report = (out / "report.md").read_text()
     assert "smoke test" in report and transfer.PLOT_FILE in report and "cpt-only" in report
     assert "smoke test" in printed and "results.json" in printed
-    # its pretraining saw no data of the held-out robot
-    transfer.check_held_out(str(out / "data" / "pretrain.yaml"), TARGET, out / "data")
+    # its pretraining saw no data of the held-out robot; its CPT read each episode's first frame, its T2A all of them
+    for stage in transfer.PRETRAIN_STAGES:
+        transfer.check_held_out(str(out / "data" / f"pretrain-{stage}.yaml"), TARGET, out / "data")
+    frames = {stage: [entry.get("episode_frames") for entry in
+                      yaml.safe_load((out / "data" / f"pretrain-{stage}.yaml").read_text())["datasets"]]
+              for stage in transfer.PRETRAIN_STAGES}
+    assert frames == {"t2a": [None], "cpt": [[0, 1]]}
 
 
 def test_every_init_and_demo_count_saw_the_same_evaluation_episodes(quick):
@@ -205,3 +211,24 @@ def test_bad_budgets_are_one_line_errors():
     assert err.value.field == "--preset"
     transfer.check_budget(transfer.with_options(budget, inits=("scratch", "cpt-only")), TARGET,
                           get_preset("qwen-vla-tiny-no-t2a"))
+
+
+def test_jobs_train_the_chains_side_by_side_to_the_one_process_result(quick, tmp_path):
+    """--jobs 2: each (init, seed) chain in its own process, its output in its log; the numbers are the one-process
+    ones (same cells, same per-episode outcomes)."""
+    out, one_process, _ = quick
+    side_by_side = tmp_path / "jobs"
+    side_by_side.mkdir()
+    shutil.copytree(out / "data", side_by_side / "data")  # the collected demos are kept, as in a resumed run
+    result = runner.invoke(app, ["transfer", "--quick", "--num-envs", "1", "--jobs", "2", "--out", str(side_by_side)],
+                           env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    results = json.loads((side_by_side / "results.json").read_text())
+    assert [{k: e[k] for k in ("init", "demos", "seed", "splits")} for e in results["evaluations"]] == \
+        [{k: e[k] for k in ("init", "demos", "seed", "splits")} for e in one_process["evaluations"]]
+    assert [c["final_loss"] for c in results["cells"]] == pytest.approx([c["final_loss"] for c in one_process["cells"]])
+    for init in transfer.INITS:
+        log = (side_by_side / "logs" / f"{init}-seed0.log").read_text()
+        assert log.count("eval uvla/MobileNavDiffDrive-v0") >= len(transfer.TRANSFER_BUDGETS["quick"].demo_counts)
+    refused = runner.invoke(app, ["transfer", "--quick", "--jobs", "0", "--out", str(tmp_path / "none")])
+    assert refused.exit_code == 2 and "--jobs" in refused.output and not (tmp_path / "none").exists()

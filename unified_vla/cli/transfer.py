@@ -33,7 +33,9 @@ def transfer_command(
     eval_episodes: int | None = typer.Option(None, "--eval-episodes", help="Evaluation episodes per cell (the same seeds for all); default 100."),
     pretrain_episodes: int | None = typer.Option(None, "--pretrain-episodes", help="Expert demos per env of the pretraining mixtures."),
     heldout: bool = typer.Option(False, "--heldout", help="Evaluate the held-out instruction split too."),
-    quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (well under a minute): a smoke test, not a result."),
+    budget_name: str = typer.Option("default", "--budget", help="The experiment: default (pretraining on MobileNav's room, driven by its holonomic base), shipped-mixtures (the shipped t2a / cpt mixtures), quick."),
+    quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (well under a minute): a smoke test, not a result (--budget quick)."),
+    jobs: int = typer.Option(1, "--jobs", help="Train and evaluate N (init, seed) chains at once, one process each (one per core)."),
     out: Path = typer.Option(Path("runs/transfer"), "--out", help="Folder for data, runs, evaluations and the report."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla transfer wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
@@ -46,7 +48,13 @@ def transfer_command(
 
     if num_envs < 1:
         raise ConfigError("--num-envs", num_envs, "at least 1")
-    budget = transfer.TRANSFER_BUDGETS["quick" if quick else "default"]
+    if budget_name not in transfer.TRANSFER_BUDGETS:
+        raise ConfigError("--budget", budget_name, f"one of {', '.join(transfer.TRANSFER_BUDGETS)}")
+    if quick and budget_name != "default":
+        raise ConfigError("--quick", True, f"is --budget quick; drop it or --budget {budget_name}")
+    if jobs < 1:
+        raise ConfigError("--jobs", jobs, "at least 1 (chains trained at once, one process each)")
+    budget = transfer.TRANSFER_BUDGETS["quick" if quick else budget_name]
     steps = {**budget.steps, **{k: v for k, v in (("t2a", t2a_steps), ("cpt", cpt_steps), ("sft", sft_steps)) if v is not None}}
     budget = transfer.with_options(
         budget, demo_counts=tuple(demos) if demos else None, seeds=seeds, inits=tuple(inits) if inits else None,
@@ -59,7 +67,7 @@ def transfer_command(
     if fresh:  # every argument checked first: a refused command leaves OUT as it was
         clear_for_fresh(out, transfer.transfer_layout())
     results = transfer.run_transfer(budget, out, env_id=env, preset=preset, num_envs=num_envs,
-                                    command=transfer.command_line())
+                                    command=transfer.command_line(), jobs=jobs)
     console.print(curve_table(results))
     for gain in results["gains"]:
         matched = gain["scratch_demos_to_match"]

@@ -23,6 +23,7 @@ what is complete (a stage run resumes from its newest checkpoint) and may add de
     data/                                 pretraining datasets and mixtures, held-out demos <env>-n<N>, SFT mixtures
     runs/<init>/seed<k>/<stage>/          the pretraining chains (pretrained: t2a, cpt; cpt-only: cpt)
     runs/<init>/n<N>/seed<k>/sft/         one cell's SFT (+ sft.done.json once complete)
+    logs/<init>-seed<k>.log               each (init, seed) chain's output under --jobs
     evals/<init>/n<N>-seed<k>.json        one cell's evaluation: success, every episode's seed and outcome
     results.json, report.md, success_vs_demos.png
 """
@@ -37,6 +38,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from unified_vla.errors import ConfigError
+from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS
 from unified_vla.recipes.chain import (
     collect_demos,
     eval_file,
@@ -79,23 +81,43 @@ class TransferBudget:
     pretrain_mixtures: dict | None = None
     pretrain_envs: tuple[str, ...] = ()
     pretrain_episodes: int = 200  # expert demos per env the pretraining mixtures name
+    # with pretrain_envs: env id -> its demos' collect options (noise, seed; default: collect's), and whether CPT
+    # reads each episode's first frame only (make results' start-frame stage, where the instruction picks the
+    # target) while T2A reads whole episodes
+    pretrain_demos: dict = field(default_factory=dict)
+    pretrain_start_frames: bool = False
+    min_lr_ratio: dict = field(default_factory=dict)  # per stage: the schedule's floor; default: the preset's config
+    warmup_steps: int | None = None  # every stage's; None: schedule_overrides' min(20, steps // 4)
     hands_episodes: int = 50
     vl_samples: int = 2000
     splits: tuple[str, ...] = ("train",)  # ("train", "heldout"): held-out instructions too
     inits: tuple[str, ...] = INITS
 
 
-# The default: the shipped pretraining mixtures (every suite env but the held-out one, synthetic hands, VL scenes),
-# 3 demo counts x 3 inits x 3 seeds, 100 evaluation episodes per cell. Steps are a starting point, not tuned.
+# The default pretrains on the held-out robot's room driven by another robot (MobileNav's holonomic sim_base): its
+# demos as make results collects them (3000 rooms, RESULTS_DEMOS), T2A on whole episodes, then make results'
+# start-frame stage as the CPT (each episode's first frame, a constant 3e-3: where MobileNav learns to read the
+# instruction); every cell's SFT is make results' MobileNav SFT (500 steps, cosine 1e-3 -> 1e-4). A pilot by hand
+# (2026-12-25, docs/results.md) from make results' start-frame checkpoint: 73% at N = 25 against scratch's 29%.
+# "shipped-mixtures" pretrains on the shipped t2a / cpt mixtures (every suite env but the held-out one, 200 demos
+# each, synthetic hands, VL scenes): too few rooms of any one env to learn reading (make results needs 3000).
 TRANSFER_BUDGETS = {
     "default": TransferBudget("default", demo_counts=(25, 100, 400), seeds=3,
-                              steps={"t2a": 1000, "cpt": 2000, "sft": 2000}, batch_size=32, eval_episodes=100,
-                              save_every=500, pretrain_mixtures={"t2a": "data_mixtures/t2a.yaml",
-                                                                 "cpt": "data_mixtures/cpt.yaml"}),
+                              steps={"t2a": 200, "cpt": 2000, "sft": 500}, batch_size=16, eval_episodes=100,
+                              save_every=500, lr={"cpt": 3e-3, "sft": 1e-3}, min_lr_ratio={"cpt": 1.0, "sft": 0.1},
+                              warmup_steps=50, pretrain_envs=("uvla/MobileNav-v0",),
+                              pretrain_episodes=RESULTS_BUDGET.episodes["uvla/MobileNav-v0"],
+                              pretrain_demos={"uvla/MobileNav-v0": RESULTS_DEMOS["uvla/MobileNav-v0"]},
+                              pretrain_start_frames=True),
+    "shipped-mixtures": TransferBudget("shipped-mixtures", demo_counts=(25, 100, 400), seeds=3,
+                                       steps={"t2a": 1000, "cpt": 2000, "sft": 2000}, batch_size=32, eval_episodes=100,
+                                       save_every=500, pretrain_mixtures={"t2a": "data_mixtures/t2a.yaml",
+                                                                          "cpt": "data_mixtures/cpt.yaml"}),
     # every step runs in well under a minute: 2 demo counts, 1 seed, a few steps, 2 episodes per cell, and a
     # pretraining mixture of MobileNav's demos only (collecting every shipped env would take longer than the whole)
     "quick": TransferBudget("quick", demo_counts=(2, 4), seeds=1, steps={"t2a": 2, "cpt": 2, "sft": 2}, batch_size=2,
-                            eval_episodes=2, save_every=2, pretrain_envs=("uvla/MobileNav-v0",), pretrain_episodes=2),
+                            eval_episodes=2, save_every=2, pretrain_envs=("uvla/MobileNav-v0",), pretrain_episodes=2,
+                            pretrain_start_frames=True),
 }
 
 
@@ -104,7 +126,7 @@ def transfer_layout() -> Layout:
     return Layout("transfer", "uvla transfer",
                   files=(r"transfer\.json", r"results\.json", r"report\.md", r"success_vs_demos\.png",
                          r"\.(transfer|results)\.json\.\d+\.tmp"),
-                  folders=("data", "runs", "evals"))
+                  folders=("data", "runs", "evals", "logs"))
 
 
 # ---------------------------------------------------------------- checks
@@ -215,16 +237,23 @@ def prepare_pretraining(budget: TransferBudget, env_id: str, data_root: Path, nu
                        batch_size=budget.batch_size, eval_episodes=budget.eval_episodes, save_every=budget.save_every)
         prepare_data(sizes, data_root, num_envs, mixtures=list(dict.fromkeys(mixtures.values())), eval_envs=())
     else:
-        entries = []
+        paths = []
         for pretrain_env in budget.pretrain_envs:
             path = data_root / "pretrain" / short_env_name(pretrain_env).lower()
-            collect_demos(pretrain_env, path, budget.pretrain_episodes, num_envs)
-            entries.append({"path": str(path.resolve()), "weight": 1.0, "loss": "action", "stages": list(PRETRAIN_STAGES)})
-        mixture = data_root / "pretrain.yaml"  # a mixture's name is its file's stem
-        _write_text(mixture, yaml.safe_dump({"name": "pretrain", "description": "expert demos of the pretraining envs "
-                                             "(not the held-out robot's), T2A and CPT", "datasets": entries},
-                                            sort_keys=False))
-        mixtures = {stage: str(mixture) for stage in PRETRAIN_STAGES}
+            collect_demos(pretrain_env, path, budget.pretrain_episodes, num_envs, **budget.pretrain_demos.get(pretrain_env, {}))
+            paths.append(str(path.resolve()))
+        mixtures = {}
+        for stage in PRETRAIN_STAGES:
+            start_frames = budget.pretrain_start_frames and stage == "cpt"
+            stem = f"pretrain-{stage}"  # a mixture's name is its file's stem
+            entries = [{"path": path, "weight": 1.0, "loss": "action", "stages": [stage],
+                        **({"name": f"{Path(path).name}_start", "episode_frames": [0, 1]} if start_frames else {})}
+                       for path in paths]
+            what = "each episode's first frame" if start_frames else "whole episodes"
+            _write_text(data_root / f"{stem}.yaml", yaml.safe_dump(
+                {"name": stem, "description": f"expert demos of the pretraining envs (not the held-out robot's), "
+                 f"{what}, {stage.upper()}", "datasets": entries}, sort_keys=False))
+            mixtures[stage] = str(data_root / f"{stem}.yaml")
     for mixture in mixtures.values():
         check_held_out(mixture, env_id, data_root)
     return mixtures
@@ -260,6 +289,10 @@ def _overrides(budget: TransferBudget, stage: str, steps: int, mixture: str, dat
                  "save_every": budget.save_every, "seed": seed, **schedule_overrides(steps)}
     if stage in budget.lr:
         overrides["lr"] = budget.lr[stage]
+    if stage in budget.min_lr_ratio:
+        overrides["min_lr_ratio"] = budget.min_lr_ratio[stage]
+    if budget.warmup_steps is not None:
+        overrides["warmup_steps"] = min(budget.warmup_steps, steps // 4)
     return overrides
 
 
@@ -334,28 +367,50 @@ def evaluate_cell(budget: TransferBudget, env_id: str, init: str, n: int, seed: 
 
 
 # ---------------------------------------------------------------- the whole curve
-def run_transfer(budget: TransferBudget, out: Path, env_id: str = TARGET_ENV, preset: str = "qwen-vla-tiny",
-                 num_envs: int = 2, command: list[str] | None = None) -> dict:
-    """Run (or continue) the transfer curve in ``out``; returns the results (also results.json, report.md, the plot)."""
+def init_seed_chain(budget: TransferBudget, env_id: str, preset: str, init: str, seed: int,
+                    pretrain_mixtures: dict[str, str], sft_mixtures: dict[int, str], data_root: Path, out: Path,
+                    num_envs: int) -> tuple[list[dict], list[dict], list[dict]]:
+    """One init and seed: its pretraining chain, then every N's SFT and evaluation (each kept when complete); the
+    rows of each. The unit ``--jobs`` runs side by side (it reads nothing another one writes)."""
     from unified_vla.presets import get_preset
+
+    spec = get_preset(preset)
+    parent, pretraining = pretrain(budget, spec, init, seed, pretrain_mixtures, data_root, out)
+    cells, evaluations = [], []
+    for n in sorted(budget.demo_counts):
+        cells.append(train_cell(budget, spec, init, n, seed, parent, sft_mixtures[n], data_root, out))
+        evaluations.append(evaluate_cell(budget, env_id, init, n, seed, out, num_envs))
+    return pretraining, cells, evaluations
+
+
+def run_transfer(budget: TransferBudget, out: Path, env_id: str = TARGET_ENV, preset: str = "qwen-vla-tiny",
+                 num_envs: int = 2, command: list[str] | None = None, jobs: int = 1) -> dict:
+    """Run (or continue) the transfer curve in ``out``; returns the results (also results.json, report.md, the plot).
+    ``jobs`` > 1: that many (init, seed) chains at once, one process each (``recipes.workers``; their logs in
+    OUT/logs); the loop below then finds them complete and only reads them."""
+    from unified_vla.presets import get_preset
+    from unified_vla.recipes.workers import run_in_workers
     from unified_vla.run_folder_marker import write_marker
 
     spec = get_preset(preset)
     check_budget(budget, env_id, spec)
+    if jobs < 1:
+        raise ConfigError("--jobs", jobs, "at least 1 (chains trained at once, one process each)")
     write_marker(out, transfer_layout())
     check_fingerprint(out, fingerprint(budget, env_id, preset, num_envs))
     data_root = out / "data"
     data_root.mkdir(parents=True, exist_ok=True)
     pretrain_mixtures = prepare_pretraining(budget, env_id, data_root, num_envs) if set(budget.inits) - {"scratch"} else {}
     sft_mixtures = prepare_held_out(budget, env_id, data_root, num_envs)
+    chains = [(init, seed) for seed in range(budget.seeds) for init in budget.inits]
+    arguments = (pretrain_mixtures, sft_mixtures, data_root, out, num_envs)
+    if jobs > 1:
+        run_in_workers([(f"{init}-seed{seed}", (budget, env_id, preset, init, seed, *arguments)) for init, seed in chains],
+                       jobs, init_seed_chain, out / "logs", "(init, seed) chains")
     pretraining, cells, evaluations = [], [], []
-    for seed in range(budget.seeds):
-        for init in budget.inits:
-            parent, rows = pretrain(budget, spec, init, seed, pretrain_mixtures, data_root, out)
-            pretraining += rows
-            for n in sorted(budget.demo_counts):
-                cells.append(train_cell(budget, spec, init, n, seed, parent, sft_mixtures[n], data_root, out))
-                evaluations.append(evaluate_cell(budget, env_id, init, n, seed, out, num_envs))
+    for init, seed in chains:
+        rows = init_seed_chain(budget, env_id, preset, init, seed, *arguments)
+        pretraining, cells, evaluations = pretraining + rows[0], cells + rows[1], evaluations + rows[2]
     results = build_results(budget, env_id, spec, pretraining, cells, evaluations, num_envs, command)
     write_report(results, out)
     return results
@@ -426,7 +481,7 @@ def markdown(results: dict) -> str:
              (f"SFT {steps['sft']} steps at batch {budget['batch_size']} on N held-out demos (noise {budget['demo_noise']}), "
               f"from: scratch; pretrained = T2A {steps['t2a']} -> CPT {steps['cpt']}; cpt-only = CPT "
               f"{steps['t2a'] + steps['cpt']} from scratch. Pretraining mixtures: "
-              f"{budget['pretrain_mixtures'] or ', '.join(budget['pretrain_envs'])}, none holding {results['embodiment']}. "
+              f"{budget['pretrain_mixtures'] or _pretraining_data(budget)}, none holding {results['embodiment']}. "
               f"{len(results['training_seeds'])} training seeds; every cell evaluated on the same "
               f"{results['evaluation']['episodes']} episodes per split (seeds {_seed_range(results)}, flow noise "
               "seeded per episode and decision)."), "",
@@ -446,6 +501,11 @@ def markdown(results: dict) -> str:
             lines.append(f"- {g['init']} at N = {g['demos']}: {g['points_over_scratch']:+.1f} points; {match}")
     lines += ["", f"![success vs demos]({PLOT_FILE})", "", f"Command: `{' '.join(results['command'] or ['(library call)'])}`", ""]
     return "\n".join(lines)
+
+
+def _pretraining_data(budget: dict) -> str:
+    demos = ", ".join(f"{budget['pretrain_episodes']} expert demos of {env}" for env in budget["pretrain_envs"])
+    return demos + (" (CPT on each episode's first frame, T2A on whole episodes)" if budget["pretrain_start_frames"] else "")
 
 
 def _seed_range(results: dict) -> str:

@@ -534,78 +534,24 @@ def run_comparison(presets: list[str], recipe: Recipe, seeds: int, out: Path, nu
 
 
 # ---------------------------------------------------------------- several runs at once (--jobs)
-def _train_and_evaluate_worker(tasks, done, recipe_json: dict, mixtures: dict[str, str], data_root: str, out: str,
-                               num_envs: int) -> None:
-    """One process of ``train_in_parallel``: takes (preset, seed) tasks until the None sentinel; each task's output
-    goes to OUT/logs/<preset>-seed<k>.log (file descriptors 1 and 2, so its env processes write there too)."""
-    import sys
-    import traceback
-
+def _train_and_evaluate(name: str, seed: int, recipe_json: dict, mixtures: dict[str, str], data_root: str, out: str,
+                        num_envs: int) -> None:
+    """One (preset, seed) task of ``train_in_parallel``, in its worker process."""
     from unified_vla.presets import get_preset
-    from unified_vla.reporting import print_progress_to
 
     recipe, root = Recipe.model_validate(recipe_json), Path(out)
-    print_progress_to(sys.stdout)  # file descriptor 1 is each task's log below
-    while (task := tasks.get()) is not None:
-        name, seed = task
-        log = root / "logs" / f"{name}-seed{seed}.log"
-        log.parent.mkdir(parents=True, exist_ok=True)
-        with open(log, "a") as stream:
-            os.dup2(stream.fileno(), 1)
-            os.dup2(stream.fileno(), 2)
-            try:
-                train_preset_seed(get_preset(name), seed, recipe, mixtures, Path(data_root), root)
-                evaluate_preset_seed(name, seed, recipe, root, num_envs)
-            except BaseException:  # noqa: BLE001 - reported to the parent, which stops the comparison
-                traceback.print_exc()
-                done.put((name, seed, str(log), False))
-                return
-        done.put((name, seed, str(log), True))
+    train_preset_seed(get_preset(name), seed, recipe, mixtures, Path(data_root), root)
+    evaluate_preset_seed(name, seed, recipe, root, num_envs)
 
 
 def train_in_parallel(tasks: list[tuple[str, int]], jobs: int, recipe: Recipe, mixtures: dict[str, str],
                       data_root: Path, out: Path, num_envs: int) -> None:
-    """Train and evaluate every (preset, seed) in ``tasks`` with ``jobs`` processes (spawned; each run keeps its
-    config's one torch thread), in the order given (the longest chains first balance best: presets in the command's
-    order). What is complete is kept, as in the one-process loop; a failed run stops the comparison naming its log."""
-    import multiprocessing
-    import queue
+    """Train and evaluate every (preset, seed) in ``tasks`` with ``jobs`` processes (``recipes.workers``; each run
+    keeps its config's one torch thread), in the order given (the longest chains first balance best: presets in the
+    command's order). What is complete is kept, as in the one-process loop; a failed run stops the comparison
+    naming its log (OUT/logs/<preset>-seed<k>.log)."""
+    from unified_vla.recipes.workers import run_in_workers
 
-    context = multiprocessing.get_context("spawn")
-    pending, done = context.Queue(), context.Queue()
-    for task in tasks:
-        pending.put(task)
-    workers = [context.Process(target=_train_and_evaluate_worker, args=(pending, done, recipe.model_dump(mode="json"),
-                                                                         mixtures, str(data_root), str(out), num_envs))
-               for _ in range(min(jobs, len(tasks)))]
-    for _ in workers:
-        pending.put(None)
-    say(f"training {len(tasks)} runs, {len(workers)} at a time (one process each); logs in {out / 'logs'}")
-    for worker in workers:
-        worker.start()
-    failed = None
-    try:
-        for _ in tasks:
-            while True:
-                try:
-                    name, seed, log, ok = done.get(timeout=5)
-                    break
-                except queue.Empty:  # check that the workers still live
-                    if not any(w.is_alive() for w in workers) and done.empty():
-                        raise RuntimeError(f"the --jobs workers exited before finishing; see the logs in "
-                                           f"{out / 'logs'}") from None
-            if not ok:
-                failed = (name, seed, log)
-                break
-            say(f"{name} seed {seed}: trained and evaluated (log {log})")
-    finally:
-        if failed is not None:
-            for worker in workers:
-                worker.terminate()
-        for worker in workers:
-            worker.join()
-    if failed is not None:
-        name, seed, log = failed
-        tail = "".join(Path(log).read_text().splitlines(keepends=True)[-15:])
-        raise RuntimeError(f"{name} seed {seed} failed (its log: {log}); the comparison stopped, its complete runs "
-                           f"are kept. The log's end:\n{tail}")
+    recipe_json = recipe.model_dump(mode="json")
+    run_in_workers([(f"{name}-seed{seed}", (name, seed, recipe_json, mixtures, str(data_root), str(out), num_envs))
+                    for name, seed in tasks], jobs, _train_and_evaluate, out / "logs", "(preset, seed) runs")
