@@ -76,6 +76,9 @@ results: setup  ## the longer run behind the README's results table (MobileNav ~
 results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside more SFT for the same time and SB3
 	$(BIN)/uvla demo --results-rl --sft-from runs/results $(foreach env,$(RESULTS_ENVS),--env $(env)) --out runs/results-rl
 
+transfer: setup  ## a robot no pretraining saw from 25 / 100 / 400 demos: scratch vs pretrained vs CPT only (3 seeds, ~2 h 20 min)
+	$(BIN)/uvla transfer --jobs 2 --out runs/transfer
+
 # One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
 # ~2x on 2 cores. PYTEST_WORKERS=0 runs in this process (a debugger, -x, -s).
 PYTEST_WORKERS ?= auto
@@ -107,4 +110,4 @@ bench: setup  ## run the speed benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup setup-system setup-video demo demo-quick results results-rl test test-slow mutants bench clean-venv
+.PHONY: help setup setup-system setup-video demo demo-quick results results-rl transfer test test-slow mutants bench clean-venv

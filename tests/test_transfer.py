@@ -32,6 +32,7 @@ from unified_vla.errors import ConfigError
 from unified_vla.evaluation.runner import EVAL_SEED_BASE
 from unified_vla.presets import get_preset
 from unified_vla.recipes import transfer
+from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS
 
 TARGET = transfer.TARGET_ENV
 HELD_OUT = suite_spec(TARGET).embodiment
@@ -202,7 +203,11 @@ def test_bad_budgets_are_one_line_errors():
     for changed, field in ((transfer.with_options(budget, demo_counts=(4, 4)), "--demos"),
                            (transfer.with_options(budget, inits=("warm",)), "--inits"),
                            (transfer.with_options(budget, seeds=0), "--seeds"),
-                           (transfer.with_options(budget, pretrain_envs=(TARGET,)), "pretrain_envs")):
+                           (transfer.with_options(budget, pretrain_envs=(TARGET,)), "pretrain_envs"),
+                           (transfer.with_options(budget, pretrain_demos={"uvla/HighwayParking-v0": {}}), "pretrain_demos"),
+                           (transfer.with_options(budget, min_lr_ratio={"cpt": 1.5}), "min_lr_ratio.cpt"),
+                           (transfer.with_options(budget, lr={"rl": 1e-3}), "lr.rl"),
+                           (transfer.with_options(budget, warmup_steps=-1), "warmup_steps")):
         with pytest.raises(ConfigError) as err:
             transfer.check_budget(changed, TARGET, preset)
         assert err.value.field == field
@@ -211,6 +216,17 @@ def test_bad_budgets_are_one_line_errors():
     assert err.value.field == "--preset"
     transfer.check_budget(transfer.with_options(budget, inits=("scratch", "cpt-only")), TARGET,
                           get_preset("qwen-vla-tiny-no-t2a"))
+
+
+def test_every_shipped_budget_validates_and_the_default_pretrains_on_make_results_mobilenav_demos():
+    for budget in transfer.TRANSFER_BUDGETS.values():
+        transfer.check_budget(budget, TARGET, get_preset("qwen-vla-tiny"))
+    default = transfer.TRANSFER_BUDGETS["default"]
+    assert default.pretrain_envs == ("uvla/MobileNav-v0",) and default.pretrain_start_frames
+    assert default.pretrain_demos == {"uvla/MobileNav-v0": RESULTS_DEMOS["uvla/MobileNav-v0"]}
+    assert default.pretrain_episodes == RESULTS_BUDGET.episodes["uvla/MobileNav-v0"]
+    refused = runner.invoke(app, ["transfer", "--budget", "huge", "--out", "/tmp/never"])
+    assert refused.exit_code == 2 and "--budget" in refused.output and "shipped-mixtures" in refused.output
 
 
 def test_jobs_train_the_chains_side_by_side_to_the_one_process_result(quick, tmp_path):

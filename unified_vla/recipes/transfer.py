@@ -159,6 +159,18 @@ def check_budget(budget: TransferBudget, env_id: str, preset) -> None:
         raise ConfigError("pretrain_envs", list(budget.pretrain_envs), f"holds the held-out env {env_id}")
     for pretrain_env in budget.pretrain_envs:
         suite_spec(pretrain_env)
+    stray = [env for env in budget.pretrain_demos if env not in budget.pretrain_envs]
+    if stray:
+        raise ConfigError("pretrain_demos", stray, f"collect options of envs not in pretrain_envs "
+                          f"({', '.join(budget.pretrain_envs) or 'none'})")
+    for name, per_stage in (("lr", budget.lr), ("min_lr_ratio", budget.min_lr_ratio)):
+        for stage, value in per_stage.items():
+            if stage not in ("t2a", "cpt", "sft") or not value > 0 or (name == "min_lr_ratio" and value > 1):
+                raise ConfigError(f"{name}.{stage}", value, "a stage among t2a, cpt, sft and a value > 0"
+                                  + (" and <= 1 (a fraction of lr)" if name == "min_lr_ratio" else ""))
+    if budget.warmup_steps is not None and budget.warmup_steps < 0:
+        raise ConfigError("warmup_steps", budget.warmup_steps, "0 or more steps (None: a quarter of each stage's, "
+                          "at most 20)")
 
 
 def mixture_embodiments(mixture: str, data_root: Path | None = None) -> list[tuple[str, str | None]]:
