@@ -155,6 +155,9 @@ def test_quick_transfer_writes_its_json_report_and_plot(quick):
     assert {parents[("pretrained", n)] for n in budget.demo_counts} == {"runs/pretrained/seed0/cpt"}
     assert {parents[("scratch", n)] for n in budget.demo_counts} == {None}
     assert all(c["steps"] == steps["sft"] for c in results["cells"])  # the same SFT steps for every init
+    batches = {path.parent.name: yaml.safe_load(path.read_text())["batch_size"]
+               for path in (out / "runs").rglob("config.yaml")}
+    assert batches == {"t2a": budget.batch_size, "cpt": budget.batch_size, "sft": budget.stage_batch_size["sft"]}
     with Image.open(out / transfer.PLOT_FILE) as image:
         assert image.format == "PNG" and image.size[0] > 300
     report = (out / "report.md").read_text()
@@ -207,6 +210,7 @@ def test_bad_budgets_are_one_line_errors():
                            (transfer.with_options(budget, pretrain_demos={"uvla/HighwayParking-v0": {}}), "pretrain_demos"),
                            (transfer.with_options(budget, min_lr_ratio={"cpt": 1.5}), "min_lr_ratio.cpt"),
                            (transfer.with_options(budget, lr={"rl": 1e-3}), "lr.rl"),
+                           (transfer.with_options(budget, stage_batch_size={"cpt": 0}), "stage_batch_size.cpt"),
                            (transfer.with_options(budget, warmup_steps=-1), "warmup_steps")):
         with pytest.raises(ConfigError) as err:
             transfer.check_budget(changed, TARGET, preset)

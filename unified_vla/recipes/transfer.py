@@ -71,7 +71,7 @@ class TransferBudget:
     demo_counts: tuple[int, ...]  # N: held-out demonstrations per SFT
     seeds: int  # training seeds 0 .. seeds - 1 (pretraining and SFT)
     steps: dict  # t2a / cpt / sft: optimiser steps (cpt-only trains t2a + cpt steps of CPT)
-    batch_size: int
+    batch_size: int  # every stage's but those in stage_batch_size
     eval_episodes: int  # per cell and split, the same episode seeds for every cell
     save_every: int
     lr: dict = field(default_factory=dict)  # per stage; default: the preset's shipped config
@@ -88,6 +88,7 @@ class TransferBudget:
     pretrain_start_frames: bool = False
     min_lr_ratio: dict = field(default_factory=dict)  # per stage: the schedule's floor; default: the preset's config
     warmup_steps: int | None = None  # every stage's; None: schedule_overrides' min(20, steps // 4)
+    stage_batch_size: dict = field(default_factory=dict)  # per stage: its batch instead of batch_size
     hands_episodes: int = 50
     vl_samples: int = 2000
     splits: tuple[str, ...] = ("train",)  # ("train", "heldout"): held-out instructions too
@@ -96,16 +97,18 @@ class TransferBudget:
 
 # The default pretrains on the held-out robot's room driven by another robot (MobileNav's holonomic sim_base): its
 # demos as make results collects them (3000 rooms, RESULTS_DEMOS), T2A on whole episodes, then make results'
-# start-frame stage as the CPT (each episode's first frame, a constant 3e-3: where MobileNav learns to read the
-# instruction); every cell's SFT is make results' MobileNav SFT (500 steps, cosine 1e-3 -> 1e-4). A pilot by hand
-# (2026-12-25, docs/results.md) from make results' start-frame checkpoint: 73% at N = 25 against scratch's 29%.
+# start-frame stage as the CPT (2000 steps at its global batch of 32 — make results runs 16 on each of 2 processes —
+# on each episode's first frame at a constant 3e-3: where MobileNav learns to read the instruction; at batch 16 the
+# loss had not begun to fall by step 2000); every cell's SFT is make results' MobileNav SFT schedule (500 steps, cosine
+# 1e-3 -> 1e-4) at batch 16. A pilot by hand (2026-12-25, docs/results.md) from make results' start-frame checkpoint
+# of seed 0: 73 / 86 / 95% at N = 25 / 100 / 400 where scratch scored 29 / 31 / 24%.
 # "shipped-mixtures" pretrains on the shipped t2a / cpt mixtures (every suite env but the held-out one, 200 demos
 # each, synthetic hands, VL scenes): too few rooms of any one env to learn reading (make results needs 3000).
 TRANSFER_BUDGETS = {
     "default": TransferBudget("default", demo_counts=(25, 100, 400), seeds=3,
                               steps={"t2a": 200, "cpt": 2000, "sft": 500}, batch_size=16, eval_episodes=100,
                               save_every=500, lr={"cpt": 3e-3, "sft": 1e-3}, min_lr_ratio={"cpt": 1.0, "sft": 0.1},
-                              warmup_steps=50, pretrain_envs=("uvla/MobileNav-v0",),
+                              warmup_steps=50, stage_batch_size={"cpt": 32}, pretrain_envs=("uvla/MobileNav-v0",),
                               pretrain_episodes=RESULTS_BUDGET.episodes["uvla/MobileNav-v0"],
                               pretrain_demos={"uvla/MobileNav-v0": RESULTS_DEMOS["uvla/MobileNav-v0"]},
                               pretrain_start_frames=True),
@@ -117,7 +120,7 @@ TRANSFER_BUDGETS = {
     # pretraining mixture of MobileNav's demos only (collecting every shipped env would take longer than the whole)
     "quick": TransferBudget("quick", demo_counts=(2, 4), seeds=1, steps={"t2a": 2, "cpt": 2, "sft": 2}, batch_size=2,
                             eval_episodes=2, save_every=2, pretrain_envs=("uvla/MobileNav-v0",), pretrain_episodes=2,
-                            pretrain_start_frames=True),
+                            pretrain_start_frames=True, stage_batch_size={"sft": 3}),
 }
 
 
@@ -163,7 +166,8 @@ def check_budget(budget: TransferBudget, env_id: str, preset) -> None:
     if stray:
         raise ConfigError("pretrain_demos", stray, f"collect options of envs not in pretrain_envs "
                           f"({', '.join(budget.pretrain_envs) or 'none'})")
-    for name, per_stage in (("lr", budget.lr), ("min_lr_ratio", budget.min_lr_ratio)):
+    for name, per_stage in (("lr", budget.lr), ("min_lr_ratio", budget.min_lr_ratio),
+                            ("stage_batch_size", budget.stage_batch_size)):
         for stage, value in per_stage.items():
             if stage not in ("t2a", "cpt", "sft") or not value > 0 or (name == "min_lr_ratio" and value > 1):
                 raise ConfigError(f"{name}.{stage}", value, "a stage among t2a, cpt, sft and a value > 0"
@@ -297,7 +301,8 @@ def _write_text(path: Path, text: str) -> None:
 
 # ---------------------------------------------------------------- training
 def _overrides(budget: TransferBudget, stage: str, steps: int, mixture: str, data_root: Path, seed: int) -> dict:
-    overrides = {"mixture": mixture, "data_root": str(data_root), "batch_size": budget.batch_size,
+    overrides = {"mixture": mixture, "data_root": str(data_root),
+                 "batch_size": budget.stage_batch_size.get(stage, budget.batch_size),
                  "save_every": budget.save_every, "seed": seed, **schedule_overrides(steps)}
     if stage in budget.lr:
         overrides["lr"] = budget.lr[stage]
@@ -490,8 +495,9 @@ def markdown(results: dict) -> str:
     steps = budget["steps"]
     quick = " — **quick: a smoke test that every step runs, not a result**" if budget["name"] == "quick" else ""
     lines = [f"# uvla transfer: {results['env']} ({results['embodiment']}), {results['preset']}{quick}", "",
-             (f"SFT {steps['sft']} steps at batch {budget['batch_size']} on N held-out demos (noise {budget['demo_noise']}), "
-              f"from: scratch; pretrained = T2A {steps['t2a']} -> CPT {steps['cpt']}; cpt-only = CPT "
+             (f"SFT {steps['sft']} steps at batch {_batch(budget, 'sft')} on N held-out demos (noise {budget['demo_noise']}), "
+              f"from: scratch; pretrained = T2A {steps['t2a']} -> CPT {steps['cpt']} (batch {_batch(budget, 't2a')} -> "
+              f"{_batch(budget, 'cpt')}); cpt-only = CPT "
               f"{steps['t2a'] + steps['cpt']} from scratch. Pretraining mixtures: "
               f"{budget['pretrain_mixtures'] or _pretraining_data(budget)}, none holding {results['embodiment']}. "
               f"{len(results['training_seeds'])} training seeds; every cell evaluated on the same "
@@ -513,6 +519,10 @@ def markdown(results: dict) -> str:
             lines.append(f"- {g['init']} at N = {g['demos']}: {g['points_over_scratch']:+.1f} points; {match}")
     lines += ["", f"![success vs demos]({PLOT_FILE})", "", f"Command: `{' '.join(results['command'] or ['(library call)'])}`", ""]
     return "\n".join(lines)
+
+
+def _batch(budget: dict, stage: str) -> int:
+    return budget.get("stage_batch_size", {}).get(stage, budget["batch_size"])
 
 
 def _pretraining_data(budget: dict) -> str:

@@ -10,10 +10,16 @@ numbers are the same whichever way they were made.
 from __future__ import annotations
 
 import os
+import signal
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 from unified_vla.reporting import say
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _worker(pending, done, work: Callable, log_dir: str) -> None:
@@ -56,9 +62,12 @@ def run_in_workers(tasks: list[tuple[str, tuple]], jobs: int, work: Callable, lo
     for _ in workers:
         pending.put(None)
     say(f"{len(tasks)} {what}, {len(workers)} at a time (one process each); logs in {log_dir}")
+    stop_on_term = threading.current_thread() is threading.main_thread()
+    if stop_on_term:  # `kill` (SIGTERM) as Ctrl-C: the finally below then stops the workers too
+        previous = signal.signal(signal.SIGTERM, _interrupt)
     for worker in workers:
         worker.start()
-    failed = None
+    failed, finished = None, False
     try:
         for _ in tasks:
             while True:
@@ -73,12 +82,15 @@ def run_in_workers(tasks: list[tuple[str, tuple]], jobs: int, work: Callable, lo
                 failed = (name, log)
                 break
             say(f"{name}: done (log {log})")
-    finally:
-        if failed is not None:
+        finished = failed is None
+    finally:  # a failed task, Ctrl-C or an error here: no worker outlives this call (each task resumes on a re-run)
+        if not finished:
             for worker in workers:
                 worker.terminate()
         for worker in workers:
             worker.join()
+        if stop_on_term:
+            signal.signal(signal.SIGTERM, previous)
     if failed is not None:
         name, log = failed
         tail = "".join(Path(log).read_text().splitlines(keepends=True)[-15:])
