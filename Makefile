@@ -76,7 +76,7 @@ results: setup  ## the longer run behind the README's results table (MobileNav ~
 results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside more SFT for the same time and SB3
 	$(BIN)/uvla demo --results-rl --sft-from runs/results $(foreach env,$(RESULTS_ENVS),--env $(env)) --out runs/results-rl
 
-transfer: setup  ## a robot no pretraining saw from 25 / 100 / 400 demos: scratch vs pretrained vs CPT only (3 seeds, ~2 h 20 min)
+transfer: setup  ## a robot no pretraining saw from 25 / 100 / 400 demos: scratch vs pretrained vs CPT only (3 seeds, ~2 h 40 min on 2 cores)
 	$(BIN)/uvla transfer --jobs 2 --out runs/transfer
 
 # One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
