@@ -235,6 +235,9 @@ def prepare_data(budget, data_root: Path, num_envs: int, mixtures=None, eval_env
             say(f"{mixture}: kept {len(kept)} complete datasets ({', '.join(kept)})")
 
 
+START_FRAMES = [0, 1]  # a mixture entry's episode_frames for each episode's first frame: where the instruction picks the target
+
+
 def results_mixtures(out: Path, name: str, data: Path) -> tuple[Path, Path]:
     """The start-frame mixture (each episode's frame 0, for the cpt stage) and the whole-episode one (for sft)."""
     import yaml
@@ -242,7 +245,7 @@ def results_mixtures(out: Path, name: str, data: Path) -> tuple[Path, Path]:
     entry = {"path": str(data.resolve()), "weight": 1.0, "loss": "action"}
     mixtures = []
     for stem, extra, description in (
-            (f"{name}_start", {"name": f"{name}_start", "episode_frames": [0, 1], "stages": ["cpt"]},
+            (f"{name}_start", {"name": f"{name}_start", "episode_frames": START_FRAMES, "stages": ["cpt"]},
              "each episode's first frame: where the instruction picks the target"),
             (name, {"stages": ["sft"]}, "whole episodes")):
         path = out / f"{stem}.yaml"  # a mixture's name is its file's stem

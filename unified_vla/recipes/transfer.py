@@ -40,6 +40,7 @@ from pathlib import Path
 from unified_vla.errors import ConfigError
 from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS
 from unified_vla.recipes.chain import (
+    START_FRAMES,
     collect_demos,
     eval_file,
     evaluate_checkpoint,
@@ -263,7 +264,7 @@ def prepare_pretraining(budget: TransferBudget, env_id: str, data_root: Path, nu
             start_frames = budget.pretrain_start_frames and stage == "cpt"
             stem = f"pretrain-{stage}"  # a mixture's name is its file's stem
             entries = [{"path": path, "weight": 1.0, "loss": "action", "stages": [stage],
-                        **({"name": f"{Path(path).name}_start", "episode_frames": [0, 1]} if start_frames else {})}
+                        **({"name": f"{Path(path).name}_start", "episode_frames": START_FRAMES} if start_frames else {})}
                        for path in paths]
             what = "each episode's first frame" if start_frames else "whole episodes"
             _write_text(data_root / f"{stem}.yaml", yaml.safe_dump(
