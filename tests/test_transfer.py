@@ -170,6 +170,15 @@ def test_quick_transfer_writes_its_json_report_and_plot(quick):
                       yaml.safe_load((out / "data" / f"pretrain-{stage}.yaml").read_text())["datasets"]]
               for stage in transfer.PRETRAIN_STAGES}
     assert frames == {"t2a": [None], "cpt": [[0, 1]]}
+    # each pretraining chain is scored on its own env, on the same episodes for every init and seed
+    scored = results["pretraining_evaluations"]
+    assert [(e["init"], e["seed"], e["env"]) for e in scored] == [("pretrained", 0, "uvla/MobileNav-v0"),
+                                                                   ("cpt-only", 0, "uvla/MobileNav-v0")]
+    assert [e["run"] for e in scored] == ["runs/pretrained/seed0/cpt", "runs/cpt-only/seed0/cpt"]
+    assert {tuple(e["episode_seeds"]) for e in scored} == {tuple(range(EVAL_SEED_BASE, EVAL_SEED_BASE + budget.eval_episodes))}
+    assert [(r["init"], r["seed_rates"]) for r in results["pretraining_success"]] == \
+        [(e["init"], [e["success_rate"]]) for e in scored]
+    assert "own envs" in report
 
 
 def test_every_init_and_demo_count_saw_the_same_evaluation_episodes(quick):
@@ -211,7 +220,17 @@ def test_bad_budgets_are_one_line_errors():
                            (transfer.with_options(budget, min_lr_ratio={"cpt": 1.5}), "min_lr_ratio.cpt"),
                            (transfer.with_options(budget, lr={"rl": 1e-3}), "lr.rl"),
                            (transfer.with_options(budget, stage_batch_size={"cpt": 0}), "stage_batch_size.cpt"),
-                           (transfer.with_options(budget, warmup_steps=-1), "warmup_steps")):
+                           (transfer.with_options(budget, warmup_steps=-1), "warmup_steps"),
+                           (transfer.with_options(budget, pretrain_demos={"uvla/MobileNav-v0": {"rooms": 3}}),
+                            "pretrain_demos.uvla/MobileNav-v0"),
+                           (transfer.with_options(budget, pretrain_demos={"uvla/MobileNav-v0": {"episodes": 0}}),
+                            "pretrain_demos.uvla/MobileNav-v0.episodes"),
+                           (transfer.with_options(budget, pretrain_vl={"scenes": "kitchen", "samples": 4, "share": 0.1}),
+                            "pretrain_vl.scenes"),
+                           (transfer.with_options(budget, pretrain_vl={"scenes": "mobile_nav", "samples": 4, "share": 1}),
+                            "pretrain_vl.share"),
+                           (transfer.with_options(budget, pretrain_vl={"scenes": "mobile_nav", "samples": 0, "share": 0.1}),
+                            "pretrain_vl.samples")):
         with pytest.raises(ConfigError) as err:
             transfer.check_budget(changed, TARGET, preset)
         assert err.value.field == field
@@ -252,3 +271,32 @@ def test_jobs_train_the_chains_side_by_side_to_the_one_process_result(quick, tmp
         assert log.count("eval uvla/MobileNavDiffDrive-v0") >= len(transfer.TRANSFER_BUDGETS["quick"].demo_counts)
     refused = runner.invoke(app, ["transfer", "--quick", "--jobs", "0", "--out", str(tmp_path / "none")])
     assert refused.exit_code == 2 and "--jobs" in refused.output and not (tmp_path / "none").exists()
+
+
+def test_an_ablation_budget_pretrains_on_two_envs_with_vl_questions_and_scores_each(tmp_path):
+    """The stage ablations' machinery at quick size: CPT over two robots' first frames (episodes per env) and a share
+    of VL questions in groups, T2A on neither's VL; the pretraining checkpoint scored on both envs; an OUT made before
+    a budget field existed (fingerprint without it) continues."""
+    budget = transfer.with_options(
+        transfer.TRANSFER_BUDGETS["quick"], name="quick-ablation", demo_counts=(2,), inits=("cpt-only",),
+        pretrain_envs=("uvla/MobileNav-v0", "uvla/TabletopPickPlace-v0"),
+        pretrain_demos={"uvla/TabletopPickPlace-v0": {"episodes": 1, "noise": 0.1}},
+        pretrain_vl={"scenes": "mobile_nav", "samples": 4, "share": 0.25})
+    results = transfer.run_transfer(budget, tmp_path, num_envs=1)
+    cpt = yaml.safe_load((tmp_path / "data" / "pretrain-cpt.yaml").read_text())
+    assert cpt["groups"] == {"actions": 0.75, "vision_language": 0.25}
+    assert [(d["loss"], d["group"]) for d in cpt["datasets"]] == [("action", "actions"), ("action", "actions"),
+                                                                  ("vl", "vision_language")]
+    t2a = yaml.safe_load((tmp_path / "data" / "pretrain-t2a.yaml").read_text())
+    assert "groups" not in t2a and [d["loss"] for d in t2a["datasets"]] == ["action", "action"]
+    load_mixture(str(tmp_path / "data" / "pretrain-cpt.yaml"))  # a valid mixture
+    info = json.loads((tmp_path / "data" / "pretrain" / "tabletoppickplace" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 1  # its own episode count, not pretrain_episodes (2)
+    assert [(e["env"], e["episodes"]) for e in results["pretraining_evaluations"]] == \
+        [("uvla/MobileNav-v0", budget.eval_episodes), ("uvla/TabletopPickPlace-v0", budget.eval_episodes)]
+    assert "VL questions" in (tmp_path / "report.md").read_text()
+    fingerprint = json.loads((tmp_path / transfer.FINGERPRINT_FILE).read_text())
+    fingerprint.pop("warmup_steps")  # as written before the field existed: at its default, the same experiment
+    (tmp_path / transfer.FINGERPRINT_FILE).write_text(json.dumps(fingerprint))
+    again = transfer.run_transfer(budget, tmp_path, num_envs=1)
+    assert again["pretraining_evaluations"] == results["pretraining_evaluations"]

@@ -33,7 +33,7 @@ def transfer_command(
     eval_episodes: int | None = typer.Option(None, "--eval-episodes", help="Evaluation episodes per cell (the same seeds for all); default 100."),
     pretrain_episodes: int | None = typer.Option(None, "--pretrain-episodes", help="Expert demos per env of the pretraining mixtures."),
     heldout: bool = typer.Option(False, "--heldout", help="Evaluate the held-out instruction split too."),
-    budget_name: str = typer.Option("default", "--budget", help="The experiment: default (pretraining on MobileNav's room, driven by its holonomic base), shipped-mixtures (the shipped t2a / cpt mixtures), quick."),
+    budget_name: str = typer.Option("default", "--budget", help="The experiment: default (pretraining on MobileNav's room, driven by its holonomic base), shipped-mixtures (the shipped t2a / cpt mixtures), quick; the stage ablations of the default's cpt-only: cpt-mixture (the tabletop's demos in CPT too), cpt-vl (VL questions in CPT)."),
     quick: bool = typer.Option(False, "--quick", help="The smallest budget that runs every step (well under a minute): a smoke test, not a result (--budget quick)."),
     jobs: int = typer.Option(1, "--jobs", help="Train and evaluate N (init, seed) chains at once, one process each (one per core)."),
     out: Path = typer.Option(Path("runs/transfer"), "--out", help="Folder for data, runs, evaluations and the report."),

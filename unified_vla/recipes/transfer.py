@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -87,6 +87,9 @@ class TransferBudget:
     # target) while T2A reads whole episodes
     pretrain_demos: dict = field(default_factory=dict)
     pretrain_start_frames: bool = False
+    # with pretrain_envs: vision-language co-training in CPT, {"scenes": a VL_SCENES family, "samples": rows,
+    # "share": the CPT batch's fraction of VL questions}; {}: none (the ablation "VL co-training on vs off")
+    pretrain_vl: dict = field(default_factory=dict)
     min_lr_ratio: dict = field(default_factory=dict)  # per stage: the schedule's floor; default: the preset's config
     warmup_steps: int | None = None  # every stage's; None: schedule_overrides' min(20, steps // 4)
     stage_batch_size: dict = field(default_factory=dict)  # per stage: its batch instead of batch_size
@@ -94,6 +97,9 @@ class TransferBudget:
     vl_samples: int = 2000
     splits: tuple[str, ...] = ("train",)  # ("train", "heldout"): held-out instructions too
     inits: tuple[str, ...] = INITS
+
+
+PRETRAIN_DEMO_OPTIONS = ("episodes", "noise", "seed")  # a pretrain_demos entry's keys (episodes: over pretrain_episodes)
 
 
 # The default pretrains on the held-out robot's room driven by another robot (MobileNav's holonomic sim_base): its
@@ -105,14 +111,30 @@ class TransferBudget:
 # of seed 0: 73 / 86 / 95% at N = 25 / 100 / 400 where scratch scored 29 / 31 / 24%.
 # "shipped-mixtures" pretrains on the shipped t2a / cpt mixtures (every suite env but the held-out one, 200 demos
 # each, synthetic hands, VL scenes): too few rooms of any one env to learn reading (make results needs 3000).
+DEFAULT_BUDGET = TransferBudget("default", demo_counts=(25, 100, 400), seeds=3,
+                                steps={"t2a": 200, "cpt": 2000, "sft": 500}, batch_size=16, eval_episodes=100,
+                                save_every=500, lr={"cpt": 3e-3, "sft": 1e-3}, min_lr_ratio={"cpt": 1.0, "sft": 0.1},
+                                warmup_steps=50, stage_batch_size={"cpt": 32}, pretrain_envs=("uvla/MobileNav-v0",),
+                                pretrain_episodes=RESULTS_BUDGET.episodes["uvla/MobileNav-v0"],
+                                pretrain_demos={"uvla/MobileNav-v0": RESULTS_DEMOS["uvla/MobileNav-v0"]},
+                                pretrain_start_frames=True)
+# The stage ablations (issue 34, docs/results.md): the default's cpt-only pretraining with one thing changed, each
+# pretraining checkpoint scored on its own envs and, through N = 25 demos, on the held-out robot. cpt-mixture: the CPT
+# mixture holds the tabletop's make results demos beside MobileNav's (each episode's first frame, equal weights, the
+# same steps: half the MobileNav samples); cpt-vl: a tenth of each CPT batch is VL questions about MobileNav's own
+# views (which landmark is where), the L_vl co-training of the shipped CPT mixture.
+TABLETOP = "uvla/TabletopPickPlace-v0"
+ABLATION_BUDGETS = {
+    "cpt-mixture": replace(DEFAULT_BUDGET, name="cpt-mixture", demo_counts=(25,), inits=("cpt-only",),
+                           pretrain_envs=("uvla/MobileNav-v0", TABLETOP),
+                           pretrain_demos={**DEFAULT_BUDGET.pretrain_demos,
+                                           TABLETOP: {**RESULTS_DEMOS[TABLETOP],
+                                                      "episodes": RESULTS_BUDGET.episodes[TABLETOP]}}),
+    "cpt-vl": replace(DEFAULT_BUDGET, name="cpt-vl", demo_counts=(25,), inits=("cpt-only",),
+                      pretrain_vl={"scenes": "mobile_nav", "samples": 2000, "share": 0.1}),
+}
 TRANSFER_BUDGETS = {
-    "default": TransferBudget("default", demo_counts=(25, 100, 400), seeds=3,
-                              steps={"t2a": 200, "cpt": 2000, "sft": 500}, batch_size=16, eval_episodes=100,
-                              save_every=500, lr={"cpt": 3e-3, "sft": 1e-3}, min_lr_ratio={"cpt": 1.0, "sft": 0.1},
-                              warmup_steps=50, stage_batch_size={"cpt": 32}, pretrain_envs=("uvla/MobileNav-v0",),
-                              pretrain_episodes=RESULTS_BUDGET.episodes["uvla/MobileNav-v0"],
-                              pretrain_demos={"uvla/MobileNav-v0": RESULTS_DEMOS["uvla/MobileNav-v0"]},
-                              pretrain_start_frames=True),
+    "default": DEFAULT_BUDGET,
     "shipped-mixtures": TransferBudget("shipped-mixtures", demo_counts=(25, 100, 400), seeds=3,
                                        steps={"t2a": 1000, "cpt": 2000, "sft": 2000}, batch_size=32, eval_episodes=100,
                                        save_every=500, pretrain_mixtures={"t2a": "data_mixtures/t2a.yaml",
@@ -122,6 +144,7 @@ TRANSFER_BUDGETS = {
     "quick": TransferBudget("quick", demo_counts=(2, 4), seeds=1, steps={"t2a": 2, "cpt": 2, "sft": 2}, batch_size=2,
                             eval_episodes=2, save_every=2, pretrain_envs=("uvla/MobileNav-v0",), pretrain_episodes=2,
                             pretrain_start_frames=True, stage_batch_size={"sft": 3}),
+    **ABLATION_BUDGETS,
 }
 
 
@@ -167,6 +190,14 @@ def check_budget(budget: TransferBudget, env_id: str, preset) -> None:
     if stray:
         raise ConfigError("pretrain_demos", stray, f"collect options of envs not in pretrain_envs "
                           f"({', '.join(budget.pretrain_envs) or 'none'})")
+    for pretrain_env, options in budget.pretrain_demos.items():
+        unknown_options = [key for key in options if key not in PRETRAIN_DEMO_OPTIONS]
+        if unknown_options:
+            raise ConfigError(f"pretrain_demos.{pretrain_env}", unknown_options,
+                              f"collect options among {', '.join(PRETRAIN_DEMO_OPTIONS)}")
+        if "episodes" in options and not (isinstance(options["episodes"], int) and options["episodes"] >= 1):
+            raise ConfigError(f"pretrain_demos.{pretrain_env}.episodes", options["episodes"], "at least 1 demo")
+    check_pretrain_vl(budget)
     for name, per_stage in (("lr", budget.lr), ("min_lr_ratio", budget.min_lr_ratio),
                             ("stage_batch_size", budget.stage_batch_size)):
         for stage, value in per_stage.items():
@@ -176,6 +207,27 @@ def check_budget(budget: TransferBudget, env_id: str, preset) -> None:
     if budget.warmup_steps is not None and budget.warmup_steps < 0:
         raise ConfigError("warmup_steps", budget.warmup_steps, "0 or more steps (None: a quarter of each stage's, "
                           "at most 20)")
+
+
+def check_pretrain_vl(budget: TransferBudget) -> None:
+    """``pretrain_vl``: {} or a VL scene family, its rows and its share of CPT, over pretrain_envs' demos."""
+    from unified_vla.data.vl_data import VL_SCENES
+
+    vl = budget.pretrain_vl
+    if not vl:
+        return
+    if budget.pretrain_mixtures is not None:
+        raise ConfigError("pretrain_vl", vl, "adds VL questions to the mixture written over pretrain_envs; the "
+                          "pretraining mixtures name their own VL data")
+    unknown = [key for key in vl if key not in ("scenes", "samples", "share")]
+    if unknown:
+        raise ConfigError("pretrain_vl", unknown, "keys among scenes, samples, share")
+    if vl.get("scenes") not in VL_SCENES:
+        raise ConfigError("pretrain_vl.scenes", vl.get("scenes"), f"one of {', '.join(VL_SCENES)}")
+    if not (isinstance(vl.get("samples"), int) and vl["samples"] >= 1):
+        raise ConfigError("pretrain_vl.samples", vl.get("samples"), "at least 1 question")
+    if not (isinstance(vl.get("share"), int | float) and 0 < vl["share"] < 1):
+        raise ConfigError("pretrain_vl.share", vl.get("share"), "a fraction of the CPT batch, > 0 and < 1")
 
 
 def mixture_embodiments(mixture: str, data_root: Path | None = None) -> list[tuple[str, str | None]]:
@@ -226,10 +278,17 @@ def check_fingerprint(out: Path, wanted: dict) -> None:
     if path.exists():
         held = json.loads(path.read_text())
         for key, value in wanted.items():
+            if key not in held and value == _FIELD_DEFAULTS.get(key, object()):
+                continue  # a field added since, at the value every earlier run had
             if key not in GROWABLE and held.get(key) != value:
                 raise ConfigError(key, value, f"{out} holds a transfer made with {key} = {held.get(key)!r}; re-run with "
                                   "the same budget to continue it, pass --fresh to start over, or choose another --out")
     write_json(path, wanted)
+
+
+_FIELD_DEFAULTS = json.loads(json.dumps({f.name: f.default_factory() if f.default_factory is not MISSING else f.default
+                                          for f in fields(TransferBudget)
+                                          if f.default is not MISSING or f.default_factory is not MISSING}))
 
 
 def fingerprint(budget: TransferBudget, env_id: str, preset: str, num_envs: int) -> dict:
@@ -257,23 +316,52 @@ def prepare_pretraining(budget: TransferBudget, env_id: str, data_root: Path, nu
         paths = []
         for pretrain_env in budget.pretrain_envs:
             path = data_root / "pretrain" / short_env_name(pretrain_env).lower()
-            collect_demos(pretrain_env, path, budget.pretrain_episodes, num_envs, **budget.pretrain_demos.get(pretrain_env, {}))
+            options = dict(budget.pretrain_demos.get(pretrain_env, {}))
+            collect_demos(pretrain_env, path, options.pop("episodes", budget.pretrain_episodes), num_envs, **options)
             paths.append(str(path.resolve()))
+        vl_path = prepare_vl(budget.pretrain_vl, data_root) if budget.pretrain_vl else None
         mixtures = {}
         for stage in PRETRAIN_STAGES:
             start_frames = budget.pretrain_start_frames and stage == "cpt"
+            with_vl = vl_path is not None and stage == "cpt"  # T2A sees no images
             stem = f"pretrain-{stage}"  # a mixture's name is its file's stem
             entries = [{"path": path, "weight": 1.0, "loss": "action", "stages": [stage],
-                        **({"name": f"{Path(path).name}_start", "episode_frames": START_FRAMES} if start_frames else {})}
+                        **({"name": f"{Path(path).name}_start", "episode_frames": START_FRAMES} if start_frames else {}),
+                        **({"group": "actions"} if with_vl else {})}
                        for path in paths]
             what = "each episode's first frame" if start_frames else "whole episodes"
-            _write_text(data_root / f"{stem}.yaml", yaml.safe_dump(
-                {"name": stem, "description": f"expert demos of the pretraining envs (not the held-out robot's), "
-                 f"{what}, {stage.upper()}", "datasets": entries}, sort_keys=False))
+            spec = {"name": stem, "description": f"expert demos of the pretraining envs (not the held-out robot's), "
+                    f"{what}, {stage.upper()}"}
+            if with_vl:
+                share = budget.pretrain_vl["share"]
+                spec["description"] += f"; {share:.0%} of each batch VL questions ({budget.pretrain_vl['scenes']})"
+                spec["groups"] = {"actions": 1 - share, "vision_language": share}
+                entries.append({"path": str(vl_path.resolve()), "group": "vision_language", "weight": 1.0, "loss": "vl",
+                                "stages": [stage]})
+            _write_text(data_root / f"{stem}.yaml", yaml.safe_dump({**spec, "datasets": entries}, sort_keys=False))
             mixtures[stage] = str(data_root / f"{stem}.yaml")
     for mixture in mixtures.values():
         check_held_out(mixture, env_id, data_root)
     return mixtures
+
+
+def prepare_vl(vl: dict, data_root: Path) -> Path:
+    """The VL questions of ``pretrain_vl`` under ``data_root`` (kept when a complete set of the same kind is there)."""
+    import shutil
+
+    from unified_vla.data.vl_data import VL_INFO_FILE, generate_vl_dataset
+
+    path = data_root / "pretrain" / f"vl-{vl['scenes']}"
+    info = path / VL_INFO_FILE
+    if info.is_file():
+        held = json.loads(info.read_text())
+        if held.get("scenes") == vl["scenes"] and held.get("samples") == vl["samples"]:
+            return path
+    if path.exists():
+        shutil.rmtree(path)  # an interrupted or other set, in the recipe's own data folder
+    say(f"generating {vl['samples']} VL questions ({vl['scenes']}) in {path}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return generate_vl_dataset(path, samples=vl["samples"], scenes=vl["scenes"], seed=0)
 
 
 def prepare_held_out(budget: TransferBudget, env_id: str, data_root: Path, num_envs: int) -> dict[int, str]:
@@ -384,21 +472,45 @@ def evaluate_cell(budget: TransferBudget, env_id: str, init: str, n: int, seed: 
     return record
 
 
+def evaluate_pretraining(budget: TransferBudget, init: str, seed: int, run_dir: Path, pretrain_env: str, out: Path,
+                         num_envs: int) -> dict:
+    """One pretraining chain's last checkpoint on one of its own envs (kept when made for its current training): what
+    each stage ablation does to the robots it pretrained on, beside what it does for the held-out one."""
+    from unified_vla.training.checkpoint import list_checkpoints
+
+    newest = list_checkpoints(run_dir)[-1]  # a pretraining run has no completion mark: its last checkpoint, as written
+    trained = f"{newest.relative_to(out)} {newest.stat().st_mtime_ns}"
+    path = out / "evals" / "pretraining" / f"{init}-seed{seed}-{short_env_name(pretrain_env).lower()}.json"
+    if path.exists() and json.loads(path.read_text()).get("trained") == trained:
+        say(f"{init} seed {seed} pretraining on {pretrain_env}: evaluation complete in {path}, kept")
+        return json.loads(path.read_text())
+    row = evaluate_checkpoint(run_dir, [pretrain_env], budget.eval_episodes, num_envs, splits=("train",))[0]
+    records = json.loads(eval_file(run_dir, pretrain_env, "train").read_text())["records"]
+    record = {"init": init, "seed": seed, "env": pretrain_env, "run": str(run_dir.relative_to(out)),
+              **{k: row[k] for k in ("episodes", "successes", "success_rate", "ci95")},
+              "episode_seeds": [r["seed"] for r in records], "trained": trained}
+    write_json(path, record)
+    return record
+
+
 # ---------------------------------------------------------------- the whole curve
 def init_seed_chain(budget: TransferBudget, env_id: str, preset: str, init: str, seed: int,
                     pretrain_mixtures: dict[str, str], sft_mixtures: dict[int, str], data_root: Path, out: Path,
-                    num_envs: int) -> tuple[list[dict], list[dict], list[dict]]:
-    """One init and seed: its pretraining chain, then every N's SFT and evaluation (each kept when complete); the
-    rows of each. The unit ``--jobs`` runs side by side (it reads nothing another one writes)."""
+                    num_envs: int) -> tuple[list[dict], list[dict], list[dict], list[dict]]:
+    """One init and seed: its pretraining chain and its score on each pretraining env, then every N's SFT and
+    evaluation (each kept when complete); the rows of each. The unit ``--jobs`` runs side by side (it reads nothing
+    another one writes)."""
     from unified_vla.presets import get_preset
 
     spec = get_preset(preset)
     parent, pretraining = pretrain(budget, spec, init, seed, pretrain_mixtures, data_root, out)
+    scored = [] if parent is None else [evaluate_pretraining(budget, init, seed, parent, pretrain_env, out, num_envs)
+                                        for pretrain_env in budget.pretrain_envs]
     cells, evaluations = [], []
     for n in sorted(budget.demo_counts):
         cells.append(train_cell(budget, spec, init, n, seed, parent, sft_mixtures[n], data_root, out))
         evaluations.append(evaluate_cell(budget, env_id, init, n, seed, out, num_envs))
-    return pretraining, cells, evaluations
+    return pretraining, scored, cells, evaluations
 
 
 def run_transfer(budget: TransferBudget, out: Path, env_id: str = TARGET_ENV, preset: str = "qwen-vla-tiny",
@@ -425,17 +537,19 @@ def run_transfer(budget: TransferBudget, out: Path, env_id: str = TARGET_ENV, pr
     if jobs > 1:
         run_in_workers([(f"{init}-seed{seed}", (budget, env_id, preset, init, seed, *arguments)) for init, seed in chains],
                        jobs, init_seed_chain, out / "logs", "(init, seed) chains")
-    pretraining, cells, evaluations = [], [], []
+    pretraining, scored, cells, evaluations = [], [], [], []
     for init, seed in chains:
         rows = init_seed_chain(budget, env_id, preset, init, seed, *arguments)
-        pretraining, cells, evaluations = pretraining + rows[0], cells + rows[1], evaluations + rows[2]
-    results = build_results(budget, env_id, spec, pretraining, cells, evaluations, num_envs, command)
+        pretraining, scored, cells, evaluations = (pretraining + rows[0], scored + rows[1], cells + rows[2],
+                                                   evaluations + rows[3])
+    results = build_results(budget, env_id, spec, pretraining, cells, evaluations, num_envs, command, scored)
     write_report(results, out)
     return results
 
 
 def build_results(budget: TransferBudget, env_id: str, preset, pretraining: list[dict], cells: list[dict],
-                  evaluations: list[dict], num_envs: int, command: list[str] | None) -> dict:
+                  evaluations: list[dict], num_envs: int, command: list[str] | None,
+                  pretraining_evaluations: list[dict] = ()) -> dict:
     """Everything measured, and per (init, N, split) the seeds' mean ± std and the pooled rate with its Wilson
     interval. Refuses results whose cells did not all meet the same episodes."""
     from unified_vla.envs.registration import suite_spec
@@ -469,8 +583,33 @@ def build_results(budget: TransferBudget, env_id: str, preset, pretraining: list
             "budget": json.loads(json.dumps(asdict(budget))), "training_seeds": list(range(budget.seeds)),
             "evaluation": {"episodes": budget.eval_episodes, "splits": list(budget.splits), "num_envs": num_envs,
                            "episode_seeds": episode_seeds},
-            "pretraining": pretraining, "cells": cells, "evaluations": evaluations, "curve": curve,
-            "gains": gains(curve, budget)}
+            "pretraining": pretraining, "pretraining_evaluations": list(pretraining_evaluations),
+            "pretraining_success": pretraining_success(pretraining_evaluations, budget),
+            "cells": cells, "evaluations": evaluations, "curve": curve, "gains": gains(curve, budget)}
+
+
+def pretraining_success(scored, budget: TransferBudget) -> list[dict]:
+    """Per (init, pretraining env): the seeds' success of the pretraining checkpoints on that env's train split,
+    mean ± std and pooled with its Wilson interval. Refuses scores whose episodes differ between inits or seeds."""
+    from unified_vla.evaluation.stats import wilson_interval
+
+    rows = []
+    for pretrain_env in budget.pretrain_envs:
+        of_env = [e for e in scored if e["env"] == pretrain_env]
+        if len({tuple(e["episode_seeds"]) for e in of_env}) > 1:
+            raise ConfigError("pretraining evaluations", pretrain_env, "were not all made on the same episodes; "
+                              "delete evals/pretraining and re-run")
+        for init in budget.inits:
+            group = sorted((e for e in of_env if e["init"] == init), key=lambda e: e["seed"])
+            if not group:
+                continue
+            rates = [e["success_rate"] for e in group]
+            k, total = sum(e["successes"] for e in group), sum(e["episodes"] for e in group)
+            mean, std = mean_and_std(rates)
+            rows.append({"init": init, "env": pretrain_env, "seeds": [e["seed"] for e in group], "seed_rates": rates,
+                         "mean": mean, "std": std, "successes": k, "episodes": total,
+                         "ci95": list(wilson_interval(k, total))})
+    return rows
 
 
 def gains(curve: list[dict], budget: TransferBudget, split: str = "train") -> list[dict]:
@@ -518,6 +657,14 @@ def markdown(results: dict) -> str:
             match = ("scratch does not reach it within the curve" if g["scratch_demos_to_match"] is None else
                      f"scratch reaches it at N = {g['scratch_demos_to_match']} ({g['demo_ratio']:g}x the demos)")
             lines.append(f"- {g['init']} at N = {g['demos']}: {g['points_over_scratch']:+.1f} points; {match}")
+    if results.get("pretraining_success"):
+        lines += ["", "The pretraining checkpoints on their own envs (train split, the same episodes for every init "
+                  "and seed):", "", "| init | env | success, mean ± std over seeds | per seed | pooled [95% Wilson] |",
+                  "|---|---|---|---|---|"]
+        for row in results["pretraining_success"]:
+            per_seed = " / ".join(f"{r:.0%}" for r in row["seed_rates"])
+            lines.append(f"| {row['init']} | {row['env']} | {row['mean']:.1%} ± {row['std']:.1%} | {per_seed} | "
+                         f"{row['successes'] / row['episodes']:.1%} [{row['ci95'][0]:.0%}, {row['ci95'][1]:.0%}] |")
     lines += ["", f"![success vs demos]({PLOT_FILE})", "", f"Command: `{' '.join(results['command'] or ['(library call)'])}`", ""]
     return "\n".join(lines)
 
@@ -527,8 +674,11 @@ def _batch(budget: dict, stage: str) -> int:
 
 
 def _pretraining_data(budget: dict) -> str:
-    demos = ", ".join(f"{budget['pretrain_episodes']} expert demos of {env}" for env in budget["pretrain_envs"])
-    return demos + (" (CPT on each episode's first frame, T2A on whole episodes)" if budget["pretrain_start_frames"] else "")
+    demos = ", ".join(f"{budget.get('pretrain_demos', {}).get(env, {}).get('episodes', budget['pretrain_episodes'])} "
+                      f"expert demos of {env}" for env in budget["pretrain_envs"])
+    vl = budget.get("pretrain_vl")
+    return (demos + (" (CPT on each episode's first frame, T2A on whole episodes)" if budget["pretrain_start_frames"] else "")
+            + (f", and {vl['share']:.0%} of each CPT batch VL questions about {vl['scenes']} views" if vl else ""))
 
 
 def _seed_range(results: dict) -> str:
