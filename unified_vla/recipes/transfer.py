@@ -25,6 +25,7 @@ what is complete (a stage run resumes from its newest checkpoint) and may add de
     runs/<init>/n<N>/seed<k>/sft/         one cell's SFT (+ sft.done.json once complete)
     logs/<init>-seed<k>.log               each (init, seed) chain's output under --jobs
     evals/<init>/n<N>-seed<k>.json        one cell's evaluation: success, every episode's seed and outcome
+    evals/pretraining/<init>-seed<k>-<env>.json   a pretraining chain's last checkpoint on one of its own envs
     results.json, report.md, success_vs_demos.png
 """
 
