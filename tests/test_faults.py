@@ -1236,3 +1236,25 @@ def test_fuzz_edited_trainer_state_fails_only_as_config_errors(toy_run, real_loa
     state_path.write_text(json.dumps(state))
     re_record_digests(checkpoint, lineage=key != "lineage_sha256")
     _fuzz("trainer_state.json", lambda: _resume_toy(run, real_loader, resume=True))
+
+
+def test_ctrl_c_reaches_the_parent_not_the_env_workers():
+    """Ctrl-C goes to the whole process group: async env workers ignore it, so the parent's KeyboardInterrupt closes
+    them cleanly instead of meeting a dead worker's broken pipe (a BrokenPipe / EOFError traceback per env, seen on
+    `uvla stage rl` interrupted). Fails before the fix: the signalled worker dies and the next step raises."""
+    import signal
+
+    from unified_vla.envs.vector import make_vector_env
+
+    envs = make_vector_env("uvla/MobileNav-v0", 2, mode="async")
+    try:  # the parent, which made one env for the spaces, still takes Ctrl-C
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        envs.reset(seed=[0, 1])
+        for process in envs.processes:
+            os.kill(process.pid, signal.SIGINT)
+        time.sleep(1.0)
+        assert all(process.is_alive() for process in envs.processes)
+        _, _, terminated, truncated, _ = envs.step(np.zeros((2, *envs.single_action_space.shape), np.float32))
+        assert terminated.shape == truncated.shape == (2,)
+    finally:
+        envs.close()

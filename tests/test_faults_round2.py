@@ -357,6 +357,25 @@ def test_a_full_disk_anywhere_in_a_command_is_one_line_naming_the_file():
     assert "/tmp/run/metrics.jsonl" in lines[0] and ENOSPC_TEXT in lines[0] and "free" in lines[0], lines
 
 
+def test_ctrl_c_in_a_command_is_one_line_saying_what_is_kept():
+    """Was a KeyboardInterrupt traceback (and, from `uvla stage rl`, one BrokenPipe per env worker)."""
+    import click
+    import typer
+
+    from unified_vla.cli._common import EXIT_INTERRUPTED, user_errors
+
+    def command():
+        raise KeyboardInterrupt
+
+    lines: list[str] = []
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("unified_vla.cli._common.err_console.print", lambda text, **_: lines.append(str(text)))
+        with pytest.raises((typer.Exit, click.exceptions.Exit)) as done:
+            user_errors(command)()
+    assert done.value.exit_code == EXIT_INTERRUPTED == 130 and len(lines) == 1, lines
+    assert "interrupted" in lines[0] and "--resume" in lines[0], lines
+
+
 # ---- a full disk: collect --------------------------------------------------------------------------------------
 
 

@@ -47,11 +47,14 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_USER_ERROR = 2
 EXIT_DIVERGED = 3  # a training run stopped because its loss / gradients / weights were no longer finite
+EXIT_INTERRUPTED = 130  # Ctrl-C: 128 + SIGINT, as a shell reports it
+INTERRUPTED_LINE = ("interrupted: what was saved is kept (a stage run continues with the same command and --resume; "
+                    "a recipe — demo, compare, transfer — by running it again)")
 
 
 def user_errors(func: F) -> F:
     """Decorate a command so a ``ConfigError`` prints ``error: ...`` on one line and exits with code 2
-    (3 for a diverged run)."""
+    (3 for a diverged run), and Ctrl-C says what is kept and how to continue instead of a traceback (130)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -66,6 +69,9 @@ def user_errors(func: F) -> F:
 
             err_console.print(f"[bold red]error:[/] a value is not valid YAML: {escape(yaml_problem(err))}", soft_wrap=True)
             raise typer.Exit(EXIT_USER_ERROR) from None
+        except KeyboardInterrupt:
+            err_console.print(f"[bold yellow]{INTERRUPTED_LINE}[/]", soft_wrap=True)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
         except OSError as err:
             if err.errno not in DISK_FULL_ERRNOS:
                 raise

@@ -11,6 +11,8 @@ worker ran it or what ran before, so 1 env and N envs produce the same episodes.
 
 from __future__ import annotations
 
+import os
+import signal
 from typing import Any
 
 import gymnasium as gym
@@ -121,7 +123,13 @@ class ChunkedActions(gym.Wrapper):
 
 def _factory(env_id: str, expert: bool, chunk_size: int | None, progress_reward: float, env_kwargs: dict[str, Any],
              progress_gamma: float = 1.0):
+    creator = os.getpid()
+
     def make() -> gym.Env:
+        if os.getpid() != creator:  # an async worker (AsyncVectorEnv also makes one env in the parent, for its spaces)
+            # Ctrl-C reaches the whole process group: a worker that died of it leaves the parent a broken pipe (a
+            # BrokenPipe / EOFError traceback per env) where the parent's own KeyboardInterrupt closes it cleanly
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         register_all()  # a fresh subprocess has not imported unified_vla.envs yet
         env = gym.make(env_id, **env_kwargs)
         if expert:
