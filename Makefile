@@ -79,6 +79,12 @@ results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside mo
 transfer: setup  ## a robot no pretraining saw from 25 / 100 / 400 demos: scratch vs pretrained vs CPT only (3 seeds, ~2 h 40 min on 2 cores)
 	$(BIN)/uvla transfer --jobs 2 --out runs/transfer
 
+# The stage ablations of make transfer's cpt-only (docs/results.md): one chain a seed, ~37 min on a core each;
+# `make -j2 ablations` runs the two side by side (~1 h 55 min on 2 cores for 3 seeds).
+ablations: ablate-cpt-mixture ablate-cpt-vl  ## CPT on a mixture vs MobileNav alone, VL co-training on vs off (make -j2 ablations)
+ablate-cpt-mixture ablate-cpt-vl: ablate-%: setup
+	$(BIN)/uvla transfer --budget $* --out runs/ablate-$*
+
 # One pytest worker per core (pytest-xdist), each test file on one worker so a module's fixtures are built once:
 # ~2x on 2 cores. PYTEST_WORKERS=0 runs in this process (a debugger, -x, -s).
 PYTEST_WORKERS ?= auto
@@ -110,4 +116,4 @@ bench: setup  ## run the speed benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup setup-system setup-video demo demo-quick results results-rl transfer test test-slow mutants bench clean-venv
+.PHONY: help setup setup-system setup-video demo demo-quick results results-rl transfer ablations ablate-cpt-mixture ablate-cpt-vl test test-slow mutants bench clean-venv
