@@ -5,14 +5,17 @@ For each demo count N, init and training seed, SFT on N expert demos of the held
 steps and batch, then evaluate on the same episodes. The inits:
 
 * ``scratch``: SFT from a random init;
-* ``pretrained``: the preset's T2A -> CPT chain on the pretraining mixtures (the shipped ``t2a`` / ``cpt``, which do
-  not hold the held-out robot: ``check_held_out`` refuses a mixture that does);
+* ``pretrained``: the preset's T2A -> CPT chain on the budget's pretraining mixtures (written over
+  ``pretrain_envs``' demos, or named: the shipped ``t2a`` / ``cpt``), none holding the held-out robot:
+  ``check_held_out`` refuses a mixture that does;
 * ``cpt-only``: CPT on the same mixture from scratch, with the T2A steps added to it (``stage_chain``'s rule for a
   chain without T2A: the same pre-SFT steps), so pretrained vs cpt-only isolates T2A's warm start.
 
-A pretraining chain is trained once per seed and shared by every N. The held-out demos of each N are collected
+A pretraining chain is trained once per seed and shared by every N, and its last checkpoint is scored on each of
+its own envs (the stage ablations: ``ABLATION_BUDGETS``). The held-out demos of each N are collected
 from the same first episode seed, so the N = 25 episodes are the first 25 of N = 100's (a nested curve); their
-rooms (``demo_seed`` on) are neither the pretraining demos' (from 0) nor the evaluation's (``EVAL_SEED_BASE`` on).
+rooms (``demo_seed`` on) are neither the pretraining demos' (MobileNav's from 100000) nor the evaluation's
+(``EVAL_SEED_BASE`` on).
 Every cell is evaluated by ``recipes.chain.evaluate_checkpoint`` on the episode seeds ``EVAL_SEED_BASE + i``, whose
 flow noise is seeded per (episode, decision): every init, N and seed meets the same rooms, starts and noise.
 
