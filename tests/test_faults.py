@@ -1246,8 +1246,11 @@ def test_ctrl_c_reaches_the_parent_not_the_env_workers():
 
     from unified_vla.envs.vector import make_vector_env
 
+    # the parent, which makes one env for the spaces, must still take Ctrl-C (a pytest-xdist worker starts with it
+    # ignored: arm it here, as a console process has it)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     envs = make_vector_env("uvla/MobileNav-v0", 2, mode="async")
-    try:  # the parent, which made one env for the spaces, still takes Ctrl-C
+    try:
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
         envs.reset(seed=[0, 1])
         for process in envs.processes:
@@ -1258,3 +1261,4 @@ def test_ctrl_c_reaches_the_parent_not_the_env_workers():
         assert terminated.shape == truncated.shape == (2,)
     finally:
         envs.close()
+        signal.signal(signal.SIGINT, previous)
