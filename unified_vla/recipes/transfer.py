@@ -557,7 +557,6 @@ def build_results(budget: TransferBudget, env_id: str, preset, pretraining: list
     """Everything measured, and per (init, N, split) the seeds' mean ± std and the pooled rate with its Wilson
     interval. Refuses results whose cells did not all meet the same episodes."""
     from unified_vla.envs.registration import suite_spec
-    from unified_vla.evaluation.stats import wilson_interval
 
     episode_seeds = {}
     for split in budget.splits:
@@ -574,13 +573,7 @@ def build_results(budget: TransferBudget, env_id: str, preset, pretraining: list
             entry = {"init": init, "demos": n, "seeds": [e["seed"] for e in rows],
                      "sft_final_loss": [losses[(init, n, e["seed"])] for e in rows], "success": {}}
             for split in budget.splits:
-                rates = [e["splits"][split]["success_rate"] for e in rows]
-                k = sum(e["splits"][split]["successes"] for e in rows)
-                total = sum(e["splits"][split]["episodes"] for e in rows)
-                mean, std = mean_and_std(rates)
-                entry["success"][split] = {"mean": mean, "std": std,
-                                           "seed_rates": rates, "successes": k, "episodes": total,
-                                           "pooled_rate": k / total, "ci95": list(wilson_interval(k, total))}
+                entry["success"][split] = over_seeds([e["splits"][split] for e in rows])
             curve.append(entry)
     return {"schema": SCHEMA, "command": command, "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
             "env": env_id, "embodiment": suite_spec(env_id).embodiment, "preset": preset.name,
@@ -595,7 +588,6 @@ def build_results(budget: TransferBudget, env_id: str, preset, pretraining: list
 def pretraining_success(scored, budget: TransferBudget) -> list[dict]:
     """Per (init, pretraining env): the seeds' success of the pretraining checkpoints on that env's train split,
     mean ± std and pooled with its Wilson interval. Refuses scores whose episodes differ between inits or seeds."""
-    from unified_vla.evaluation.stats import wilson_interval
 
     rows = []
     for pretrain_env in budget.pretrain_envs:
@@ -607,13 +599,20 @@ def pretraining_success(scored, budget: TransferBudget) -> list[dict]:
             group = sorted((e for e in of_env if e["init"] == init), key=lambda e: e["seed"])
             if not group:
                 continue
-            rates = [e["success_rate"] for e in group]
-            k, total = sum(e["successes"] for e in group), sum(e["episodes"] for e in group)
-            mean, std = mean_and_std(rates)
-            rows.append({"init": init, "env": pretrain_env, "seeds": [e["seed"] for e in group], "seed_rates": rates,
-                         "mean": mean, "std": std, "successes": k, "episodes": total,
-                         "ci95": list(wilson_interval(k, total))})
+            rows.append({"init": init, "env": pretrain_env, "seeds": [e["seed"] for e in group], **over_seeds(group)})
     return rows
+
+
+def over_seeds(scores: list[dict]) -> dict:
+    """Seeds' evaluations (``success_rate``, ``successes``, ``episodes`` each): the mean ± std of their rates and the
+    pooled rate with its Wilson interval."""
+    from unified_vla.evaluation.stats import wilson_interval
+
+    rates = [score["success_rate"] for score in scores]
+    k, total = sum(score["successes"] for score in scores), sum(score["episodes"] for score in scores)
+    mean, std = mean_and_std(rates)
+    return {"mean": mean, "std": std, "seed_rates": rates, "successes": k, "episodes": total,
+            "pooled_rate": k / total, "ci95": list(wilson_interval(k, total))}
 
 
 def gains(curve: list[dict], budget: TransferBudget, split: str = "train") -> list[dict]:
