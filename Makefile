@@ -76,6 +76,9 @@ results: setup  ## the longer run behind the README's results table (MobileNav ~
 results-rl: setup  ## RL (3 seeds) from make results' SFT checkpoints, beside more SFT for the same time and SB3
 	$(BIN)/uvla demo --results-rl --sft-from runs/results $(foreach env,$(RESULTS_ENVS),--env $(env)) --out runs/results-rl
 
+results-rl-transfer: setup  ## RL (3 seeds) for the new robot from make transfer's fewest-demos SFT, beside more SFT for the same time and SB3
+	$(BIN)/uvla demo --results-rl --sft-from runs/transfer --out runs/results-rl-transfer
+
 transfer: setup  ## a robot no pretraining saw from 25 / 100 / 400 demos: scratch vs pretrained vs CPT only (3 seeds, ~2 h 40 min on 2 cores)
 	$(BIN)/uvla transfer --jobs 2 --out runs/transfer
 
@@ -116,4 +119,4 @@ bench: setup  ## run the speed benchmarks (JSON on stdout)
 clean-venv:  ## remove .venv
 	rm -rf $(VENV)
 
-.PHONY: help setup setup-system setup-video demo demo-quick results results-rl transfer ablations ablate-cpt-mixture ablate-cpt-vl test test-slow mutants bench clean-venv
+.PHONY: help setup setup-system setup-video demo demo-quick results results-rl results-rl-transfer transfer ablations ablate-cpt-mixture ablate-cpt-vl test test-slow mutants bench clean-venv

@@ -280,3 +280,95 @@ def test_env_picks_the_sft_from_envs_rl_trains_and_an_env_without_a_start_is_ref
         result = CliRunner().invoke(app, ["demo", "--results-rl", *extra, "--out", str(out)])
         assert result.exit_code == 2 and "--env" in result.output, (extra, result.output)
     assert not out.exists()
+
+
+# ---------------------------------------------------------------- --sft-from a uvla transfer folder
+DIFF_DRIVE = "uvla/MobileNavDiffDrive-v0"
+
+
+def _fake_transfer(root, inits=("scratch", "pretrained", "cpt-only"), counts=(4, 2), steps=3):
+    """A uvla transfer --out as results-rl reads it: its fingerprint, results.json, each init's SFT per demo count
+    and seed, and the SFT mixtures (the checkpoints' step = their config's steps: finished)."""
+    from unified_vla.recipes.transfer import FINGERPRINT_FILE, cell_dir
+
+    root.mkdir(parents=True)
+    (root / FINGERPRINT_FILE).write_text("{}")
+    (root / "results.json").write_text(json.dumps({"env": DIFF_DRIVE, "budget": {"inits": list(inits),
+                                                                                   "demo_counts": list(counts)}}))
+    (root / "data").mkdir()
+    for n in counts:
+        (root / "data" / f"sft-n{n}.yaml").write_text("name: x")
+        for init in inits:
+            for seed in (0, 1):
+                checkpoint = cell_dir(root, init, n, seed) / "checkpoints" / f"step_{steps:08d}"
+                checkpoint.mkdir(parents=True)
+                (checkpoint / "lineage.json").write_text(json.dumps({"stage": "sft", "preset": "qwen-vla-tiny",
+                                                                     "config": {"steps": steps}}))
+    return root
+
+
+def test_sft_from_a_transfer_starts_from_its_fewest_demos_sft_of_the_budgets_init_seed_0(tmp_path, monkeypatch):
+    """The few-shot start: cpt-only's SFT on the fewest demos, training seed 0, and the mixture of those demos
+    (the control's); --env may name only the transfer's robot; a folder without results.json (a transfer still
+    running) or without the init is refused by name, before anything is written."""
+    monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints",
+                        lambda run: sorted((run / "checkpoints").glob("step_*")) if run.is_dir() else [])
+    folder = _fake_transfer(tmp_path / "transfer")
+    found = results_rl.find_starts(SMOKE, folder, tmp_path / "out", [], "qwen-vla-tiny")
+    assert SMOKE.transfer_init == "cpt-only" and list(found) == [DIFF_DRIVE]
+    checkpoint, mixture = found[DIFF_DRIVE]
+    assert checkpoint == folder / "runs" / "cpt-only" / "n2" / "seed0" / "sft" / "checkpoints" / "step_00000003"
+    assert mixture == folder / "data" / "sft-n2.yaml"
+    assert results_rl.find_starts(SMOKE, folder, tmp_path / "out", [DIFF_DRIVE], "qwen-vla-tiny") == found
+    with pytest.raises(ConfigError) as err:
+        results_rl.find_starts(SMOKE, folder, tmp_path / "out", [NAV], "qwen-vla-tiny")
+    assert err.value.field == "--env" and err.value.value == NAV and DIFF_DRIVE in str(err.value)
+    with pytest.raises(ConfigError, match="--out") as err:
+        results_rl.find_starts(SMOKE, folder, folder, [], "qwen-vla-tiny")
+    assert err.value.field == "--sft-from"
+    with pytest.raises(ConfigError, match="pass --preset qwen-vla-tiny"):
+        results_rl.find_starts(SMOKE, folder, tmp_path / "out", [], "pi0-tiny")
+    no_init = _fake_transfer(tmp_path / "no-init", inits=("scratch", "pretrained"))
+    with pytest.raises(ConfigError, match="'cpt-only' init") as err:
+        results_rl.find_starts(SMOKE, no_init, tmp_path / "out", [], "qwen-vla-tiny")
+    assert err.value.field == "--sft-from" and err.value.value == str(no_init)
+    (folder / "results.json").unlink()
+    with pytest.raises(ConfigError, match="make transfer") as err:
+        results_rl.find_starts(SMOKE, folder, tmp_path / "out", [], "qwen-vla-tiny")
+    assert err.value.value == str(folder / "results.json")
+    assert not (tmp_path / "out").exists()
+
+
+def test_sft_from_a_transfer_refuses_an_unfinished_few_shot_sft(tmp_path, monkeypatch):
+    monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints",
+                        lambda run: sorted((run / "checkpoints").glob("step_*")) if run.is_dir() else [])
+    folder = _fake_transfer(tmp_path / "transfer")
+    lineage = folder / "runs" / "cpt-only" / "n2" / "seed0" / "sft" / "checkpoints" / "step_00000003" / "lineage.json"
+    lineage.write_text(json.dumps({"stage": "sft", "preset": "qwen-vla-tiny", "config": {"steps": 500}}))
+    with pytest.raises(ConfigError, match=r"step 3 of 500: re-run `uvla transfer`") as err:
+        results_rl.find_starts(SMOKE, folder, tmp_path / "out", [], "qwen-vla-tiny")
+    assert err.value.field == "--sft-from" and err.value.value == str(lineage.parent.parent.parent)
+
+
+@slow
+@pytest.mark.timeout(1200)
+def test_rl_from_a_quick_transfer_trains_its_robot_from_the_few_shot_sft(tmp_path):
+    """End to end: uvla transfer --quick, then the RL recipe from its folder: RL, the control and the evaluations
+    of the held-out robot, from cpt-only's fewest-demos SFT, in OUT/mobilenavdiffdrive/."""
+    from unified_vla.recipes import transfer
+
+    source = tmp_path / "transfer"
+    transfer.run_transfer(transfer.TRANSFER_BUDGETS["quick"], source, num_envs=1)
+    out = tmp_path / "rl"
+    summary = results_rl.run_results_rl(SMOKE_FROM, "qwen-vla-tiny", out, num_envs=1, sft_from=source)
+    n = min(transfer.TRANSFER_BUDGETS["quick"].demo_counts)
+    sft = list_checkpoints(transfer.cell_dir(source, "cpt-only", n, 0))[-1]
+    env_summary, folder = summary["envs"][DIFF_DRIVE], out / "mobilenavdiffdrive"
+    assert list(summary["envs"]) == [DIFF_DRIVE] and env_summary["sft"]["checkpoint"] == str(sft)
+    rl = json.loads((list_checkpoints(folder / "rl-seed0")[-1] / "lineage.json").read_text())
+    assert rl["parent"]["path"] == str(sft.resolve()) and rl["config"]["env"] == DIFF_DRIVE
+    control = json.loads((list_checkpoints(folder / "control")[-1] / "lineage.json").read_text())
+    assert control["config"]["mixture"] == str(source / "data" / f"sft-n{n}.yaml")
+    seeds = [_seeds(folder / "eval" / f"{name}.json") for name in ("sft", "rl-seed0", "control")]
+    assert seeds[0] == seeds[1] == seeds[2]
+    assert not any(source.rglob("rl-seed*"))  # nothing written in the transfer folder

@@ -30,7 +30,7 @@ def demo(
     quick: bool = typer.Option(False, "--quick", help="CI budget: a few minutes, proves every step runs."),
     results: bool = typer.Option(False, "--results", help="The longer run behind the README's results table."),
     results_rl: bool = typer.Option(False, "--results-rl", help="The RL stage's learning result: SFT -> RL x 3 seeds, beside more SFT for the same time and SB3."),
-    sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (its first seed's: sft-mobilenav-seed0, sft-tabletoppickplace-seed0) on the sparse reward (default: an early SFT of its own)."),
+    sft_from: Path | None = typer.Option(None, "--sft-from", help="With --results-rl: RL from the SFT checkpoints of a `make results` --out folder (its first seed's: sft-mobilenav-seed0, sft-tabletoppickplace-seed0), or of a `uvla transfer` --out folder (its held-out robot's SFT on its fewest demos), on the sparse reward (default: an early SFT of its own)."),
     fresh: bool = typer.Option(False, "--fresh", help="Delete what an earlier uvla demo wrote in --out and start over (refused, deleting nothing, if --out holds anything else)."),
     num_envs: int = typer.Option(2, "--num-envs", help="Parallel envs for collection and evaluation."),
     envs: list[str] = typer.Option([], "--env", help="With --results, or --results-rl --sft-from: train and evaluate only this env (repeatable; default: uvla/TabletopPickPlace-v0 and uvla/MobileNav-v0)."),
@@ -54,9 +54,9 @@ def demo(
         per_process_batch(RESULTS_BUDGET, nproc)
     if sft_from is not None:  # before --fresh clears anything: a missing start or an overlap with --out is refused
         from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
-        from unified_vla.recipes.results_rl import check_sft_from, rl_envs
+        from unified_vla.recipes.results_rl import find_starts
 
-        check_sft_from(sft_from, out, rl_envs(RL_RESULTS_BUDGET, envs), preset)
+        find_starts(RL_RESULTS_BUDGET, sft_from, out, envs, preset)
     layout = demo_layout()
     if fresh:  # only a folder this command wrote, with nothing else in it; else one line and nothing deleted
         clear_for_fresh(out, layout)

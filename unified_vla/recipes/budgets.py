@@ -117,6 +117,8 @@ class RLResultsBudget:
     # the equal-wall-clock SFT control's learning rate (constant after its warm-up); None: the lr the SFT it
     # continues ended at (the early SFT's constant 1e-3; make results' cosine from 1e-3 ended at 1e-4)
     control_lr: float | None = None
+    # --sft-from a uvla transfer folder: the init whose fewest-demos SFT (training seed 0) RL starts from
+    transfer_init: str = "cpt-only"
 
 
 # The SFT stops after 25 steps of a constant 1e-3 (warm-up 20) on the start-frame stage: a policy that has begun to

@@ -25,6 +25,7 @@ from unified_vla.recipes.chain import (
     stage_chain,
     train_stage,
 )
+from unified_vla.recipes.transfer import TARGET_ENV
 from unified_vla.run_folder_marker import Layout
 
 
@@ -39,8 +40,9 @@ def demo_layout() -> Layout:
     folder, rl_curve.png; with --sft-from, one folder per env (``mobilenav/``, ``tabletoppickplace/``) holding that
     env's runs. A new top-level output must be added here, or ``--fresh`` refuses the folders holding it (it never
     deletes them)."""
-    # "mobilenav": the literal name results_rl gives its data and mixtures
-    names = "|".join(sorted({short_env_name(env_id).lower() for env_id in RESULTS_DEMOS} | {"mobilenav"}))
+    # "mobilenav": the literal name results_rl gives its data and mixtures; the transfer's held-out robot: the
+    # folder of RL --sft-from a uvla transfer
+    names = "|".join(sorted({short_env_name(env_id).lower() for env_id in (*RESULTS_DEMOS, TARGET_ENV)} | {"mobilenav"}))
     return Layout("demo", "uvla demo",
                   files=(r"summary\.json", r"losses\.png",  # the staged recipe
                          rf"({names})(_start)?\.yaml", rf"(start|sft)-({names})(-seed\d+)?\.log",  # --results

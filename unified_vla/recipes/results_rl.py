@@ -8,6 +8,10 @@ Two starts:
   The headline rows train on the **sparse success reward**; the progress term (``progress_row_reward``) gets a
   row of its own, in the envs that report a goal distance (MobileNav; the tabletop reports none). Each env's runs
   go in ``OUT/<env name>/``; nothing is written in RESULTS_OUT.
+- ``--sft-from TRANSFER_OUT`` (``make results-rl-transfer``): a ``uvla transfer`` --out folder (it holds
+  ``transfer.json``); the start is the SFT it trained on its held-out robot from its fewest demos after the budget's
+  ``transfer_init`` pretraining, training seed 0 (``check_transfer_from``): a new robot after few-shot SFT, the
+  regime RL is brought to. Same rows as above, in ``OUT/<held-out env name>/``.
 - without it, on MobileNav: demonstrations and the supervised chain of ``make results`` (start-frame stage, then
   SFT teleop), the SFT stopped early (``RL_RESULTS_BUDGET.sft_steps``) so that its policy is in the 20-70% band
   where RL has room to show a gain; RL on the budget's own reward (``rl_overrides``). Its runs go in ``OUT/``.
@@ -48,6 +52,7 @@ from unified_vla.recipes.chain import (
     train_chains,
 )
 from unified_vla.recipes.results import env_run_name, run_dirs, stage_command
+from unified_vla.recipes.transfer import FINGERPRINT_FILE, cell_dir
 
 ENV = RL_ENV  # the env of the early-SFT start
 CONTROL_MAX_STEPS = 1_000_000  # the control's step bound: its max_seconds ends it long before
@@ -87,7 +92,7 @@ def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: in
         envs = rl_from_starts(budget, preset, [start], {ENV: dict(budget.rl_overrides)}, {}, num_envs)
         summary = {"budget": asdict(budget), "preset": preset, **envs[ENV]}
     else:
-        found = check_sft_from(Path(sft_from), out, rl_envs(budget, envs), preset)
+        found = find_starts(budget, Path(sft_from), out, envs, preset)
         starts = [RLStart(env, checkpoint, mixture, out / env_run_name(env)) for env, (checkpoint, mixture) in found.items()]
         headline = {s.env: {**budget.rl_overrides, **budget.env_overrides.get(s.env, {}), "progress_reward": 0.0}
                     for s in starts}  # the sparse success reward alone
@@ -129,16 +134,11 @@ def check_sft_from(sft_from: Path, out: Path, envs, preset: str) -> dict[str, tu
     runs: a missing or unfinished SFT would otherwise surface minutes in as a failed RL run, and writing into that
     folder (or --fresh clearing it) would damage the results it holds. The SFT is that of the first training seed of
     ``RESULTS_BUDGET.seeds`` (``sft-<env name>-seed0``): one start per env, the seed every make results trains first."""
-    from unified_vla.training.checkpoint import checkpoint_step, list_checkpoints
-
     sft_from, out = Path(sft_from), Path(out)
     hint = "run `make results` (uvla demo --results --out DIR) first and pass its DIR"
     if not sft_from.is_dir():
         raise ConfigError("--sft-from", str(sft_from), f"no such folder; {hint}")
-    source, target = sft_from.resolve(), out.resolve()
-    if source == target or target in source.parents:
-        raise ConfigError("--sft-from", str(sft_from), f"is --out ({out}) or inside it: results-rl writes its own "
-                          "summary there and --fresh would clear it; pass another --out")
+    _refuse_overlap(sft_from, out)
     found, seed = {}, RESULTS_BUDGET.seeds[0]
     for env in envs:
         name = env_run_name(env)
@@ -149,24 +149,77 @@ def check_sft_from(sft_from: Path, out: Path, envs, preset: str) -> dict[str, tu
                    f"start-{name}-seed0)") if older.is_dir() and seed == 0 else ""
             raise ConfigError("--sft-from", str(run), f"no such folder: make results writes the SFT of {env}, seed "
                               f"{seed} there{was}; {hint}")
-        checkpoints = list_checkpoints(run)
-        if not checkpoints:
-            raise ConfigError("--sft-from", str(run), f"holds no complete SFT checkpoint of {env}; {hint}")
-        lineage = json.loads((checkpoints[-1] / "lineage.json").read_text())
-        step, steps = checkpoint_step(checkpoints[-1]), lineage["config"]["steps"]
-        if lineage["stage"] != "sft":
-            raise ConfigError("--sft-from", str(run), f"holds a '{lineage['stage']}' run, not the SFT of {env}")
-        if lineage["preset"] != preset:
-            raise ConfigError("--sft-from", str(run), f"was trained with preset '{lineage['preset']}', but this run "
-                              f"uses '{preset}' (pass --preset {lineage['preset']})")
-        if step != steps:
-            raise ConfigError("--sft-from", str(run), f"its SFT stopped at step {step} of {steps}: re-run "
-                              "`make results` to finish it (it resumes)")
-        if not mixture.is_file():
-            raise ConfigError("--sft-from", str(mixture), f"no such file: the mixture {run.name} trained on, which "
-                              f"the SFT control trains on further; {hint}")
-        found[env] = (checkpoints[-1], mixture)
+        found[env] = (_finished_sft(run, env, preset, hint, "make results"), _mixture(mixture, run, hint))
     return found
+
+
+def find_starts(budget: RLResultsBudget, sft_from: Path, out: Path, envs, preset: str) -> dict[str, tuple[Path, Path]]:
+    """``--sft-from``'s starts, env -> (SFT checkpoint, its mixture): those of a ``uvla transfer`` folder (it holds
+    ``FINGERPRINT_FILE``: ``check_transfer_from``), else of a ``make results`` folder (``check_sft_from``)."""
+    if (Path(sft_from) / FINGERPRINT_FILE).is_file():
+        return check_transfer_from(budget, Path(sft_from), Path(out), envs, preset)
+    return check_sft_from(Path(sft_from), Path(out), rl_envs(budget, envs), preset)
+
+
+def check_transfer_from(budget: RLResultsBudget, transfer: Path, out: Path, envs, preset: str) -> dict[str, tuple[Path, Path]]:
+    """The few-shot start of a ``uvla transfer`` --out folder, checked before anything runs: the SFT of its held-out
+    robot on its fewest demos after ``budget.transfer_init``'s pretraining, training seed 0 (``cell_dir``), and the
+    mixture of those demos (what the SFT control trains on further). ``envs``: none, or the transfer's env alone."""
+    hint = "run `make transfer` (uvla transfer --out DIR) to its end first and pass its DIR"
+    _refuse_overlap(transfer, out)
+    results_path = transfer / "results.json"
+    if not results_path.is_file():
+        raise ConfigError("--sft-from", str(results_path), f"no such file: uvla transfer writes it once every cell is "
+                          f"trained and scored; {hint} (it resumes)")
+    results = json.loads(results_path.read_text())
+    env, inits, counts = results["env"], results["budget"]["inits"], results["budget"]["demo_counts"]
+    if envs and list(envs) != [env]:
+        raise ConfigError("--env", " ".join(envs), f"the transfer in {transfer} trained {env} alone (leave --env out)")
+    if budget.transfer_init not in inits:
+        raise ConfigError("--sft-from", str(transfer), f"its transfer trained the inits {', '.join(inits)}; RL starts "
+                          f"from the '{budget.transfer_init}' init's cell")
+    n = min(counts)
+    run = cell_dir(transfer, budget.transfer_init, n, 0)
+    if not run.is_dir():
+        raise ConfigError("--sft-from", str(run), f"no such folder: the transfer's {budget.transfer_init} SFT on {n} "
+                          f"demos, seed 0; {hint}")
+    return {env: (_finished_sft(run, env, preset, hint, "uvla transfer"),
+                  _mixture(transfer / "data" / f"sft-n{n}.yaml", run, hint))}
+
+
+def _refuse_overlap(sft_from: Path, out: Path) -> None:
+    """Writing into the start's folder (or --fresh clearing it) would damage the results it holds."""
+    source, target = Path(sft_from).resolve(), Path(out).resolve()
+    if source == target or target in source.parents:
+        raise ConfigError("--sft-from", str(sft_from), f"is --out ({out}) or inside it: results-rl writes its own "
+                          "summary there and --fresh would clear it; pass another --out")
+
+
+def _finished_sft(run: Path, env: str, preset: str, hint: str, recipe: str) -> Path:
+    """The final checkpoint of a finished SFT run of ``preset`` (else a ConfigError naming the run)."""
+    from unified_vla.training.checkpoint import checkpoint_step, list_checkpoints
+
+    checkpoints = list_checkpoints(run)
+    if not checkpoints:
+        raise ConfigError("--sft-from", str(run), f"holds no complete SFT checkpoint of {env}; {hint}")
+    lineage = json.loads((checkpoints[-1] / "lineage.json").read_text())
+    step, steps = checkpoint_step(checkpoints[-1]), lineage["config"]["steps"]
+    if lineage["stage"] != "sft":
+        raise ConfigError("--sft-from", str(run), f"holds a '{lineage['stage']}' run, not the SFT of {env}")
+    if lineage["preset"] != preset:
+        raise ConfigError("--sft-from", str(run), f"was trained with preset '{lineage['preset']}', but this run "
+                          f"uses '{preset}' (pass --preset {lineage['preset']})")
+    if step != steps:
+        raise ConfigError("--sft-from", str(run), f"its SFT stopped at step {step} of {steps}: re-run "
+                          f"`{recipe}` to finish it (it resumes)")
+    return checkpoints[-1]
+
+
+def _mixture(mixture: Path, run: Path, hint: str) -> Path:
+    if not mixture.is_file():
+        raise ConfigError("--sft-from", str(mixture), f"no such file: the mixture {run.name} trained on, which "
+                          f"the SFT control trains on further; {hint}")
+    return mixture
 
 
 def rl_from_starts(budget: RLResultsBudget, preset: str, starts: list[RLStart], headline: dict, progress: dict,
