@@ -314,6 +314,11 @@ def test_sft_from_a_transfer_starts_from_its_fewest_demos_sft_of_the_budgets_ini
     monkeypatch.setattr("unified_vla.training.checkpoint.list_checkpoints",
                         lambda run: sorted((run / "checkpoints").glob("step_*")) if run.is_dir() else [])
     folder = _fake_transfer(tmp_path / "transfer")
+    # its own budget: every denoising step credited, no SB3 row (the robot has no privileged state); else make results'
+    assert results_rl.rl_budget(folder) is budgets.RL_TRANSFER_BUDGET
+    assert results_rl.rl_budget(tmp_path) is results_rl.rl_budget(None) is budgets.RL_RESULTS_BUDGET
+    assert budgets.RL_TRANSFER_BUDGET.rl_overrides["sde_steps"] == "all"
+    assert budgets.RL_TRANSFER_BUDGET.sb3_timesteps == 0 and budgets.RL_TRANSFER_BUDGET.progress_row_reward == 0
     found = results_rl.find_starts(SMOKE, folder, tmp_path / "out", [], "qwen-vla-tiny")
     assert SMOKE.transfer_init == "cpt-only" and list(found) == [DIFF_DRIVE]
     checkpoint, mixture = found[DIFF_DRIVE]

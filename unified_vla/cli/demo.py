@@ -53,19 +53,17 @@ def demo(
         results_envs(envs)
         per_process_batch(RESULTS_BUDGET, nproc)
     if sft_from is not None:  # before --fresh clears anything: a missing start or an overlap with --out is refused
-        from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
-        from unified_vla.recipes.results_rl import find_starts
+        from unified_vla.recipes.results_rl import find_starts, rl_budget
 
-        find_starts(RL_RESULTS_BUDGET, sft_from, out, envs, preset)
+        find_starts(rl_budget(sft_from), sft_from, out, envs, preset)
     layout = demo_layout()
     if fresh:  # only a folder this command wrote, with nothing else in it; else one line and nothing deleted
         clear_for_fresh(out, layout)
     write_marker(out, layout)
     if results_rl:
-        from unified_vla.recipes.budgets import RL_RESULTS_BUDGET
-        from unified_vla.recipes.results_rl import run_results_rl
+        from unified_vla.recipes.results_rl import rl_budget, run_results_rl
 
-        summary = run_results_rl(RL_RESULTS_BUDGET, preset, out, num_envs, sft_from=sft_from, envs=envs)
+        summary = run_results_rl(rl_budget(sft_from), preset, out, num_envs, sft_from=sft_from, envs=envs)
         for env_summary in summary["envs"].values() if "envs" in summary else [summary]:
             console.print(rl_table(env_summary))
         console.print(f"summary: {out / 'summary.json'}, curves: {out / 'rl_curve.png'}")

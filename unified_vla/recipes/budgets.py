@@ -8,7 +8,7 @@ named recipes are built from these same numbers (``recipes.compare.recipe``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 STAGE_MIXTURES = {"t2a": "data_mixtures/t2a.yaml", "cpt": "data_mixtures/cpt.yaml", "sft": "data_mixtures/sft-multitask.yaml"}
 EVAL_ENVS = ("uvla/TabletopPickPlace-v0", "uvla/MobileNav-v0")  # the families the results table reports
@@ -141,3 +141,13 @@ RL_RESULTS_BUDGET = RLResultsBudget(
     progress_row_reward=0.5,
     rl_overrides={"num_envs": 32, "lr": 5e-5, "value_warmup_iterations": 2, "progress_reward": 0.5,
                   "iterations": 40, "eval_every": 10, "save_every": 10})
+
+# RL from a uvla transfer's few-shot SFT (``--sft-from TRANSFER_OUT``, make results-rl-transfer): the held-out robot
+# after 25 demos (cpt-only, seed 0: 78.5% on 200 episodes), whose failures are reading errors (it drives to another
+# landmark). One-seed pilots from it on the sparse reward (2026-12-25, docs/results.md): sde_steps first fell to 62%
+# by iteration 10, one to 72% by 20, GRPO groups of 4 to 64% by 20 (50-episode evaluations); all (every denoising step
+# stochastic, their log-probs averaged, so the ratio sees every step the update moves) held and scored 82.5% on 200
+# episodes after 60 iterations. No SB3 row: the diff-drive robot has no privileged-state observation.
+RL_TRANSFER_BUDGET = replace(RL_RESULTS_BUDGET, name="results-rl-transfer", sb3_timesteps=0, progress_row_reward=0.0,
+                             rl_overrides={**RL_RESULTS_BUDGET.rl_overrides, "progress_reward": 0.0, "sde_steps": "all",
+                                           "iterations": 60})

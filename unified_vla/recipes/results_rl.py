@@ -42,7 +42,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from unified_vla.errors import ConfigError
-from unified_vla.recipes.budgets import RESULTS_BUDGET, RESULTS_DEMOS, RL_ENV, RLResultsBudget
+from unified_vla.recipes.budgets import (
+    RESULTS_BUDGET,
+    RESULTS_DEMOS,
+    RL_ENV,
+    RL_RESULTS_BUDGET,
+    RL_TRANSFER_BUDGET,
+    RLResultsBudget,
+)
 from unified_vla.recipes.chain import (
     TrainJob,
     chosen_envs,
@@ -153,10 +160,20 @@ def check_sft_from(sft_from: Path, out: Path, envs, preset: str) -> dict[str, tu
     return found
 
 
+def rl_budget(sft_from: Path | None) -> RLResultsBudget:
+    """The budget of an RL recipe run: ``RL_TRANSFER_BUDGET`` from a ``uvla transfer`` folder, else
+    ``RL_RESULTS_BUDGET`` (make results' SFT, or the early SFT of its own)."""
+    return RL_TRANSFER_BUDGET if sft_from is not None and is_transfer_folder(Path(sft_from)) else RL_RESULTS_BUDGET
+
+
+def is_transfer_folder(folder: Path) -> bool:
+    return (Path(folder) / FINGERPRINT_FILE).is_file()
+
+
 def find_starts(budget: RLResultsBudget, sft_from: Path, out: Path, envs, preset: str) -> dict[str, tuple[Path, Path]]:
     """``--sft-from``'s starts, env -> (SFT checkpoint, its mixture): those of a ``uvla transfer`` folder (it holds
     ``FINGERPRINT_FILE``: ``check_transfer_from``), else of a ``make results`` folder (``check_sft_from``)."""
-    if (Path(sft_from) / FINGERPRINT_FILE).is_file():
+    if is_transfer_folder(sft_from):
         return check_transfer_from(budget, Path(sft_from), Path(out), envs, preset)
     return check_sft_from(Path(sft_from), Path(out), rl_envs(budget, envs), preset)
 
