@@ -59,7 +59,7 @@ from unified_vla.recipes.chain import (
     train_chains,
 )
 from unified_vla.recipes.results import env_run_name, run_dirs, stage_command
-from unified_vla.recipes.transfer import FINGERPRINT_FILE, cell_dir
+from unified_vla.recipes.transfer import FINGERPRINT_FILE, RESULTS_FILE, cell_dir, data_dir, sft_mixture_path
 
 ENV = RL_ENV  # the env of the early-SFT start
 CONTROL_MAX_STEPS = 1_000_000  # the control's step bound: its max_seconds ends it long before
@@ -184,7 +184,7 @@ def check_transfer_from(budget: RLResultsBudget, transfer: Path, out: Path, envs
     mixture of those demos (what the SFT control trains on further). ``envs``: none, or the transfer's env alone."""
     hint = "run `make transfer` (uvla transfer --out DIR) to its end first and pass its DIR"
     _refuse_overlap(transfer, out)
-    results_path = transfer / "results.json"
+    results_path = transfer / RESULTS_FILE
     if not results_path.is_file():
         raise ConfigError("--sft-from", str(results_path), f"no such file: uvla transfer writes it once every cell is "
                           f"trained and scored; {hint} (it resumes)")
@@ -201,7 +201,7 @@ def check_transfer_from(budget: RLResultsBudget, transfer: Path, out: Path, envs
         raise ConfigError("--sft-from", str(run), f"no such folder: the transfer's {budget.transfer_init} SFT on {n} "
                           f"demos, seed 0; {hint}")
     return {env: (_finished_sft(run, env, preset, hint, "uvla transfer"),
-                  _mixture(transfer / "data" / f"sft-n{n}.yaml", run, hint))}
+                  _mixture(sft_mixture_path(data_dir(transfer), n), run, hint))}
 
 
 def _refuse_overlap(sft_from: Path, out: Path) -> None:

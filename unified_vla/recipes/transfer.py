@@ -63,6 +63,7 @@ TARGET_ENV = "uvla/MobileNavDiffDrive-v0"
 INITS = ("scratch", "pretrained", "cpt-only")
 PRETRAIN_STAGES = ("t2a", "cpt")
 FINGERPRINT_FILE = "transfer.json"
+RESULTS_FILE = "results.json"  # written once every cell is trained and scored
 PLOT_FILE = "success_vs_demos.png"
 # what may change between runs into one OUT: more cells of the same experiment
 GROWABLE = ("demo_counts", "seeds", "inits")
@@ -377,7 +378,7 @@ def prepare_held_out(budget: TransferBudget, env_id: str, data_root: Path, num_e
     for n in sorted(budget.demo_counts):
         path = data_root / f"{name}-n{n}"
         collect_demos(env_id, path, n, num_envs, noise=budget.demo_noise, seed=budget.demo_seed)
-        mixture = data_root / f"sft-n{n}.yaml"
+        mixture = sft_mixture_path(data_root, n)
         _write_text(mixture, yaml.safe_dump({"name": f"sft-n{n}", "description": f"{n} expert demos of {env_id}, the "
                                              "held-out robot", "datasets": [{"path": str(path.resolve()), "weight": 1.0,
                                                                              "loss": "action", "stages": ["sft"]}]},
@@ -427,6 +428,16 @@ def pretrain(budget: TransferBudget, preset, init: str, seed: int, mixtures: dic
                      "final_loss": float(result.final_loss), "run": str(run_dir.relative_to(out))})
         last = run_dir
     return last, rows
+
+
+def data_dir(out: Path) -> Path:
+    """Where a transfer keeps its demos and mixtures."""
+    return out / "data"
+
+
+def sft_mixture_path(data_root: Path, n: int) -> Path:
+    """The SFT mixture of the held-out robot's first ``n`` demos."""
+    return data_root / f"sft-n{n}.yaml"
 
 
 def cell_dir(out: Path, init: str, n: int, seed: int) -> Path:
@@ -532,7 +543,7 @@ def run_transfer(budget: TransferBudget, out: Path, env_id: str = TARGET_ENV, pr
         raise ConfigError("--jobs", jobs, "at least 1 (chains trained at once, one process each)")
     write_marker(out, transfer_layout())
     check_fingerprint(out, fingerprint(budget, env_id, preset, num_envs))
-    data_root = out / "data"
+    data_root = data_dir(out)
     data_root.mkdir(parents=True, exist_ok=True)
     pretrain_mixtures = prepare_pretraining(budget, env_id, data_root, num_envs) if set(budget.inits) - {"scratch"} else {}
     sft_mixtures = prepare_held_out(budget, env_id, data_root, num_envs)
@@ -729,7 +740,7 @@ def plot_curve(results: dict, path: Path) -> None:
 
 
 def write_report(results: dict, out: Path) -> None:
-    write_json(out / "results.json", results)
+    write_json(out / RESULTS_FILE, results)
     (out / "report.md").write_text(markdown(results))
     plot_curve(results, out / PLOT_FILE)
 
