@@ -145,6 +145,8 @@ def from_results(tmp_path_factory):
 def test_sft_from_starts_rl_and_the_control_from_the_make_results_sft_of_each_env(from_results):
     results_out, out, summary = from_results
     assert list(summary["envs"]) == [NAV, TABLETOP] and summary["sft_from"] == str(results_out)
+    assert not set(results_rl.EARLY_SFT_FIELDS) & set(summary["budget"])  # its SFT starts were kept, not built
+    assert list(summary["budget"]["seeds"]) == list(SMOKE_FROM.seeds)
     for env, name in ((NAV, "mobilenav"), (TABLETOP, "tabletoppickplace")):
         env_summary, folder = summary["envs"][env], out / name
         sft = list_checkpoints(results_out / f"sft-{name}-seed0")[-1]

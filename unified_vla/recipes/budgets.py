@@ -147,7 +147,9 @@ RL_RESULTS_BUDGET = RLResultsBudget(
 # landmark). One-seed pilots from it on the sparse reward (2026-12-25, docs/results.md): sde_steps first fell to 62%
 # by iteration 10, one to 72% by 20, GRPO groups of 4 to 64% by 20 (50-episode evaluations); all (every denoising step
 # stochastic, their log-probs averaged, so the ratio sees every step the update moves) held and scored 82.5% on 200
-# episodes after 60 iterations. No SB3 row: the diff-drive robot has no privileged-state observation.
+# episodes after 60 iterations. No SB3 row: the diff-drive robot has no privileged-state observation. On 3 seeds
+# (2026-12-25): 82.5 / 88.0 / 89.0%, the equal-time SFT control 78.5% (the start); on seed 0, 90 iterations (83%),
+# lr 1e-4 (77%) and Flow-CPS at eta 1 (80.5%, 30 iterations) added nothing.
 RL_TRANSFER_BUDGET = replace(RL_RESULTS_BUDGET, name="results-rl-transfer", sb3_timesteps=0, progress_row_reward=0.0,
                              rl_overrides={**RL_RESULTS_BUDGET.rl_overrides, "progress_reward": 0.0, "sde_steps": "all",
                                            "iterations": 60})

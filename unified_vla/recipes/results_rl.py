@@ -78,6 +78,11 @@ class RLStart:
     folder: Path
 
 
+# The budget fields that build the early SFT start; a run from --sft-from records the budget without them.
+EARLY_SFT_FIELDS = ("episodes", "start_steps", "sft_steps", "batch_size", "start_lr", "sft_lr", "warmup_steps",
+                    "sft_min_lr_ratio")
+
+
 def rl_envs(budget: RLResultsBudget, envs=None) -> tuple[str, ...]:
     """The envs an RL run from ``--sft-from`` trains (``--env``, repeatable; none: every one of the budget's
     ``sft_from_envs``), in that order; an env it has no start for is refused by name."""
@@ -106,7 +111,8 @@ def run_results_rl(budget: RLResultsBudget, preset: str, out: Path, num_envs: in
         progress = {env: {**overrides, "progress_reward": budget.progress_row_reward} for env, overrides in headline.items()
                     if budget.progress_row_reward and suite_spec(env).goal_distance}
         envs = rl_from_starts(budget, preset, starts, headline, progress, num_envs)
-        summary = {"budget": asdict(budget), "preset": preset, "sft_from": str(sft_from), "envs": envs}
+        used = {k: v for k, v in asdict(budget).items() if k not in EARLY_SFT_FIELDS}  # the start was kept, not built
+        summary = {"budget": used, "preset": preset, "sft_from": str(sft_from), "envs": envs}
     summary["curve_panels"] = plot_rl_curves(list(envs.values()), out / "rl_curve.png")
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
